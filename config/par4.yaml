@@ -1,0 +1,100 @@
+# par4 parameters: one file, standard `node_name: ros__parameters:` form.
+# `/**` holds the facts every node shares (geometry, joint limits, the physical model); each node's
+# own section holds its settings. SI units throughout: m, rad, kg, kg·m², N·m, s.
+# Loaded by the nodes through `--ros-args --params-file config/par4.yaml` and by the offline core
+# through par4_control.config (the same file, the same merge rules).
+/**:
+  ros__parameters:
+    geometry:                   # paper Table 1, mm -> m
+      l1: 0.181                 # upper (active) arm |B_i A_i|
+      l2: 0.498                 # lower (passive) arm |A_i D_i|
+      r: 0.1365                 # base radius |O B_i|
+      d: 0.080                  # moving platform length along x
+      h: 0.080                  # parallelogram bar length
+      d_i: [0.0207, 0.0207, 0.0207, 0.0207]   # C_i -> D_i along x
+      h_i: [0.0207, 0.0207, 0.0207, 0.0207]   # C_i -> D_i along y
+    limits:
+      q_min: [-0.7854, -0.7854, -0.7854, -0.7854]   # rad, |q| <= pi/4
+      q_max: [0.7854, 0.7854, 0.7854, 0.7854]
+      theta_min: -0.7854        # rad, platform rotation
+      theta_max: 0.7854
+      cond_max: 200.0           # largest accepted cond(J) (J = -A^-1 B, eq. 7)
+    model:                      # rigid-body model used by the plant and by the controller's gain check
+      rotor_inertia: 0.4e-4     # kg·m², 400 W servo rotor (motor side)
+      gear_ratio: 25.0          # 1:25 reducer
+      upper_arm_mass: 0.35      # kg, aluminium
+      upper_arm_com: 0.0905     # m from B_i along the arm (L1/2)
+      upper_arm_inertia: 1.2e-3 # kg·m² about its CoM, axis of rotation
+      lower_arm_mass: 0.12      # kg, carbon (split 50/50 to its ends when lumped)
+      platform_base_mass: 0.25  # kg, lower bar (arms 3, 4) of the plastic platform
+      platform_top_mass: 0.20   # kg, upper bar (arms 1, 2), translates with the parallelogram
+      platform_bar_mass: 0.04   # kg, each parallelogram bar pair lumped as one rod of length h
+      payload_mass: 0.0         # kg, on the upper bar (case study 2: 2.0)
+      gravity: 9.81             # m/s², along -z
+      viscous_friction: [0.65, 0.65, 0.65, 0.65]   # N·m·s/rad at the joint (gear + motor)
+      coulomb_friction: [0.30, 0.30, 0.30, 0.30]   # N·m at the joint
+      coulomb_velocity: 0.01    # rad/s, width of the tanh smoothing of Coulomb friction
+
+ik_service:
+  ros__parameters:
+    max_poses: 200000           # larger requests are refused (memory / latency guard)
+
+trajectory_generator:
+  ros__parameters:
+    path: circle                # circle | point_to_point | waypoints
+    circle:                     # paper eq. 38
+      center: [0.0, 0.0, -0.5]
+      radius: 0.1
+      omega: 0.6283185307179586 # rad/s (0.2 pi)
+      theta: 0.0
+      duration: 40.0
+    point_to_point:
+      goal: [0.05, 0.05, -0.45, 0.0]
+      duration: 2.0
+    waypoints:                  # flattened [x, y, z, theta] rows; quintic timing between them
+      poses: [0.0, 0.0, -0.5, 0.0, 0.05, 0.0, -0.5, 0.0, 0.05, 0.05, -0.48, 0.1]
+      segment_duration: 1.5
+    approach_speed: 0.05        # m/s for the approach from the current pose to the path start
+    start_delay: 0.0            # s between planning time and the path start
+    sample_time: 0.005          # s, one control period
+    max_joint_velocity: 3.0     # rad/s, drive limit: faster paths are refused
+    max_joint_acceleration: 60.0  # rad/s²
+
+controller:
+  ros__parameters:
+    controller_type: spd_tde    # pd | spd | spd_tde (live)
+    # Gains: paper Table 2 mapped to SI. The paper's command is the drive's analog torque command in
+    # volts; one volt is 11.875 N·m at the joint (3.8 N·m peak at 8 V full scale, x25 gear), so
+    # kp, kd and m_bar are Table 2 x 11.875. kp_star (s^-2), kd_star (s^-1) and beta are unit-free.
+    kp: [653.125, 653.125, 635.3125, 475.0]      # PD/SPD, N·m/rad  (55, 55, 53.5, 40 V/rad)
+    kd: [5.9375, 5.9375, 5.34375, 2.96875]       # PD/SPD, N·m·s/rad (0.5, 0.5, 0.45, 0.25)
+    beta: [0.15, 0.15, 0.15, 0.15]               # SPD and SPD-TDE cross-coupling
+    kp_star: [4200.0, 4200.0, 4150.0, 4100.0]    # SPD-TDE, s^-2
+    kd_star: [400.0, 400.0, 395.0, 390.0]        # SPD-TDE, s^-1
+    m_bar: [0.007125, 0.007125, 0.007125, 0.007125]  # SPD-TDE, kg·m² (0.0006 V·s²/rad)
+    delay_steps: 1              # L in samples (L = 5 ms)
+    accel_filter_hz: 0.0        # low-pass on the measured q̈ for the TDE; 0 = off (paper)
+    torque_limit: [95.0, 95.0, 95.0, 95.0]       # N·m at the joint (3.8 N·m x 25)
+    sample_time: 0.005          # s (read-only)
+    state_timeout: 0.05         # s: older joint state -> zero torque
+    reference_timeout: 0.05     # s: no reference sample for the tick -> zero torque
+
+fault_injector:
+  ros__parameters:
+    scenario: ""                # path to a scenario YAML (config/scenarios/*.yaml); "" = nominal
+    publish_period: 0.5         # s, periodic re-publication of the fault state
+
+plant:
+  ros__parameters:
+    clock_mode: lockstep        # lockstep | realtime (read-only)
+    backend: sim                # sim | (a real drive bridge)
+    sample_time: 0.005          # s, control period
+    internal_steps: 5           # integration sub-steps per period (1 kHz)
+    initial_pose: [0.1, 0.0, -0.5, 0.0]   # x, y, z, theta: start at rest on the circle's start
+    watchdog_periods: 10        # periods without a valid command -> torque off
+    drive:
+      torque_per_volt: 11.875   # N·m at the joint per volt of analog command
+      command_full_scale: 8.0   # V
+      command_bits: 12          # DAC resolution over +-full scale
+      encoder_counts: 131072    # counts per motor revolution (17 bit, HG-KN43), x25 at the joint
+      transport_delay_steps: 0  # periods between command and torque

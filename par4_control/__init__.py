@@ -1,0 +1,1 @@
+"""par4 control core: kinematics, trajectories, controllers and metrics (numpy only, no rclpy)."""

@@ -1,0 +1,69 @@
+"""Read `config/` YAML the way ROS 2 does, without ROS.
+
+A parameter file maps node names (or the `/**` wildcard) to `ros__parameters`; nested mappings
+become dotted names (`geometry.l1`). The offline core uses the same file and merge order as the
+nodes, so there is one source of truth for every number.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+DEFAULT_PARAMS_FILE = CONFIG_DIR / "par4.yaml"
+WILDCARD = "/**"
+
+
+class ConfigError(ValueError):
+    """A parameter file or value that cannot be used; the message names file and key."""
+
+
+def flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested mapping -> {"a.b": value}, as rcl's YAML parser names nested parameters."""
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(flatten(value, name + "."))
+        else:
+            out[name] = value
+    return out
+
+
+def find_params_file() -> Path:
+    """The installed share/par4/config/par4.yaml, or the source tree's when run from a checkout."""
+    if DEFAULT_PARAMS_FILE.exists():
+        return DEFAULT_PARAMS_FILE
+    try:  # installed by colcon: <prefix>/share/par4/config/par4.yaml
+        from ament_index_python.packages import get_package_share_directory
+
+        return Path(get_package_share_directory("par4")) / "config" / "par4.yaml"
+    except Exception as exc:  # pragma: no cover - only without a checkout or an install
+        raise ConfigError("cannot find config/par4.yaml") from exc
+
+
+def load_node_params(node_name: str, path: str | Path | None = None) -> dict[str, Any]:
+    """Flat parameters of `node_name`: the `/**` section overlaid by the node's own section."""
+    path = Path(path) if path else find_params_file()
+    try:
+        doc = yaml.safe_load(path.read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"{path}: {exc}") from exc
+    params: dict[str, Any] = {}
+    for section in (WILDCARD, node_name, "/" + node_name):
+        body = doc.get(section)
+        if body is None:
+            continue
+        if not isinstance(body, dict) or "ros__parameters" not in body:
+            raise ConfigError(f"{path}: section {section!r} has no ros__parameters mapping")
+        params.update(flatten(body["ros__parameters"]))
+    return params
+
+
+def subtree(params: dict[str, Any], prefix: str) -> dict[str, Any]:
+    """The parameters below `prefix.` with the prefix stripped."""
+    cut = prefix + "."
+    return {k[len(cut):]: v for k, v in params.items() if k.startswith(cut)}

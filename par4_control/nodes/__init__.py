@@ -1,0 +1,1 @@
+"""par4_control/nodes."""

@@ -1,0 +1,88 @@
+"""Messages <-> numpy for the layouts in `wiring`; QoS data -> rclpy profiles.
+
+Imports ROS message packages (not rclpy's node API); the pure core never imports this module.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from .wiring import JOINT_NAMES, QoS, Layout, Topic
+
+
+class LayoutError(ValueError):
+    """A Float64MultiArray whose size or values do not fit the expected layout."""
+
+
+def qos_profile(qos: QoS) -> QoSProfile:
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=qos.depth,
+        reliability=ReliabilityPolicy.RELIABLE if qos.reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if qos.transient_local else DurabilityPolicy.VOLATILE,
+    )
+
+
+def msg_class(topic: Topic) -> type:
+    module, cls = topic.module_class
+    return getattr(__import__(module, fromlist=[cls]), cls)
+
+
+def pack(layout: Layout, values: np.ndarray | Sequence[float]) -> Float64MultiArray:
+    """Array of `layout.shape` -> Float64MultiArray with labelled dims (row-major strides)."""
+    arr = np.asarray(values, dtype=float)
+    if arr.size != layout.size:
+        raise LayoutError(f"expected {layout.size} values for layout {layout.dims}, got {arr.size}")
+    msg = Float64MultiArray()
+    stride = layout.size
+    for label, size in layout.dims:
+        msg.layout.dim.append(MultiArrayDimension(label=label, size=size, stride=stride))
+        stride //= size
+    msg.data = arr.reshape(-1).tolist()
+    return msg
+
+
+def unpack(layout: Layout, msg: Float64MultiArray, require_finite: bool = True) -> np.ndarray:
+    """Float64MultiArray -> array of `layout.shape`; refuses wrong sizes and (by default) NaN/inf."""
+    data = np.asarray(msg.data, dtype=float)
+    if data.size != layout.size:
+        raise LayoutError(f"expected {layout.size} values for layout {layout.dims}, got {data.size}")
+    if require_finite and not np.all(np.isfinite(data)):
+        raise LayoutError("non-finite value in array")
+    return data.reshape(layout.shape)
+
+
+def rows(layout: Layout, arr: np.ndarray) -> dict[str, np.ndarray]:
+    """Named rows of an unpacked array whose outer dimension is a list of signals."""
+    return {name: arr[i] for i, name in enumerate(layout.rows)}
+
+
+def joint_state(stamp, position, velocity, effort) -> JointState:
+    msg = JointState()
+    msg.header.stamp = stamp
+    msg.name = list(JOINT_NAMES)
+    msg.position = [float(v) for v in position]
+    msg.velocity = [float(v) for v in velocity]
+    msg.effort = [float(v) for v in effort]
+    return msg
+
+
+def joint_arrays(msg: JointState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(q, qd, effort) in JOINT_NAMES order, whatever order the message lists them in."""
+    if len(msg.name) == 0:
+        order = list(range(len(JOINT_NAMES)))
+    else:
+        try:
+            order = [list(msg.name).index(n) for n in JOINT_NAMES]
+        except ValueError as exc:
+            raise LayoutError(f"joint state lacks a joint: {exc}") from exc
+    out = []
+    for field in (msg.position, msg.velocity, msg.effort):
+        vals = np.asarray(field, dtype=float)
+        out.append(vals[order] if vals.size >= len(JOINT_NAMES) else np.full(len(JOINT_NAMES), np.nan))
+    return out[0], out[1], out[2]

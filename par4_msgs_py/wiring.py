@@ -1,0 +1,209 @@
+"""The graph's wiring, in one place: names, types, QoS, rates, units and array layouts.
+
+Every node, the recorder, the report and the README's interface table read these facts from here
+and nowhere else. This module is plain data (no rclpy import) so that the pure core and the tests can
+use it; `par4_msgs_py.qos` and `par4_msgs_py.convert` turn it into rclpy objects and messages.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+PACKAGE = "par4"
+NAMESPACE = "/par4"
+
+# Actuated joints, in the paper's order (arm i at alpha_i = (2i - 1) pi / 4).
+JOINT_NAMES: tuple[str, ...] = ("joint_1", "joint_2", "joint_3", "joint_4")
+N_JOINTS = len(JOINT_NAMES)
+# Platform coordinates of the control point P, and the adjacent joint pairs of eq. 11.
+POSE_NAMES: tuple[str, ...] = ("x", "y", "z", "theta")
+SYNC_PAIRS: tuple[tuple[int, int], ...] = ((0, 1), (1, 2), (2, 3), (3, 0))
+
+CONTROL_RATE_HZ = 200.0
+SAMPLE_TIME = 1.0 / CONTROL_RATE_HZ
+
+# Executables (console scripts); the same names serve `ros2 run par4 <exe>` and `par4 node <exe>`.
+EXECUTABLES: dict[str, str] = {
+    "trajectory_generator": "par4_control.nodes.trajectory_node:main",
+    "ik_service": "par4_control.nodes.ik_node:main",
+    "controller": "par4_control.nodes.controller_node:main",
+    "fault_injector": "par4_sim.nodes.fault_node:main",
+    "plant": "par4_sim.nodes.plant_node:main",
+    "recorder": "par4_tools.recorder_node:main",
+}
+# The five nodes of the control graph, in start order (the recorder joins when a bag is asked for).
+GRAPH_NODES: tuple[str, ...] = ("plant", "fault_injector", "ik_service", "controller", "trajectory_generator")
+
+
+@dataclass(frozen=True)
+class QoS:
+    """A QoS profile as data: reliability, durability, history depth."""
+
+    reliable: bool = True
+    transient_local: bool = False
+    depth: int = 10
+
+    def describe(self) -> str:
+        return (
+            f"{'reliable' if self.reliable else 'best effort'}, "
+            f"{'transient local' if self.transient_local else 'volatile'}, depth {self.depth}"
+        )
+
+
+STREAM = QoS(reliable=True, transient_local=False, depth=50)
+LATCHED = QoS(reliable=True, transient_local=True, depth=1)
+CLOCK = QoS(reliable=True, transient_local=False, depth=10)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Layout of a Float64MultiArray: labelled dimensions, outermost first."""
+
+    dims: tuple[tuple[str, int], ...]
+    # Names of the rows of the outermost dimension, when they are signals rather than an index.
+    rows: tuple[str, ...] = ()
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(size for _, size in self.dims)
+
+    @property
+    def size(self) -> int:
+        n = 1
+        for s in self.shape:
+            n *= s
+        return n
+
+
+@dataclass(frozen=True)
+class Topic:
+    name: str
+    type: str  # ROS interface name, e.g. sensor_msgs/msg/JointState
+    qos: QoS
+    rate: str  # human-readable: "200 Hz", "on change + 2 Hz"
+    units: str
+    publisher: str
+    subscribers: tuple[str, ...]
+    layout: Layout | None = None
+
+    @property
+    def module_class(self) -> tuple[str, str]:
+        pkg, _, cls = self.type.split("/")
+        return f"{pkg}.msg", cls
+
+
+@dataclass(frozen=True)
+class Service:
+    name: str
+    type: str
+    server: str
+    clients: tuple[str, ...]
+    units: str
+
+
+COMMAND_LAYOUT = Layout(dims=(("joint", N_JOINTS),))
+
+# Controller state: one row per signal, one column per joint. Row "stamp" holds
+# [tick time (s), tick index, controller code (CONTROLLER_CODES), 0].
+CONTROLLER_STATE_ROWS: tuple[str, ...] = (
+    "stamp", "q_d", "q", "e", "e_s", "E", "E_dot", "N_hat", "u", "tau",
+)
+CONTROLLER_STATE_LAYOUT = Layout(
+    dims=(("signal", len(CONTROLLER_STATE_ROWS)), ("joint", N_JOINTS)), rows=CONTROLLER_STATE_ROWS
+)
+CONTROLLER_TYPES: tuple[str, ...] = ("pd", "spd", "spd_tde")
+CONTROLLER_CODES = {name: float(i) for i, name in enumerate(CONTROLLER_TYPES)}
+
+# Fault state: the disturbances the plant must apply, as one vector of named fields.
+FAULT_FIELDS: tuple[str, ...] = (
+    "stamp",  # s, sim time the state was published
+    "alpha_1", "alpha_2", "alpha_3", "alpha_4",  # motor efficiency (eq. 9), 1 = healthy
+    "payload_mass",  # kg on the upper bar
+    "force_x", "force_y", "force_z", "torque_z",  # external wrench on the platform, N and N·m
+    "mass_scale",  # modelling error: true link masses / nominal
+    "friction_scale",  # modelling error: true friction / nominal
+    "sensor_noise_std",  # rad, white noise on the reported joint positions
+    "encoder_dropout",  # probability per sample that a joint repeats its last reading
+    "command_delay_steps",  # extra periods between command and torque
+)
+FAULT_LAYOUT = Layout(dims=(("field", len(FAULT_FIELDS)),), rows=FAULT_FIELDS)
+
+TOPICS: dict[str, Topic] = {
+    "clock": Topic(
+        "/clock", "rosgraph_msgs/msg/Clock", CLOCK, "200 Hz (lockstep)", "s",
+        "plant", ("all nodes (use_sim_time)",),
+    ),
+    "joint_states": Topic(
+        f"{NAMESPACE}/joint_states", "sensor_msgs/msg/JointState", STREAM, "200 Hz",
+        "position rad, velocity rad/s, effort N·m (applied joint torque)",
+        "plant", ("controller", "trajectory_generator", "recorder"),
+    ),
+    "platform_pose": Topic(
+        f"{NAMESPACE}/platform_pose", "geometry_msgs/msg/PoseStamped", STREAM, "200 Hz",
+        "m; orientation = yaw theta about z", "plant", ("trajectory_generator", "recorder"),
+    ),
+    "reference": Topic(
+        f"{NAMESPACE}/reference", "trajectory_msgs/msg/JointTrajectory", LATCHED,
+        "once per plan (5 ms samples)", "rad, rad/s, rad/s²; header.stamp = plan start time",
+        "trajectory_generator", ("controller", "recorder"),
+    ),
+    "task_reference": Topic(
+        f"{NAMESPACE}/task_reference", "trajectory_msgs/msg/JointTrajectory", LATCHED,
+        "once per plan (5 ms samples)", "x, y, z in m, theta in rad (and rates)",
+        "trajectory_generator", ("recorder",),
+    ),
+    "torque_command": Topic(
+        f"{NAMESPACE}/torque_command", "std_msgs/msg/Float64MultiArray", STREAM, "200 Hz",
+        "N·m at the joint", "controller", ("plant", "recorder"), COMMAND_LAYOUT,
+    ),
+    "controller_state": Topic(
+        f"{NAMESPACE}/controller_state", "std_msgs/msg/Float64MultiArray", STREAM, "200 Hz",
+        "rad, rad/s; N_hat, tau in N·m; u in rad/s²", "controller", ("recorder",),
+        CONTROLLER_STATE_LAYOUT,
+    ),
+    "fault_state": Topic(
+        f"{NAMESPACE}/fault_state", "std_msgs/msg/Float64MultiArray", LATCHED,
+        "on change + periodic", "see FAULT_FIELDS", "fault_injector", ("plant", "recorder"),
+        FAULT_LAYOUT,
+    ),
+    "diagnostics": Topic(
+        "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", STREAM, "1 Hz", "-",
+        "plant, controller", ("recorder",),
+    ),
+    "parameter_events": Topic(
+        "/parameter_events", "rcl_interfaces/msg/ParameterEvent", STREAM, "on change", "-",
+        "every node", ("recorder",),
+    ),
+}
+
+SERVICES: dict[str, Service] = {
+    "solve_ik": Service(
+        f"{NAMESPACE}/solve_ik", "par4_msgs/srv/SolveIK", "ik_service", ("trajectory_generator",),
+        "poses m / rad in, joints rad, rad/s, rad/s² out",
+    ),
+}
+
+# Topics every run records (rosbag2), by wiring key.
+RECORDED: tuple[str, ...] = tuple(TOPICS)
+
+
+def interface_table() -> str:
+    """Markdown table of every topic and service; the README's copy is checked against it."""
+    lines = [
+        "| name | type | QoS | rate | units | from | to |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for t in TOPICS.values():
+        layout = ""
+        if t.layout is not None:
+            layout = " [" + " × ".join(f"{label} {size}" for label, size in t.layout.dims) + "]"
+        lines.append(
+            f"| `{t.name}` | `{t.type}`{layout} | {t.qos.describe()} | {t.rate} | {t.units} | "
+            f"{t.publisher} | {', '.join(t.subscribers)} |"
+        )
+    for s in SERVICES.values():
+        lines.append(
+            f"| `{s.name}` | `{s.type}` | service | on request | {s.units} | {', '.join(s.clients)} "
+            f"| {s.server} |"
+        )
+    return "\n".join(lines)

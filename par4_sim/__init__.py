@@ -1,0 +1,1 @@
+"""par4 simulator core: closed-chain dynamics (Pinocchio), drives, faults (no rclpy)."""
