@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import IntEnum
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -164,6 +165,10 @@ def closure(geo: Geometry, pose: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 # --------------------------------------------------------------------------------------------
 # Inverse kinematics (eq. 2-3)
+#
+# The batch paths below work arm-major: every per-arm quantity is a contiguous (4, N) array and
+# every per-pose one an (N,) array, so each line is one vectorised pass without (N, 4, 3)
+# temporaries, einsum or batched LAPACK. The (N, 4, 3) helpers above stay for callers and tests.
 
 
 @dataclass
@@ -181,38 +186,168 @@ class IKResult:
         return self.status == PoseStatus.OK
 
 
-def ik_raw(geo: Geometry, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Elbow-out q of eq. 3 for poses (N, 4) and the discriminant E^2 + F^2 - G^2 (< 0: no root)."""
-    pose = np.atleast_2d(np.asarray(pose, dtype=float))
-    dpts = platform_points(geo, pose)
-    bd = geo.shoulders[None, :, :2] - dpts[..., :2]
-    z = pose[:, 2:3]
-    u = np.stack([np.cos(ALPHA), np.sin(ALPHA)], axis=1)
-    e = 2.0 * geo.l1 * np.broadcast_to(z, (pose.shape[0], 4))
-    f = 2.0 * geo.l1 * np.einsum("nij,ij->ni", bd, u)
-    g = np.einsum("nij,nij->ni", bd, bd) + z**2 + geo.l1**2 - geo.l2**2
+class _Consts:
+    """Per-arm constants of a Geometry as (4, 1) columns (broadcast against (4, N))."""
+
+    def __init__(self, geo: Geometry) -> None:
+        b, off = geo.shoulders, geo.platform_offsets
+        col = lambda v: np.ascontiguousarray(np.asarray(v, dtype=float).reshape(4, 1))  # noqa: E731
+        self.ca, self.sa = col(np.cos(ALPHA)), col(np.sin(ALPHA))
+        # B_i - D_i = k - P (+ the parallelogram term on arms 1, 2)
+        self.kx, self.ky = col(b[:, 0] - off[:, 0]), col(b[:, 1] - off[:, 1])
+        self.l1, self.l2, self.h = float(geo.l1), float(geo.l2), float(geo.h)
+        self.l1ca, self.l1sa = self.l1 * self.ca, self.l1 * self.sa
+        self.upper = np.flatnonzero(ON_UPPER_BAR)  # arms on the upper bar, here [0, 1]
+        if not np.array_equal(self.upper, [0, 1]):  # pragma: no cover - fixed by the mechanism
+            raise AssertionError("the closed forms below assume arms 1 and 2 ride on the upper bar")
+
+
+@lru_cache(maxsize=16)
+def _consts_cached(geo: Geometry) -> _Consts:
+    return _Consts(geo)
+
+
+def _consts(geo: Geometry) -> _Consts:
+    try:
+        return _consts_cached(geo)
+    except TypeError:  # a Geometry built with lists is not hashable
+        return _Consts(geo)
+
+
+def _columns(pose: np.ndarray) -> tuple[np.ndarray, ...]:
+    """(N, 4) -> contiguous x, y, z, theta, sin theta, cos theta, each (N,)."""
+    cols = np.array(pose, dtype=float, order="C", ndmin=2).T.copy()
+    x, y, z, th = cols
+    return x, y, z, th, np.sin(th), np.cos(th)
+
+
+def _bd(k: _Consts, x, y, sth, cth) -> tuple[np.ndarray, np.ndarray]:
+    """(B_i - D_i)_x, _y, (4, N)."""
+    bdx = k.kx - x
+    bdy = k.ky - y
+    bdx[:2] += k.h * sth
+    bdy[:2] -= k.h * cth
+    return bdx, bdy
+
+
+class _Arms:
+    """w = A_i - D_i and the scalars of the constraint Jacobians for a batch, all (4, N).
+
+    Phi_i = |w_i|² - L2²: A = dPhi/dP has rows -2 [w_x, w_y, w_z, kappa_i] and B = dPhi/dq is
+    diag(-2 beta), with beta_i = L1 (s_i w.u_i + c_i w_z) and kappa_i = w . dD_i/dtheta =
+    -h (w_x cos theta + w_y sin theta) on arms 1, 2 (0 on arms 3, 4).
+    """
+
+    __slots__ = ("c", "s", "wx", "wy", "wz", "beta", "kappa")
+
+    def __init__(self, k: _Consts, bdx, bdy, z, sth, cth, c, s) -> None:
+        self.c, self.s = c, s
+        lc = k.l1 * c
+        self.wx = bdx + k.ca * lc
+        self.wy = bdy + k.sa * lc
+        self.wz = -k.l1 * s - z
+        wu = self.wx * k.ca + self.wy * k.sa
+        self.beta = k.l1 * (s * wu + c * self.wz)
+        self.kappa = -k.h * (self.wx[:2] * cth + self.wy[:2] * sth)  # (2, N): arms 1, 2
+
+    def matrices(self, idx: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """constraint_jacobians' (A (N, 4, 4), diag B (N, 4)), or those of the poses `idx`."""
+        pick = (lambda a: a) if idx is None else (lambda a: a[:, idx])
+        wx = pick(self.wx)
+        a_mat = np.empty((wx.shape[1], 4, 4))
+        a_mat[..., 0] = -2.0 * wx.T
+        a_mat[..., 1] = -2.0 * pick(self.wy).T
+        a_mat[..., 2] = -2.0 * pick(self.wz).T
+        a_mat[..., 3] = 0.0
+        a_mat[:, :2, 3] = -2.0 * pick(self.kappa).T
+        return a_mat, -2.0 * pick(self.beta).T
+
+    def cond_upper_bound(self) -> np.ndarray:
+        """||M||_F ||M^-1||_F >= cond(J) with M = J^-1 = -B^-1 A (rows [w_i, kappa_i] / beta_i).
+
+        Closed form from the adjugate of the 4x4 [w_i, kappa_i] (kappa_3 = kappa_4 = 0): with
+        n = w_3 x w_4, m = w_1 x w_2, v = kappa_2 w_1 - kappa_1 w_2, det = v . n, the columns of
+        adj have squared norms kappa_2² |n|² + (w_2.n)², kappa_1² |n|² + (w_1.n)²,
+        |w_4 x v|² + (w_4.m)², |w_3 x v|² + (w_3.m)². It exceeds cond(J) by at least 2 / cond, so
+        `bound <= cond_max` decides `cond <= cond_max` exactly; NaN/inf at singular poses.
+        """
+        wx, wy, wz, beta, kap = self.wx, self.wy, self.wz, self.beta, self.kappa
+        k1, k2 = kap[0], kap[1]
+        b2 = beta * beta
+        wsq = wx * wx + wy * wy + wz * wz
+        fro_m = (wsq[0] + k1 * k1) / b2[0] + (wsq[1] + k2 * k2) / b2[1] + wsq[2] / b2[2] + wsq[3] / b2[3]
+        x1, x2, x3, x4 = wx
+        y1, y2, y3, y4 = wy
+        z1, z2, z3, z4 = wz
+        nx, ny, nz = y3 * z4 - z3 * y4, z3 * x4 - x3 * z4, x3 * y4 - y3 * x4
+        mx, my, mz = y1 * z2 - z1 * y2, z1 * x2 - x1 * z2, x1 * y2 - y1 * x2
+        vx, vy, vz = k2 * x1 - k1 * x2, k2 * y1 - k1 * y2, k2 * z1 - k1 * z2
+        det = vx * nx + vy * ny + vz * nz
+        nn = nx * nx + ny * ny + nz * nz
+        p1n, p2n = x1 * nx + y1 * ny + z1 * nz, x2 * nx + y2 * ny + z2 * nz
+        p3m, p4m = x3 * mx + y3 * my + z3 * mz, x4 * mx + y4 * my + z4 * mz
+
+        def cross_sq(ax, ay, az):
+            cx, cy, cz = ay * vz - az * vy, az * vx - ax * vz, ax * vy - ay * vx
+            return cx * cx + cy * cy + cz * cz
+
+        adj = (
+            b2[0] * (k2 * k2 * nn + p2n * p2n) + b2[1] * (k1 * k1 * nn + p1n * p1n)
+            + b2[2] * (cross_sq(x4, y4, z4) + p4m * p4m) + b2[3] * (cross_sq(x3, y3, z3) + p3m * p3m)
+        )
+        return np.sqrt(fro_m * adj) / np.abs(det)
+
+
+def _ik_arrays(k: _Consts, x, y, z, sth, cth):
+    """Eq. 2-3 arm-major: q, discriminant, B - D and cos q, sin q, all (4, N)."""
+    bdx, bdy = _bd(k, x, y, sth, cth)
+    e = (2.0 * k.l1) * z
+    f = (2.0 * k.l1) * (bdx * k.ca + bdy * k.sa)
+    g = bdx * bdx
+    g += bdy * bdy
+    g += z * z + (k.l1 * k.l1 - k.l2 * k.l2)
     disc = e * e + f * f - g * g
-    root = np.sqrt(np.maximum(disc, 0.0))
-    # tan(q/2) = (-E - sqrt(disc)) / (G - F); atan2 keeps G = F finite, then wrap to (-pi, pi].
-    q = 2.0 * np.arctan2(-e - root, g - f)
-    q = np.mod(q + np.pi, 2 * np.pi) - np.pi
-    return q, disc
+    num = np.sqrt(np.maximum(disc, 0.0))
+    num += e
+    np.negative(num, out=num)  # -E - sqrt(disc)
+    den = g - f
+    # q = 2 atan2(num, den) wrapped to (-pi, pi] is atan2 of the double angle; the same half-angle
+    # gives cos q and sin q without trigonometry.
+    n2, d2 = num * num, den * den
+    r2 = n2 + d2
+    cn = d2 - n2
+    sn = 2.0 * num * den
+    if not r2.all():  # 0/0: atan2(0, +0) = 0 as in the half-angle form
+        zero = r2 == 0.0
+        cn[zero], sn[zero], r2[zero] = 1.0, 0.0, 1.0
+    q = np.arctan2(sn, cn)
+    inv = 1.0 / r2
+    return q, disc, bdx, bdy, cn * inv, sn * inv
+
+
+def ik_raw(geo: Geometry, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Elbow-out q of eq. 3 for poses (N, 4) and the discriminant E^2 + F^2 - G^2 (< 0: no root).
+
+    E_i = 2 L1 z, F_i = 2 L1 (B_i - D_i) . u_i, G_i = |B_i - D_i|^2_xy + z^2 + L1^2 - L2^2, and
+    q_i = 2 atan((-E_i - sqrt(E_i^2 + F_i^2 - G_i^2)) / (G_i - F_i)) in (-pi, pi].
+    """
+    x, y, z, _, sth, cth = _columns(pose)
+    q, disc, *_ = _ik_arrays(_consts(geo), x, y, z, sth, cth)
+    return np.ascontiguousarray(q.T), np.ascontiguousarray(disc.T)
+
+
+def _arms_at(geo: Geometry, pose: np.ndarray, q: np.ndarray) -> tuple[_Consts, _Arms, tuple]:
+    k = _consts(geo)
+    x, y, z, th, sth, cth = _columns(pose)
+    qa = np.array(q, dtype=float, ndmin=2).T.copy()
+    bdx, bdy = _bd(k, x, y, sth, cth)
+    return k, _Arms(k, bdx, bdy, z, sth, cth, np.cos(qa), np.sin(qa)), (sth, cth)
 
 
 def constraint_jacobians(geo: Geometry, pose: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """A = dPhi/dP (N, 4, 4) and the diagonal of B = dPhi/dq (N, 4), Phi_i = |A_i - D_i|^2 - L2^2."""
-    pose, q = np.atleast_2d(pose), np.atleast_2d(q)
-    w = elbow_points(geo, q) - platform_points(geo, pose)  # (N, 4, 3)
-    th = pose[:, 3]
-    a_mat = np.empty((pose.shape[0], 4, 4))
-    a_mat[..., :3] = -2.0 * w
-    dd_dth = np.stack(
-        [-geo.h * np.cos(th), -geo.h * np.sin(th), np.zeros_like(th)], axis=1
-    )  # d s(theta) h / d theta, (N, 3)
-    a_mat[..., 3] = -2.0 * np.einsum("nij,nj->ni", w, dd_dth) * ON_UPPER_BAR
-    da_dq = _elbow_derivative(geo, q)
-    b_diag = 2.0 * np.einsum("nij,nij->ni", w, da_dq)
-    return a_mat, b_diag
+    _, arms, _ = _arms_at(geo, pose, q)
+    return arms.matrices()
 
 
 def _elbow_derivative(geo: Geometry, q: np.ndarray, order: int = 1) -> np.ndarray:
@@ -235,6 +370,39 @@ def jacobian(geo: Geometry, pose: np.ndarray, q: np.ndarray) -> np.ndarray:
     return -np.linalg.solve(a_mat, b_diag[:, :, None] * np.eye(4)[None])
 
 
+def _rates(k: _Consts, arms: _Arms, sth, cth, vel, acc) -> tuple[np.ndarray, np.ndarray | None]:
+    """Arm-major qdot and qddot (4, N) from pose rates vel, acc given as contiguous (4, N) rows.
+
+    Phi_i = 0 differentiated once:  -beta qd = w.v + kappa thd, and twice:
+    -beta qdd + |wdot|² + w.a'' qd² - w.D_thth thd² - w.Pdd - kappa thdd = 0, with
+    wdot = a' qd - Ddot, a' = L1 (-s u, -c), a'' = L1 (-c u, s), D_thth = h (sin th, -cos th, 0).
+    """
+    vx, vy, vz, thd = vel
+    wx, wy, wz, beta, kap, c, s = arms.wx, arms.wy, arms.wz, arms.beta, arms.kappa, arms.c, arms.s
+    with np.errstate(all="ignore"):
+        num = wx * vx + wy * vy + wz * vz
+        num[:2] += kap * thd
+        qd = num / beta
+        np.negative(qd, out=qd)
+        if acc is None:
+            return qd, None
+        ax, ay, az, thdd = acc
+        lsq = (k.l1 * s) * qd
+        wdx = -k.ca * lsq - vx
+        wdy = -k.sa * lsq - vy
+        wdz = (-k.l1 * c) * qd - vz
+        hthd = k.h * thd
+        wdx[:2] += hthd * cth
+        wdy[:2] += hthd * sth
+        wu = wx * k.ca + wy * k.sa
+        rest = wdx * wdx + wdy * wdy + wdz * wdz
+        rest += (k.l1 * (s * wz - c * wu)) * (qd * qd)
+        rest -= wx * ax + wy * ay + wz * az
+        rest[:2] -= (k.h * (wx[:2] * sth - wy[:2] * cth)) * (thd * thd) + kap * thdd
+        qdd = rest / beta
+    return qd, qdd
+
+
 def joint_rates(
     geo: Geometry, pose: np.ndarray, q: np.ndarray, pose_vel: np.ndarray,
     pose_acc: np.ndarray | None = None,
@@ -244,26 +412,11 @@ def joint_rates(
     d²Phi_i/dt² = 2 w.(a' qdd - D_P Pdd) + 2|wdot|² + 2 w.(a'' qd² - D_thth thd²) = 0,
     w = A_i - D_i, a' and a'' the derivatives of A_i in q_i, D_thth that of D_i in theta.
     """
-    pose, q = np.atleast_2d(pose), np.atleast_2d(q)
-    pose_vel = np.atleast_2d(pose_vel)
-    a_mat, b_diag = constraint_jacobians(geo, pose, q)
-    qd = -np.einsum("nij,nj->ni", a_mat, pose_vel) / b_diag
-    if pose_acc is None:
-        return qd, None
-    pose_acc = np.atleast_2d(pose_acc)
-    w = elbow_points(geo, q) - platform_points(geo, pose)
-    th, thd = pose[:, 3], pose_vel[:, 3]
-    d_dot = np.repeat(pose_vel[:, None, :3], 4, axis=1).copy()
-    d_dot[..., 0] += -geo.h * np.cos(th)[:, None] * thd[:, None] * ON_UPPER_BAR
-    d_dot[..., 1] += -geo.h * np.sin(th)[:, None] * thd[:, None] * ON_UPPER_BAR
-    w_dot = _elbow_derivative(geo, q) * qd[..., None] - d_dot
-    d_thth = np.stack([geo.h * np.sin(th), -geo.h * np.cos(th), np.zeros_like(th)], axis=1)
-    curv = _elbow_derivative(geo, q, 2) * (qd**2)[..., None] - (
-        d_thth[:, None, :] * (thd**2)[:, None, None] * ON_UPPER_BAR[None, :, None]
-    )
-    rest = 2.0 * np.einsum("nij,nij->ni", w_dot, w_dot) + 2.0 * np.einsum("nij,nij->ni", w, curv)
-    qdd = -(np.einsum("nij,nj->ni", a_mat, pose_acc) + rest) / b_diag
-    return qd, qdd
+    k, arms, (sth, cth) = _arms_at(geo, pose, q)
+    vel = np.array(pose_vel, dtype=float, ndmin=2).T.copy()
+    acc = None if pose_acc is None else np.array(pose_acc, dtype=float, ndmin=2).T.copy()
+    qd, qdd = _rates(k, arms, sth, cth, vel, acc)
+    return np.ascontiguousarray(qd.T), None if qdd is None else np.ascontiguousarray(qdd.T)
 
 
 def solve_ik(
@@ -273,47 +426,81 @@ def solve_ik(
     """IK of N poses with the workspace checks; every failed pose says why, none yields NaN."""
     pose = np.atleast_2d(np.asarray(pose, dtype=float))
     n = pose.shape[0]
-    if pose.shape[1] != 4:
+    if pose.ndim != 2 or pose.shape[1] != 4:
         raise ValueError(f"poses must be (N, 4) [x, y, z, theta], got shape {pose.shape}")
-    status = np.full(n, PoseStatus.OK, dtype=np.uint8)
-    reason = [""] * n
-    finite = np.all(np.isfinite(pose), axis=1)
+    rates = []
     for arr in (pose_vel, pose_acc):
         if arr is not None:
             arr = np.atleast_2d(np.asarray(arr, dtype=float))
             if arr.shape != pose.shape:
                 raise ValueError(f"velocities/accelerations must match poses {pose.shape}, got {arr.shape}")
-            finite &= np.all(np.isfinite(arr), axis=1)
-    safe = np.where(finite[:, None], pose, 0.0)
-    q, disc = ik_raw(robot.geometry, safe)
+        rates.append(arr)
+    # Arm-major copies: (4, N) rows x, y, z, theta (and their rates), non-finite rows zeroed.
+    cols = pose.T.copy()
+    finite = np.isfinite(cols).all(axis=0)
+    for arr in rates:
+        if arr is not None:
+            finite &= np.isfinite(arr).all(axis=1)
+    all_finite = bool(finite.all())
+    if not all_finite:
+        cols[:, ~finite] = 0.0
+    x, y, z, th = cols
+    sth, cth = np.sin(th), np.cos(th)
+    k = _consts(robot.geometry)
     lim = robot.limits
-    a_mat, b_diag = constraint_jacobians(robot.geometry, safe, q)
-    cond = _jacobian_cond(a_mat, b_diag)
+    with np.errstate(all="ignore"):
+        q, disc, bdx, bdy, c, s = _ik_arrays(k, x, y, z, sth, cth)
+        arms = _Arms(k, bdx, bdy, z, sth, cth, c, s)
+        bound = arms.cond_upper_bound()
+
+    status = np.zeros(n, dtype=np.uint8)
+    reason = [""] * n
+    unreachable = (disc < 0).any(axis=0)
+    theta_bad = (th < lim.theta_min) | (th > lim.theta_max)
+    q_bad = ((q < np.reshape(lim.q_min, (4, 1))) | (q > np.reshape(lim.q_max, (4, 1)))).any(axis=0)
     checks = [
-        (~finite, PoseStatus.NON_FINITE, lambda i: "pose, velocity or acceleration is not finite"),
-        (np.any(disc < 0, axis=1), PoseStatus.UNREACHABLE,
-         lambda i: f"unreachable: no real root for arm(s) {_arms(disc[i] < 0)}"),
-        ((safe[:, 3] < lim.theta_min) | (safe[:, 3] > lim.theta_max), PoseStatus.JOINT_LIMIT,
-         lambda i: f"theta {safe[i, 3]:.4f} rad outside [{lim.theta_min}, {lim.theta_max}]"),
-        (np.any((q < np.asarray(lim.q_min)) | (q > np.asarray(lim.q_max)), axis=1),
-         PoseStatus.JOINT_LIMIT,
-         lambda i: f"joint limit: q = {np.round(q[i], 4).tolist()} rad outside the configured range"),
-        (~(cond <= lim.cond_max), PoseStatus.NEAR_SINGULAR,
-         lambda i: f"near-singular: cond(J) = {cond[i]:.3g} > {lim.cond_max:g}"),
+        (None if all_finite else ~finite, PoseStatus.NON_FINITE,
+         lambda i: "pose, velocity or acceleration is not finite"),
+        (unreachable, PoseStatus.UNREACHABLE,
+         lambda i: f"unreachable: no real root for arm(s) {_arms(disc[:, i] < 0)}"),
+        (theta_bad, PoseStatus.JOINT_LIMIT,
+         lambda i: f"theta {th[i]:.4f} rad outside [{lim.theta_min}, {lim.theta_max}]"),
+        (q_bad, PoseStatus.JOINT_LIMIT,
+         lambda i: f"joint limit: q = {np.round(q[:, i], 4).tolist()} rad outside the configured range"),
     ]
+    bad = np.zeros(n, dtype=bool)
     for mask, code, why in checks:
-        for i in np.flatnonzero(mask & (status == PoseStatus.OK)):
+        if mask is None:
+            continue
+        for i in np.flatnonzero(mask & ~bad):
             status[i] = code
             reason[i] = why(i)
-    good = status == PoseStatus.OK
-    q = np.where(good[:, None], q, 0.0)
-    result = IKResult(q=q, status=status, reason=reason)
+        bad |= mask
+    # cond(J) <= bound, so only poses whose bound exceeds cond_max need the exact value.
+    for i, cond in _exact_cond(arms, np.flatnonzero(~(bound <= lim.cond_max) & ~bad)):
+        if not cond <= lim.cond_max:
+            status[i] = PoseStatus.NEAR_SINGULAR
+            reason[i] = f"near-singular: cond(J) = {cond:.3g} > {lim.cond_max:g}"
+            bad[i] = True
+    all_good = not bad.any()
+
+    def rows(arr: np.ndarray) -> np.ndarray:  # (4, N) -> (N, 4), zeros on failed rows
+        out = np.ascontiguousarray(arr.T)
+        if not all_good:
+            out[bad] = 0.0
+        return out
+
+    result = IKResult(q=rows(q), status=status, reason=reason)
     if pose_vel is not None:
-        vel = np.where(good[:, None], np.atleast_2d(pose_vel), 0.0)
-        acc = None if pose_acc is None else np.where(good[:, None], np.atleast_2d(pose_acc), 0.0)
-        qd, qdd = joint_rates(robot.geometry, np.where(good[:, None], safe, HOME_GUESS), q, vel, acc)
-        result.qd = np.where(good[:, None], qd, 0.0)
-        result.qdd = None if qdd is None else np.where(good[:, None], qdd, 0.0)
+        vel = rates[0].T.copy()
+        acc = None if pose_acc is None else rates[1].T.copy()
+        if not all_finite:
+            vel[:, ~finite] = 0.0
+            if acc is not None:
+                acc[:, ~finite] = 0.0
+        qd, qdd = _rates(k, arms, sth, cth, vel, acc)
+        result.qd = rows(qd)
+        result.qdd = None if qdd is None else rows(qdd)
     return result
 
 
@@ -321,17 +508,32 @@ def _arms(mask: np.ndarray) -> str:
     return ", ".join(str(i + 1) for i in np.flatnonzero(mask))
 
 
+def _exact_cond(arms: _Arms, idx: np.ndarray) -> list[tuple[int, float]]:
+    """(pose index, cond(J)) for the poses `idx` of a batch, by _jacobian_cond."""
+    if idx.size == 0:
+        return []
+    cond = _jacobian_cond(*arms.matrices(idx))
+    return list(zip(idx.tolist(), cond.tolist(), strict=True))
+
+
 def _jacobian_cond(a_mat: np.ndarray, b_diag: np.ndarray) -> np.ndarray:
     """cond(J) per pose; inf at a parallel (A) or serial (B) singularity.
 
     cond(J) = cond(J^-1) and J^-1 = -B^-1 A is A with its rows scaled by 1/B_ii, so no inverse
-    is needed: the eigenvalues of (B^-1 A)^T (B^-1 A) give the singular values squared.
+    is needed: the eigenvalues of (B^-1 A)^T (B^-1 A) give the singular values squared. Rows
+    with a zero B_ii (or any non-finite entry) are inf without reaching LAPACK, which raises
+    LinAlgError on NaN input.
     """
+    cond = np.full(a_mat.shape[0], np.inf)
     with np.errstate(all="ignore"):
         inv_j = a_mat / b_diag[:, :, None]
-        lam = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", inv_j, inv_j))
-        cond = np.sqrt(lam[:, -1] / lam[:, 0])
-    return np.where(np.isfinite(cond) & (lam[:, 0] > 0), cond, np.inf)
+        gram = np.einsum("nki,nkj->nij", inv_j, inv_j)
+        fin = np.isfinite(gram).all(axis=(1, 2))
+        if fin.any():
+            lam = np.linalg.eigvalsh(gram[fin])
+            c = np.sqrt(lam[:, -1] / lam[:, 0])
+            cond[fin] = np.where(np.isfinite(c) & (lam[:, 0] > 0), c, np.inf)
+    return cond
 
 
 # --------------------------------------------------------------------------------------------
@@ -358,7 +560,8 @@ def solve_fk(
         pose = np.broadcast_to(pose, (n, 4)).copy()
     a_pts = elbow_points(geo, q)
     it = 0
-    for it in range(1, max_iter + 1):
+    while it < max_iter:
+        it += 1
         w = a_pts - platform_points(geo, pose)
         phi = np.einsum("nij,nij->ni", w, w) - geo.l2**2
         a_mat, _ = constraint_jacobians(geo, pose, q)

@@ -12,7 +12,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from .wiring import JOINT_NAMES, QoS, Layout, Topic
+from .wiring import JOINT_NAMES, Layout, QoS, Topic
 
 
 class LayoutError(ValueError):

@@ -50,8 +50,13 @@ class QoS:
         )
 
 
-STREAM = QoS(reliable=True, transient_local=False, depth=50)
+# Streams keep 1000 samples (5 s at 200 Hz) at writer and reader so that a recorder that falls
+# briefly behind loses nothing; lockstep start-up waits for subscribers instead of relying on history.
+STREAM = QoS(reliable=True, transient_local=False, depth=1000)
 LATCHED = QoS(reliable=True, transient_local=True, depth=1)
+# Fault states are published ahead of their effective time (field "stamp"), so a late joiner must
+# get every pending one: keep the scenario's whole schedule.
+SCHEDULE = QoS(reliable=True, transient_local=True, depth=100)
 CLOCK = QoS(reliable=True, transient_local=False, depth=10)
 
 
@@ -116,7 +121,7 @@ CONTROLLER_CODES = {name: float(i) for i, name in enumerate(CONTROLLER_TYPES)}
 
 # Fault state: the disturbances the plant must apply, as one vector of named fields.
 FAULT_FIELDS: tuple[str, ...] = (
-    "stamp",  # s, sim time the state was published
+    "stamp",  # s, node-clock time from which this state is in force
     "alpha_1", "alpha_2", "alpha_3", "alpha_4",  # motor efficiency (eq. 9), 1 = healthy
     "payload_mass",  # kg on the upper bar
     "force_x", "force_y", "force_z", "torque_z",  # external wrench on the platform, N and N·m
@@ -136,7 +141,7 @@ TOPICS: dict[str, Topic] = {
     "joint_states": Topic(
         f"{NAMESPACE}/joint_states", "sensor_msgs/msg/JointState", STREAM, "200 Hz",
         "position rad, velocity rad/s, effort N·m (applied joint torque)",
-        "plant", ("controller", "trajectory_generator", "recorder"),
+        "plant", ("controller", "recorder"),
     ),
     "platform_pose": Topic(
         f"{NAMESPACE}/platform_pose", "geometry_msgs/msg/PoseStamped", STREAM, "200 Hz",
@@ -162,8 +167,8 @@ TOPICS: dict[str, Topic] = {
         CONTROLLER_STATE_LAYOUT,
     ),
     "fault_state": Topic(
-        f"{NAMESPACE}/fault_state", "std_msgs/msg/Float64MultiArray", LATCHED,
-        "on change + periodic", "see FAULT_FIELDS", "fault_injector", ("plant", "recorder"),
+        f"{NAMESPACE}/fault_state", "std_msgs/msg/Float64MultiArray", SCHEDULE,
+        "each change ahead of time + periodic", "stamp = effective sim time (s); see FAULT_FIELDS", "fault_injector", ("plant", "recorder"),
         FAULT_LAYOUT,
     ),
     "diagnostics": Topic(

@@ -1,0 +1,170 @@
+"""PD, synchronous PD (eq. 17) and SPD with a time-delay estimator (eq. 23), one tick at a time.
+
+Errors follow the paper: e = q_d - q, e_s = T e (eq. 11-12), E = (I + beta T) e (eq. 14),
+E_dot = (I + beta T) e_dot (eq. 15). Laws:
+
+    PD       tau = Kp e + Kd e_dot
+    SPD      tau = Kp E + Kd E_dot                                         (eq. 17)
+    SPD-TDE  tau = M_bar (qdd_d + Kd* E_dot + Kp* E) + tau_{t-L} - M_bar qdd_{t-L}   (eq. 23)
+
+TDE details the paper leaves open, decided here: L is `delay_steps` control periods; tau_{t-L} is
+the command this controller sent L ticks ago after its own saturation (what the drive was asked to
+apply); qdd_{t-L} is the second backward difference of the measured positions centred on t-L,
+(q_{k-L+1} - 2 q_{k-L} + q_{k-L-1}) / T^2, optionally low-passed (off by default, as in the paper).
+The histories are kept whatever law runs, so a switch to SPD-TDE finds valid past data; every
+switch of law or gains is blended over `blend_ticks` ticks from the old output to the new one.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from .config import ConfigError
+
+N = 4
+# Eq. 12: adjacent-pair differences, closing the ring 4 -> 1.
+T_SYNC = np.array([[1, -1, 0, 0], [0, 1, -1, 0], [0, 0, 1, -1], [-1, 0, 0, 1]], dtype=float)
+TYPES = ("pd", "spd", "spd_tde")
+GAIN_NAMES = ("kp", "kd", "beta", "kp_star", "kd_star", "m_bar", "torque_limit")
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Everything a law needs; vectors are the diagonals of the paper's diagonal matrices (SI)."""
+
+    controller_type: str = "spd_tde"
+    kp: np.ndarray = field(default_factory=lambda: np.full(N, 653.125))
+    kd: np.ndarray = field(default_factory=lambda: np.full(N, 5.9375))
+    beta: np.ndarray = field(default_factory=lambda: np.full(N, 0.15))
+    kp_star: np.ndarray = field(default_factory=lambda: np.full(N, 4200.0))
+    kd_star: np.ndarray = field(default_factory=lambda: np.full(N, 400.0))
+    m_bar: np.ndarray = field(default_factory=lambda: np.full(N, 0.007125))
+    torque_limit: np.ndarray = field(default_factory=lambda: np.full(N, 95.0))
+    delay_steps: int = 1
+    accel_filter_hz: float = 0.0
+    sample_time: float = 0.005
+
+    @staticmethod
+    def from_params(params: dict[str, Any]) -> Gains:
+        """From flat controller parameters; shapes and types are checked, not the physics."""
+        try:
+            vec = {name: np.asarray(params[name], dtype=float).reshape(-1) for name in GAIN_NAMES}
+            gains = Gains(
+                controller_type=str(params["controller_type"]),
+                delay_steps=int(params["delay_steps"]),
+                accel_filter_hz=float(params["accel_filter_hz"]),
+                sample_time=float(params["sample_time"]),
+                **vec,
+            )
+        except KeyError as exc:
+            raise ConfigError(f"missing controller parameter {exc}") from exc
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"bad controller parameter: {exc}") from exc
+        return gains
+
+    def with_changes(self, **changes: Any) -> Gains:
+        vec = {k: np.asarray(v, dtype=float).reshape(-1) for k, v in changes.items() if k in GAIN_NAMES}
+        rest = {k: v for k, v in changes.items() if k not in GAIN_NAMES}
+        return replace(self, **vec, **rest)
+
+    def coupling(self) -> np.ndarray:
+        """I + beta T (eq. 14); identity for plain PD."""
+        if self.controller_type == "pd":
+            return np.eye(N)
+        return np.eye(N) + np.diag(self.beta) @ T_SYNC
+
+
+@dataclass
+class Output:
+    """One tick's result; every field is (4,) and finite (the controller guarantees it)."""
+
+    tau: np.ndarray
+    e: np.ndarray
+    e_s: np.ndarray
+    E: np.ndarray
+    E_dot: np.ndarray
+    N_hat: np.ndarray
+    u: np.ndarray
+
+
+class Controller:
+    """Stateful controller; `update` is called once per control period with measured q, qd."""
+
+    def __init__(self, gains: Gains, blend_ticks: int = 20) -> None:
+        self.gains = gains
+        self.blend_ticks = blend_ticks
+        self._previous: Gains | None = None
+        self._blend_left = 0
+        self.reset()
+
+    def reset(self) -> None:
+        depth = max(self.gains.delay_steps, 1) + 2
+        self._q_hist: deque[np.ndarray] = deque(maxlen=depth)
+        self._tau_hist: deque[np.ndarray] = deque(maxlen=depth)
+        self._qdd_filtered = np.zeros(N)
+        self._previous, self._blend_left = None, 0
+
+    def set_gains(self, gains: Gains) -> None:
+        """Take new (validated) gains at the next tick, blending from the old law's output."""
+        if gains.delay_steps + 2 > (self._q_hist.maxlen or 0):
+            self._q_hist = deque(self._q_hist, maxlen=gains.delay_steps + 2)
+            self._tau_hist = deque(self._tau_hist, maxlen=gains.delay_steps + 2)
+        self._previous, self._blend_left = self.gains, self.blend_ticks
+        self.gains = gains
+
+    def _measured_accel(self, g: Gains) -> np.ndarray:
+        """qdd at t-L from positions (q_{k-L+1}, q_{k-L}, q_{k-L-1}); zero until history exists."""
+        lag = g.delay_steps
+        if len(self._q_hist) < lag + 2:
+            return np.zeros(N)
+        newest = len(self._q_hist) - 1  # index of q_k
+        q_a, q_b, q_c = (self._q_hist[newest - lag + 1], self._q_hist[newest - lag],
+                         self._q_hist[newest - lag - 1])
+        raw = (q_a - 2.0 * q_b + q_c) / g.sample_time**2
+        if g.accel_filter_hz <= 0:
+            return raw
+        a = 1.0 - np.exp(-2.0 * np.pi * g.accel_filter_hz * g.sample_time)
+        self._qdd_filtered = self._qdd_filtered + a * (raw - self._qdd_filtered)
+        return self._qdd_filtered
+
+    def _law(self, g: Gains, q_d, qd_d, qdd_d, q, qd) -> Output:
+        e = q_d - q
+        e_dot = qd_d - qd
+        e_s = T_SYNC @ e
+        c = g.coupling()
+        big_e, big_e_dot = c @ e, c @ e_dot
+        zero = np.zeros(N)
+        if g.controller_type in ("pd", "spd"):
+            tau = g.kp * big_e + g.kd * big_e_dot
+            return Output(tau, e, e_s, big_e, big_e_dot, zero, zero)
+        u = qdd_d + g.kd_star * big_e_dot + g.kp_star * big_e
+        lag = g.delay_steps
+        tau_past = self._tau_hist[-lag] if len(self._tau_hist) >= lag else zero
+        n_hat = tau_past - g.m_bar * self._measured_accel(g)
+        return Output(g.m_bar * u + n_hat, e, e_s, big_e, big_e_dot, n_hat, u)
+
+    def update(self, q_d: np.ndarray, qd_d: np.ndarray, qdd_d: np.ndarray, q: np.ndarray,
+               qd: np.ndarray) -> Output:
+        """One tick. Inputs must be finite (the node checks); the output torque is saturated and a
+        non-finite result (which finite inputs cannot produce) is replaced by zero, never sent."""
+        self._q_hist.append(np.array(q, dtype=float))
+        out = self._law(self.gains, q_d, qd_d, qdd_d, q, qd)
+        if self._blend_left > 0 and self._previous is not None:
+            old = self._law(self._previous, q_d, qd_d, qdd_d, q, qd)
+            w = 1.0 - self._blend_left / (self.blend_ticks + 1)
+            out.tau = (1.0 - w) * old.tau + w * out.tau
+            self._blend_left -= 1
+        limit = self.gains.torque_limit
+        out.tau = np.clip(np.nan_to_num(out.tau, nan=0.0, posinf=0.0, neginf=0.0), -limit, limit)
+        self._tau_hist.append(out.tau.copy())
+        return out
+
+    def hold(self) -> None:
+        """A tick with zero torque (stale input): the TDE's past is no longer contiguous, drop it."""
+        self._q_hist.clear()
+        self._tau_hist.clear()
+        self._qdd_filtered = np.zeros(N)

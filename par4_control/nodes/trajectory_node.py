@@ -1,0 +1,137 @@
+"""trajectory_generator: plans the configured task-space path, asks the IK service for q_d, qd_d,
+qdd_d at planning time, checks it against the drives and publishes the whole reference (latched).
+
+An unreachable or too fast path is refused before anything moves: nothing is published and the
+node exits with status 2. With `exit_when_done` the node exits 0 once its clock passes the end of
+the plan, which is how `par4 launch` knows a run is over.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Duration
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.time import Time
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from par4_control.config import ConfigError
+from par4_control.trajectory import check_rates, path_from_params, plan
+from par4_msgs_py.runtime import declare_from_config, publisher, run_node, subscription
+from par4_msgs_py.wiring import JOINT_NAMES, POSE_NAMES, SERVICES
+
+
+def duration(t: float) -> Duration:
+    ns = int(round(t * 1e9))
+    return Duration(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def trajectory_msg(names, t: np.ndarray, pos: np.ndarray, vel: np.ndarray, acc: np.ndarray) -> JointTrajectory:
+    msg = JointTrajectory(joint_names=list(names))
+    pos_l, vel_l, acc_l = pos.tolist(), vel.tolist(), acc.tolist()
+    msg.points = [
+        JointTrajectoryPoint(positions=p, velocities=v, accelerations=a, time_from_start=duration(tk))
+        for tk, p, v, a in zip(t.tolist(), pos_l, vel_l, acc_l, strict=True)
+    ]
+    return msg
+
+
+class TrajectoryGenerator(Node):
+    def __init__(self) -> None:
+        super().__init__("trajectory_generator")
+        from par4_msgs.srv import SolveIK
+
+        self.declare_parameter("exit_when_done", True)
+        self.params = declare_from_config(self, "trajectory_generator")
+        self.path = path_from_params(self.params)  # refuses a malformed path at start
+        self.client = self.create_client(SolveIK, SERVICES["solve_ik"].name)
+        self.SolveIK = SolveIK
+        self.ref_pub = publisher(self, "reference")
+        self.task_pub = publisher(self, "task_reference")
+        subscription(self, "platform_pose", self.on_pose)
+        self.pose: np.ndarray | None = None
+        self.future = None
+        self.end_time: float | None = None
+        self.exit_code = 0
+        self.timer = self.create_timer(0.05, self.step, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(f"path {self.params['path']}: waiting for the platform pose and the IK service")
+
+    def on_pose(self, msg) -> None:
+        p, o = msg.pose.position, msg.pose.orientation
+        theta = 2.0 * np.arctan2(o.z, o.w)  # pure yaw quaternion
+        self.pose = np.array([p.x, p.y, p.z, theta])
+
+    def step(self) -> None:
+        if self.end_time is not None:
+            now = self.get_clock().now().nanoseconds * 1e-9
+            if now >= self.end_time and self.get_parameter("exit_when_done").value:
+                self.get_logger().info(f"trajectory complete at t = {now:.3f} s")
+                self.finish(0)
+            return
+        if self.future is not None or self.pose is None or not self.client.service_is_ready():
+            return
+        p = self.params
+        try:
+            path = path_from_params(p, self.pose)
+            self.plan = plan(path, self.pose, float(p["sample_time"]), float(p["approach_speed"]))
+        except ConfigError as exc:
+            self.refuse(str(exc))
+            return
+        req = self.SolveIK.Request()
+        req.poses = trajectory_msg(POSE_NAMES, self.plan.t, self.plan.pose, self.plan.vel, self.plan.acc)
+        self.get_logger().info(
+            f"planned {len(self.plan.t)} samples ({self.plan.t[-1]:.2f} s, approach "
+            f"{self.plan.approach_duration:.2f} s); asking IK"
+        )
+        self.future = self.client.call_async(req)
+        self.future.add_done_callback(self.on_ik)
+
+    def on_ik(self, future) -> None:
+        res = future.result()
+        if res is None or not res.success:
+            self.refuse(f"IK service refused the plan: {getattr(res, 'message', 'no response')}")
+            return
+        status = np.asarray(res.status)
+        bad = np.flatnonzero(status != 0)
+        if bad.size:
+            k = int(bad[0])
+            self.refuse(
+                f"path unreachable: {bad.size} of {status.size} samples fail, first at t = {self.plan.t[k]:.3f} s "
+                f"pose {np.round(self.plan.pose[k], 4).tolist()}: {res.reason[k]}"
+            )
+            return
+        pts = res.joints.points
+        q = np.array([pt.positions for pt in pts])
+        qd = np.array([pt.velocities for pt in pts])
+        qdd = np.array([pt.accelerations for pt in pts])
+        why = check_rates(qd, qdd, float(self.params["max_joint_velocity"]),
+                          float(self.params["max_joint_acceleration"]))
+        if why:
+            self.refuse(why)
+            return
+        start = self.get_clock().now() + rclpy.duration.Duration(seconds=float(self.params["start_delay"]))
+        ref = trajectory_msg(JOINT_NAMES, self.plan.t, q, qd, qdd)
+        task = trajectory_msg(POSE_NAMES, self.plan.t, self.plan.pose, self.plan.vel, self.plan.acc)
+        ref.header.stamp = task.header.stamp = start.to_msg()
+        self.ref_pub.publish(ref)
+        self.task_pub.publish(task)
+        self.end_time = Time.from_msg(ref.header.stamp).nanoseconds * 1e-9 + float(self.plan.t[-1])
+        self.get_logger().info(f"reference published: start {start.nanoseconds * 1e-9:.3f} s, end {self.end_time:.3f} s")
+
+    def refuse(self, reason: str) -> None:
+        self.get_logger().error(f"plan refused, nothing will move: {reason}")
+        self.finish(2)
+
+    def finish(self, code: int) -> None:
+        self.exit_code = code
+        self.timer.cancel()
+        rclpy.try_shutdown()
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(TrajectoryGenerator, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

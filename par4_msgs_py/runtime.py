@@ -1,0 +1,74 @@
+"""What every par4 node shares: its main() shape, parameters declared from config/, topic endpoints.
+
+Parameters are declared with their defaults from config/par4.yaml (the `/**` section and the
+node's own), so the YAML is the single source of truth and `--params-file` / `-p` override it as
+in any ROS 2 node.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from par4_control.config import ConfigError, load_node_params
+
+from .convert import msg_class, qos_profile
+from .wiring import TOPICS
+
+
+def declare_from_config(node: Node, config_name: str, read_only: Iterable[str] = ()) -> dict[str, Any]:
+    """Declare every parameter of `config_name` (defaults from YAML); return the effective values."""
+    frozen = set(read_only)
+    defaults = load_node_params(config_name)
+    for name, value in defaults.items():
+        if not node.has_parameter(name):
+            node.declare_parameter(name, value, ParameterDescriptor(name=name, read_only=name in frozen))
+    return current_params(node, defaults)
+
+
+def current_params(node: Node, names: Iterable[str]) -> dict[str, Any]:
+    out = {}
+    for name in names:
+        value = node.get_parameter(name).value
+        out[name] = list(value) if isinstance(value, list | tuple) or hasattr(value, "tolist") else value
+    return out
+
+
+def publisher(node: Node, key: str):
+    t = TOPICS[key]
+    return node.create_publisher(msg_class(t), t.name, qos_profile(t.qos))
+
+
+def subscription(node: Node, key: str, callback: Callable, raw: bool = False):
+    t = TOPICS[key]
+    return node.create_subscription(msg_class(t), t.name, callback, qos_profile(t.qos), raw=raw)
+
+
+def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
+    """Jazzy demo shape: init, spin, Ctrl-C / external shutdown, destroy, try_shutdown.
+
+    The node may set `exit_code` (int) and call `rclpy.try_shutdown()` to stop with that status.
+    """
+    rclpy.init(args=sys.argv if args is None else args)
+    node = None
+    code = 0
+    try:
+        node = factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ConfigError as exc:
+        print(f"[par4] configuration refused: {exc}", file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            code = code or int(getattr(node, "exit_code", 0) or 0)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

@@ -1,0 +1,76 @@
+"""fault_injector: imposes a scenario's faults by publishing the fault state the plant applies.
+
+Each state carries the time from which it is in force ("stamp"); the injector publishes the whole
+schedule as soon as the reference trajectory's start is known (event times count from it), again
+when each state takes effect, and periodically, so a bag always holds the truth and the plant can
+apply every change at exactly its tick, whatever the processes' timing.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from rclpy.node import Node
+from rclpy.time import Time
+
+from par4_msgs_py.convert import pack
+from par4_msgs_py.runtime import declare_from_config, publisher, run_node, subscription
+from par4_msgs_py.wiring import FAULT_FIELDS, FAULT_LAYOUT
+from par4_sim import scenario as scen
+from par4_sim.scenario import Scenario
+
+
+def fault_vector(stamp: float, state: dict[str, float]) -> np.ndarray:
+    return np.array([stamp] + [state[name] for name in FAULT_FIELDS[1:]])
+
+
+class FaultInjector(Node):
+    def __init__(self) -> None:
+        super().__init__("fault_injector")
+        params = declare_from_config(self, "fault_injector", read_only=("scenario",))
+        path = str(params["scenario"])
+        self.scenario = scen.load(path) if path else Scenario()  # ScenarioError -> refused at start
+        self.pub = publisher(self, "fault_state")
+        subscription(self, "reference", self.on_reference)
+        self.t0: float | None = None
+        self.current = 0.0  # stamp of the state in force
+        self.publish_state(0.0, self.scenario.initial)
+        self.create_timer(float(params["publish_period"]), self.on_timer)
+        self.get_logger().info(
+            f"scenario {self.scenario.name!r}: {self.scenario.description} ({len(self.scenario.events)} events)"
+        )
+
+    def publish_state(self, stamp: float, state: dict[str, float]) -> None:
+        self.pub.publish(pack(FAULT_LAYOUT, fault_vector(stamp, state)))
+
+    def on_reference(self, msg) -> None:
+        t0 = Time.from_msg(msg.header.stamp).nanoseconds * 1e-9
+        if self.t0 == t0:
+            return
+        self.t0 = t0
+        for t in self.scenario.change_times():  # the schedule, ahead of time
+            self.publish_state(t0 + t, self.scenario.state_at(t))
+            self.get_logger().info(f"scheduled at t = {t0 + t:.3f} s: {self.describe(t)}")
+
+    def describe(self, t: float) -> str:
+        return ", ".join(f"{e.field} = {e.value:g}" for e in self.scenario.events if e.time == t)
+
+    def on_timer(self) -> None:
+        """Re-publish the state in force (and announce a change when its time has come)."""
+        if self.t0 is None:
+            self.publish_state(0.0, self.scenario.initial)
+            return
+        now = self.get_clock().now().nanoseconds * 1e-9 - self.t0
+        due = [t for t in self.scenario.change_times() if t <= now]
+        stamp = self.t0 + due[-1] if due else 0.0
+        if stamp != self.current:
+            self.get_logger().info(f"in force since t = {stamp:.3f} s: {self.describe(due[-1])}")
+            self.current = stamp
+        self.publish_state(stamp, self.scenario.state_at(now))
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(FaultInjector, args)  # a ScenarioError is a ConfigError: refused, status 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,119 @@
+"""`par4 experiment`: the paper's matrix (3 case studies x PD, SPD, SPD-TDE), each run through the
+whole five-node graph in lockstep and recorded, then the report from the bags alone."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from par4_control.config import CONFIG_DIR, load_node_params
+
+from .graph import GraphConfig
+from .launch import run_graph
+
+CASES = {
+    "1": "case1_nominal",
+    "2": "case2_payload",
+    "3": "case3_efficiency_loss",
+}
+CONTROLLERS = ("pd", "spd", "spd_tde")
+
+
+def git_revision() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                             cwd=Path(__file__).resolve().parent, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                               text=True, cwd=Path(__file__).resolve().parent, timeout=10).stdout.strip()
+        return (out.stdout.strip() + ("-dirty" if dirty else "")) or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+class ClockProgress:
+    """Prints sim-time progress of the running graph from /clock (rclpy in this process)."""
+
+    def __init__(self, label: str, end: float) -> None:
+        import rclpy
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from rosgraph_msgs.msg import Clock
+
+        self.rclpy, self.label, self.end, self.t = rclpy, label, end, 0.0
+        if not rclpy.ok():
+            rclpy.init(args=None)
+        self.node = rclpy.create_node("par4_experiment_progress")
+        self.node.create_subscription(Clock, "/clock", self.on_clock,
+                                      QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.last_print = 0.0
+        self.started = time.monotonic()
+
+    def on_clock(self, msg) -> None:
+        self.t = msg.clock.sec + msg.clock.nanosec * 1e-9
+
+    def __call__(self) -> None:
+        self.rclpy.spin_once(self.node, timeout_sec=0.0)
+        now = time.monotonic()
+        if now - self.last_print >= 2.0:
+            self.last_print = now
+            print(f"\r  {self.label}: t = {self.t:5.1f} / {self.end:.1f} s simulated, "
+                  f"{now - self.started:5.1f} s wall", end="", file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        print(file=sys.stderr)
+        self.node.destroy_node()
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="par4 experiment", description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="out/experiment")
+    parser.add_argument("--cases", default="1,2,3", help="comma list of 1, 2, 3")
+    parser.add_argument("--controllers", default=",".join(CONTROLLERS))
+    parser.add_argument("--duration", type=float, help="circle duration in s (paper: 40)")
+    parser.add_argument("--timeout", type=float, default=1800.0, help="wall-clock limit per run, s")
+    args = parser.parse_args(argv)
+    cases = [c.strip() for c in args.cases.split(",") if c.strip()]
+    ctrls = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    bad = [c for c in cases if c not in CASES] + [c for c in ctrls if c not in CONTROLLERS]
+    if bad:
+        parser.error(f"unknown case or controller: {', '.join(bad)}")
+    out = Path(args.out)
+    (out / "bags").mkdir(parents=True, exist_ok=True)
+    params = load_node_params("controller")
+    duration = args.duration or float(load_node_params("trajectory_generator")["circle.duration"])
+    revision = git_revision()
+    bags = []
+    runs = [(c, k) for c in cases for k in ctrls]
+    t_all = time.monotonic()
+    for i, (case, ctrl) in enumerate(runs, 1):
+        name = f"{CASES[case]}_{ctrl}"
+        bag = out / "bags" / name
+        if bag.exists():
+            shutil.rmtree(bag)
+        shutil.rmtree(out / "bags" / f"{name}_logs", ignore_errors=True)
+        gains = {k: params[k] for k in ("kp", "kd", "beta", "kp_star", "kd_star", "m_bar", "delay_steps")}
+        meta = {"case": CASES[case], "controller": ctrl, "scenario": f"config/scenarios/{CASES[case]}.yaml",
+                "gains": json.dumps(gains), "git_revision": revision, "mode": "lockstep"}
+        cfg = GraphConfig(ctrl, str(CONFIG_DIR / "scenarios" / f"{CASES[case]}.yaml"), "lockstep", str(bag), None,
+                          args.duration, meta)
+        print(f"[{i}/{len(runs)}] {name}", file=sys.stderr)
+        progress = ClockProgress(name, duration)
+        t0 = time.monotonic()
+        try:
+            code = run_graph(cfg, out / "bags" / f"{name}_logs", args.timeout, progress)
+        finally:
+            progress.close()
+        print(f"  {name}: {'ok' if code == 0 else 'FAILED'} in {time.monotonic() - t0:.1f} s", file=sys.stderr)
+        if code != 0:
+            return code
+        bags.append(bag)
+    print(f"all {len(runs)} runs in {time.monotonic() - t_all:.1f} s; writing the report", file=sys.stderr)
+    from .report import analyse_bags, write_report
+
+    write_report(analyse_bags(bags), out)
+    print(f"report: {out / 'report.md'}")
+    return 0

@@ -1,0 +1,72 @@
+"""Paths, plans on the control grid, approaches, the reference lookup, and rate limits."""
+
+import numpy as np
+import pytest
+
+from par4_control.config import ConfigError, load_node_params
+from par4_control.reference import JointReference
+from par4_control.trajectory import Circle, Quintic, check_rates, path_from_params, plan
+
+
+def test_circle_is_eq38_and_derivatives_agree():
+    c = path_from_params(load_node_params("trajectory_generator"))
+    assert isinstance(c, Circle) and c.radius == 0.1 and c.duration == 40.0
+    assert np.isclose(c.omega, 0.2 * np.pi) and c.center == (0.0, 0.0, -0.5)
+    t = np.arange(0, 10, 1e-3)
+    pos, vel, acc = c.sample(t)
+    assert np.allclose(np.hypot(pos[:, 0], pos[:, 1]), 0.1) and np.allclose(pos[:, 2], -0.5)
+    assert np.allclose(np.gradient(pos, t, axis=0)[2:-2], vel[2:-2], atol=1e-6)
+    assert np.allclose(np.gradient(vel, t, axis=0)[2:-2], acc[2:-2], atol=1e-6)
+
+
+def test_quintic_is_rest_to_rest():
+    q = Quintic((0, 0, -0.5, 0), (0.05, 0.02, -0.45, 0.1), 2.0)
+    pos, vel, acc = q.sample(np.array([0.0, 1.0, 2.0]))
+    assert np.allclose(pos[0], q.start) and np.allclose(pos[2], q.goal)
+    assert np.allclose(vel[[0, 2]], 0) and np.allclose(acc[[0, 2]], 0)
+    assert np.allclose(pos[1], (np.array(q.start) + q.goal) / 2)
+
+
+def test_plan_without_and_with_approach():
+    c = Circle(duration=2.0)
+    p = plan(c, np.array([0.1, 0.0, -0.5, 0.0]), 0.005, 0.05)
+    assert p.approach_duration == 0 and len(p.t) == 401 and np.allclose(np.diff(p.t), 0.005)
+    p = plan(c, np.array([0.0, 0.0, -0.45, 0.0]), 0.005, 0.05)
+    assert p.approach_duration > 0
+    k = int(round(p.approach_duration / 0.005))
+    assert np.isclose(p.t[k], p.approach_duration)  # the path starts on a sample
+    assert np.allclose(p.pose[0], [0.0, 0.0, -0.45, 0.0])  # from where the robot is: no jump
+    assert np.allclose(p.pose[k], [0.1, 0.0, -0.5, 0.0])
+    assert np.max(np.abs(np.diff(p.pose, axis=0))) < 0.005 * 0.2  # continuous
+
+
+def test_waypoints_and_bad_paths():
+    params = load_node_params("trajectory_generator")
+    params["path"] = "waypoints"
+    wp = path_from_params(params)
+    pos, _, _ = wp.sample(np.array([0.0, wp.duration]))
+    assert np.allclose(pos[0], params["waypoints.poses"][:4]) and np.allclose(pos[1], params["waypoints.poses"][-4:])
+    params["path"] = "spiral"
+    with pytest.raises(ConfigError, match="unknown path"):
+        path_from_params(params)
+    params["path"], params["waypoints.poses"] = "waypoints", [0.0, 1.0, 2.0]
+    with pytest.raises(ConfigError, match="two or more"):
+        path_from_params(params)
+
+
+def test_reference_uses_the_sample_of_its_own_tick():
+    t = np.arange(5) * 0.005
+    q = np.arange(20, dtype=float).reshape(5, 4)
+    ref = JointReference(10.0, t, q, q + 100, q + 200)
+    assert np.allclose(ref.sample(10.010)[0], q[2])  # exactly sample 2, not the last one received
+    assert np.allclose(ref.sample(10.0100000001)[1], q[2] + 100)
+    assert np.allclose(ref.sample(10.0075)[0], (q[1] + q[2]) / 2)
+    before, after = ref.sample(9.0), ref.sample(11.0)
+    assert np.allclose(before[0], q[0]) and np.allclose(before[1], 0)
+    assert np.allclose(after[0], q[-1]) and np.allclose(after[2], 0)
+
+
+def test_rate_limits():
+    assert check_rates(np.ones((3, 4)), np.ones((3, 4)), 2.0, 10.0) is None
+    assert "too fast" in check_rates(np.full((3, 4), 3.0), np.ones((3, 4)), 2.0, 10.0)
+    assert "qdd" in check_rates(np.ones((3, 4)), np.full((3, 4), 30.0), 2.0, 10.0)
