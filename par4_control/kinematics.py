@@ -25,6 +25,7 @@ what eq. 2 needs. The elbow-out root of eq. 3 is the paper's minus sign.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import IntEnum
 from functools import lru_cache
@@ -102,29 +103,47 @@ class Robot:
 
     @staticmethod
     def from_params(params: dict[str, Any]) -> Robot:
-        """Build from flat node parameters (`geometry.*`, `limits.*`)."""
+        """Build from flat node parameters (`geometry.*`, `limits.*`); ConfigError names the bad key."""
         try:
             g = subtree(params, "geometry")
             lim = subtree(params, "limits")
             geometry = Geometry(
-                l1=float(g["l1"]), l2=float(g["l2"]), r=float(g["r"]), d=float(g["d"]),
-                h=float(g["h"]), d_i=_four(g["d_i"], "geometry.d_i"),
-                h_i=_four(g["h_i"], "geometry.h_i"),
+                l1=_one(g["l1"], "geometry.l1"), l2=_one(g["l2"], "geometry.l2"), r=_one(g["r"], "geometry.r"),
+                d=_one(g["d"], "geometry.d"), h=_one(g["h"], "geometry.h"),
+                d_i=_four(g["d_i"], "geometry.d_i"), h_i=_four(g["h_i"], "geometry.h_i"),
             )
             limits = Limits(
                 q_min=_four(lim["q_min"], "limits.q_min"), q_max=_four(lim["q_max"], "limits.q_max"),
-                theta_min=float(lim["theta_min"]), theta_max=float(lim["theta_max"]),
-                cond_max=float(lim["cond_max"]),
+                theta_min=_one(lim["theta_min"], "limits.theta_min"),
+                theta_max=_one(lim["theta_max"], "limits.theta_max"),
+                cond_max=_one(lim["cond_max"], "limits.cond_max"),
             )
         except KeyError as exc:
             raise ConfigError(f"missing parameter {exc}") from exc
         if min(geometry.l1, geometry.l2, geometry.r) <= 0:
             raise ConfigError("geometry lengths must be positive")
+        if any(a >= b for a, b in zip(limits.q_min, limits.q_max, strict=True)) or limits.theta_min >= limits.theta_max:
+            raise ConfigError("limits: every minimum must be below its maximum")
+        if limits.cond_max < 1.0:
+            raise ConfigError(f"limits.cond_max must be >= 1 (cond(J) >= 1), got {limits.cond_max}")
         return Robot(geometry, limits)
 
 
+def _one(value: Any, name: str) -> float:
+    try:
+        out = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{name} must be a finite number, got {value!r}") from exc
+    if not math.isfinite(out):
+        raise ConfigError(f"{name} must be a finite number, got {value!r}")
+    return out
+
+
 def _four(value: Any, name: str) -> tuple[float, ...]:
-    arr = np.asarray(value, dtype=float).reshape(-1)
+    try:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{name} must be 4 finite numbers, got {value!r}") from exc
     if arr.shape != (4,) or not np.all(np.isfinite(arr)):
         raise ConfigError(f"{name} must be 4 finite numbers, got {value!r}")
     return tuple(float(v) for v in arr)
@@ -307,12 +326,19 @@ def _ik_arrays(k: _Consts, x, y, z, sth, cth):
     g += bdy * bdy
     g += z * z + (k.l1 * k.l1 - k.l2 * k.l2)
     disc = e * e + f * f - g * g
-    num = np.sqrt(np.maximum(disc, 0.0))
-    num += e
-    np.negative(num, out=num)  # -E - sqrt(disc)
-    den = g - f
-    # q = 2 atan2(num, den) wrapped to (-pi, pi] is atan2 of the double angle; the same half-angle
-    # gives cos q and sin q without trigonometry.
+    root = np.sqrt(np.maximum(disc, 0.0))
+    # tan(q/2) = (-E - root) / (G - F) = (G + F) / (root - E) (product of the two roots of
+    # (G - F) t^2 + 2 E t + (G + F) = 0). Below the base E < 0 and the second form has no
+    # cancellation, while the first loses up to ~1e-12 relative when G ~ F and root ~ -E.
+    if (e <= 0.0).all():
+        num = g + f
+        den = root - e
+    else:
+        below = e <= 0.0
+        num = np.where(below, g + f, -e - root)
+        den = np.where(below, root - e, g - f)
+    # q = 2 atan2(num, den) wrapped to (-pi, pi] is atan2 of the double angle (the sign of the
+    # (num, den) pair drops out); the same half-angle gives cos q and sin q without trigonometry.
     n2, d2 = num * num, den * den
     r2 = n2 + d2
     cn = d2 - n2
@@ -419,6 +445,12 @@ def joint_rates(
     return np.ascontiguousarray(qd.T), None if qdd is None else np.ascontiguousarray(qdd.T)
 
 
+# Poses per vectorised pass: (4, CHUNK) float64 temporaries stay at 64 KB, under glibc's mmap
+# threshold (128 KB), so they come from the heap and stay in cache instead of being mapped and
+# page-faulted afresh on every operation (that alone was half the time at 8000 poses).
+CHUNK = 2048
+
+
 def solve_ik(
     robot: Robot, pose: np.ndarray, pose_vel: np.ndarray | None = None,
     pose_acc: np.ndarray | None = None,
@@ -428,80 +460,100 @@ def solve_ik(
     n = pose.shape[0]
     if pose.ndim != 2 or pose.shape[1] != 4:
         raise ValueError(f"poses must be (N, 4) [x, y, z, theta], got shape {pose.shape}")
-    rates = []
+    rates: list[np.ndarray | None] = []
     for arr in (pose_vel, pose_acc):
         if arr is not None:
             arr = np.atleast_2d(np.asarray(arr, dtype=float))
             if arr.shape != pose.shape:
                 raise ValueError(f"velocities/accelerations must match poses {pose.shape}, got {arr.shape}")
         rates.append(arr)
-    # Arm-major copies: (4, N) rows x, y, z, theta (and their rates), non-finite rows zeroed.
+    vel = rates[0]
+    acc = rates[1] if vel is not None else None
+    result = IKResult(q=np.empty((n, 4)), status=np.zeros(n, dtype=np.uint8), reason=[""] * n)
+    if vel is not None:
+        result.qd = np.empty((n, 4))
+        result.qdd = None if acc is None else np.empty((n, 4))
+    k = _consts(robot.geometry)
+    with np.errstate(all="ignore"):
+        for lo in range(0, n, CHUNK):
+            hi = min(n, lo + CHUNK)
+            _solve_chunk(k, robot.limits, pose[lo:hi], rates[0], rates[1], vel is not None, acc is not None,
+                         result, lo, hi)
+    return result
+
+
+def _solve_chunk(k: _Consts, lim: Limits, pose, vel_all, acc_all, want_vel, want_acc, result, lo, hi) -> None:
+    """solve_ik on poses lo:hi, written into `result` (q, status, reason and rates)."""
+    # Arm-major copies: (4, m) rows x, y, z, theta (and their rates), non-finite rows zeroed.
     cols = pose.T.copy()
     finite = np.isfinite(cols).all(axis=0)
-    for arr in rates:
+    for arr in (vel_all, acc_all):  # a non-finite acceleration refuses the pose even without velocities
         if arr is not None:
-            finite &= np.isfinite(arr).all(axis=1)
+            finite &= np.isfinite(arr[lo:hi]).all(axis=1)
     all_finite = bool(finite.all())
     if not all_finite:
         cols[:, ~finite] = 0.0
     x, y, z, th = cols
     sth, cth = np.sin(th), np.cos(th)
-    k = _consts(robot.geometry)
-    lim = robot.limits
-    with np.errstate(all="ignore"):
-        q, disc, bdx, bdy, c, s = _ik_arrays(k, x, y, z, sth, cth)
-        arms = _Arms(k, bdx, bdy, z, sth, cth, c, s)
-        bound = arms.cond_upper_bound()
+    q, disc, bdx, bdy, c, s = _ik_arrays(k, x, y, z, sth, cth)
+    arms = _Arms(k, bdx, bdy, z, sth, cth, c, s)
+    bound = arms.cond_upper_bound()
 
-    status = np.zeros(n, dtype=np.uint8)
-    reason = [""] * n
-    unreachable = (disc < 0).any(axis=0)
-    theta_bad = (th < lim.theta_min) | (th > lim.theta_max)
-    q_bad = ((q < np.reshape(lim.q_min, (4, 1))) | (q > np.reshape(lim.q_max, (4, 1)))).any(axis=0)
+    status, reason = result.status[lo:hi], result.reason
     checks = [
         (None if all_finite else ~finite, PoseStatus.NON_FINITE,
          lambda i: "pose, velocity or acceleration is not finite"),
-        (unreachable, PoseStatus.UNREACHABLE,
+        ((disc < 0).any(axis=0), PoseStatus.UNREACHABLE,
          lambda i: f"unreachable: no real root for arm(s) {_arms(disc[:, i] < 0)}"),
-        (theta_bad, PoseStatus.JOINT_LIMIT,
+        ((th < lim.theta_min) | (th > lim.theta_max), PoseStatus.JOINT_LIMIT,
          lambda i: f"theta {th[i]:.4f} rad outside [{lim.theta_min}, {lim.theta_max}]"),
-        (q_bad, PoseStatus.JOINT_LIMIT,
+        (((q < np.reshape(lim.q_min, (4, 1))) | (q > np.reshape(lim.q_max, (4, 1)))).any(axis=0),
+         PoseStatus.JOINT_LIMIT,
          lambda i: f"joint limit: q = {np.round(q[:, i], 4).tolist()} rad outside the configured range"),
     ]
-    bad = np.zeros(n, dtype=bool)
+    bad = np.zeros(hi - lo, dtype=bool)
     for mask, code, why in checks:
         if mask is None:
             continue
         for i in np.flatnonzero(mask & ~bad):
             status[i] = code
-            reason[i] = why(i)
+            reason[lo + i] = why(i)
         bad |= mask
     # cond(J) <= bound, so only poses whose bound exceeds cond_max need the exact value.
     for i, cond in _exact_cond(arms, np.flatnonzero(~(bound <= lim.cond_max) & ~bad)):
         if not cond <= lim.cond_max:
             status[i] = PoseStatus.NEAR_SINGULAR
-            reason[i] = f"near-singular: cond(J) = {cond:.3g} > {lim.cond_max:g}"
+            reason[lo + i] = f"near-singular: cond(J) = {cond:.3g} > {lim.cond_max:g}"
             bad[i] = True
-    all_good = not bad.any()
-
-    def rows(arr: np.ndarray) -> np.ndarray:  # (4, N) -> (N, 4), zeros on failed rows
-        out = np.ascontiguousarray(arr.T)
-        if not all_good:
-            out[bad] = 0.0
-        return out
-
-    result = IKResult(q=rows(q), status=status, reason=reason)
-    if pose_vel is not None:
-        vel = rates[0].T.copy()
-        acc = None if pose_acc is None else rates[1].T.copy()
+    qd = qdd = None
+    if want_vel:
+        vel = vel_all[lo:hi].T.copy()
+        acc = acc_all[lo:hi].T.copy() if want_acc else None
         if not all_finite:
             vel[:, ~finite] = 0.0
             if acc is not None:
                 acc[:, ~finite] = 0.0
         qd, qdd = _rates(k, arms, sth, cth, vel, acc)
-        result.qd = rows(qd)
-        result.qdd = None if qdd is None else rows(qdd)
-    return result
+        # Finite but absurd pose rates can overflow qd or qd² in qdd: refuse rather than return inf/NaN.
+        blown = ~np.isfinite(qd).all(axis=0)
+        if qdd is not None:
+            blown |= ~np.isfinite(qdd).all(axis=0)
+        for i in np.flatnonzero(blown & ~bad):
+            status[i] = PoseStatus.NON_FINITE
+            reason[lo + i] = "joint velocity or acceleration is not finite: pose rates too large"
+            bad[i] = True
+    any_bad = bool(bad.any())
+
+    def put(out: np.ndarray, arr: np.ndarray) -> None:  # (4, m) -> rows lo:hi, zeros where failed
+        out[lo:hi] = arr.T
+        if any_bad:
+            out[lo:hi][bad] = 0.0
+
+    put(result.q, q)
+    if qd is not None:
+        put(result.qd, qd)
+    if qdd is not None:
+        put(result.qdd, qdd)
 
 
 def _arms(mask: np.ndarray) -> str:
@@ -552,23 +604,111 @@ def solve_fk(
     geo: Geometry, q: np.ndarray, guess: np.ndarray | None = None, tol: float = 1e-12,
     max_iter: int = 30,
 ) -> FKResult:
-    """Platform pose from joint angles by Newton on Phi(P, q) = 0, warm-started from `guess`."""
+    """Platform pose from joint angles by Newton on Phi(P, q) = 0, warm-started from `guess`.
+
+    Each step solves A dP = Phi with A = -2 [w_i, kappa_i] in closed form (_newton_terms) instead
+    of a batched LAPACK call; a single pose runs on Python floats, a batch on (4, N) rows.
+    """
     q = np.atleast_2d(np.asarray(q, dtype=float))
     n = q.shape[0]
     pose = np.tile(HOME_GUESS, (n, 1)) if guess is None else np.atleast_2d(guess).astype(float).copy()
     if pose.shape[0] != n:
         pose = np.broadcast_to(pose, (n, 4)).copy()
-    a_pts = elbow_points(geo, q)
+    k = _consts(geo)
+    if n == 1 and q.shape[1] == 4 and pose.shape[1] == 4:
+        try:
+            return _fk_one(k, q[0].tolist(), pose[0].tolist(), tol, max_iter)
+        except (ArithmeticError, ValueError):  # inf/NaN or a singular step: the array path copes
+            pass
+    qa = q.T.copy()
+    c = np.cos(qa)
+    # A_i - B_i = L1 (c u_i, -s): w = A_i - D_i = (B_i - D_i) + (A_i - B_i)
+    ax, ay, az = k.l1ca * c, k.l1sa * c, -k.l1 * np.sin(qa)
+    cols = pose.T.copy()
+    x, y, z, th = cols  # views: updated in place by `cols -= step`
+    l2sq = k.l2 * k.l2
     it = 0
-    while it < max_iter:
-        it += 1
-        w = a_pts - platform_points(geo, pose)
-        phi = np.einsum("nij,nij->ni", w, w) - geo.l2**2
-        a_mat, _ = constraint_jacobians(geo, pose, q)
-        step = np.linalg.solve(a_mat, phi[..., None])[..., 0]
-        pose -= step
-        if np.max(np.abs(step)) < tol:
-            break
+    with np.errstate(all="ignore"):
+        while it < max_iter:
+            it += 1
+            sth, cth = np.sin(th), np.cos(th)
+            wx, wy = _bd(k, x, y, sth, cth)
+            wx += ax
+            wy += ay
+            wz = az - z
+            phi = wx * wx + wy * wy + wz * wz - l2sq
+            k1, k2 = -k.h * (wx[:2] * cth + wy[:2] * sth)
+            step = np.array(_newton_terms(wx, wy, wz, k1, k2, phi))
+            cols -= step
+            if np.max(np.abs(step)) < tol:
+                break
+    pose = np.ascontiguousarray(cols.T)
     residual = np.abs(closure(geo, pose, q)).max(axis=1)
     converged = np.isfinite(residual) & (residual < 1e-9)
     return FKResult(pose=pose, converged=converged, iterations=it, residual=residual)
+
+
+def _fk_one(k: _Consts, q: list[float], pose: list[float], tol: float, max_iter: int) -> FKResult:
+    """solve_fk for one pose on Python floats (no per-operation array overhead)."""
+    l1, h, l2sq = k.l1, k.h, k.l2 * k.l2
+    kx, ky, ca, sa = k.kx[:, 0].tolist(), k.ky[:, 0].tolist(), k.ca[:, 0].tolist(), k.sa[:, 0].tolist()
+    cq = [math.cos(v) for v in q]
+    ax = [l1 * ca[i] * cq[i] + kx[i] for i in range(4)]  # (A_i - B_i) + (B_i - D_i at P = 0)
+    ay = [l1 * sa[i] * cq[i] + ky[i] for i in range(4)]
+    az = [-l1 * math.sin(v) for v in q]
+    x, y, z, th = pose
+
+    def arms(x: float, y: float, z: float, th: float):
+        s, c = math.sin(th), math.cos(th)
+        hs, hc = h * s, h * c
+        wx = [ax[0] - x + hs, ax[1] - x + hs, ax[2] - x, ax[3] - x]
+        wy = [ay[0] - y - hc, ay[1] - y - hc, ay[2] - y, ay[3] - y]
+        wz = [az[i] - z for i in range(4)]
+        sq = [wx[i] * wx[i] + wy[i] * wy[i] + wz[i] * wz[i] for i in range(4)]
+        return wx, wy, wz, sq, s, c
+
+    it = 0
+    while it < max_iter:
+        it += 1
+        wx, wy, wz, sq, s, c = arms(x, y, z, th)
+        phi = [v - l2sq for v in sq]
+        k1, k2 = -h * (wx[0] * c + wy[0] * s), -h * (wx[1] * c + wy[1] * s)
+        dx, dy, dz, dth = _newton_terms(wx, wy, wz, k1, k2, phi)
+        x, y, z, th = x - dx, y - dy, z - dz, th - dth
+        if abs(dx) < tol and abs(dy) < tol and abs(dz) < tol and abs(dth) < tol:
+            break
+    sq = arms(x, y, z, th)[3]
+    residual = np.array([max(abs(math.sqrt(v) - k.l2) for v in sq)])
+    if not all(math.isfinite(v) for v in (x, y, z, th)):
+        raise ValueError("non-finite pose")  # the array path reports it as not converged
+    return FKResult(
+        pose=np.array([[x, y, z, th]]), converged=residual < 1e-9, iterations=it, residual=residual,
+    )
+
+
+def _newton_terms(wx, wy, wz, k1, k2, phi):
+    """The Newton step A^-1 Phi for A = -2 [w_i, kappa_i] (kappa_3 = kappa_4 = 0).
+
+    Arguments are sequences of 4 per-arm values (floats or arrays) and kappa_1, kappa_2. With
+    p_i = w_i, n = p_3 x p_4, m = p_1 x p_2, v = kappa_2 p_1 - kappa_1 p_2, det = v . n (the
+    determinant of [p_i, kappa_i]), Cramer's rule through the adjugate gives
+    dP_xyz = ((kappa_2 Phi_1 - kappa_1 Phi_2) n + (Phi_3 p_4 - Phi_4 p_3) x v) / (-2 det) and
+    dtheta = (n . (Phi_2 p_1 - Phi_1 p_2) + m . (Phi_4 p_3 - Phi_3 p_4)) / (-2 det).
+    """
+    x1, x2, x3, x4 = wx
+    y1, y2, y3, y4 = wy
+    z1, z2, z3, z4 = wz
+    f1, f2, f3, f4 = phi
+    nx, ny, nz = y3 * z4 - z3 * y4, z3 * x4 - x3 * z4, x3 * y4 - y3 * x4
+    vx, vy, vz = k2 * x1 - k1 * x2, k2 * y1 - k1 * y2, k2 * z1 - k1 * z2
+    scale = -0.5 / (vx * nx + vy * ny + vz * nz)
+    a = k2 * f1 - k1 * f2
+    rx, ry, rz = f3 * x4 - f4 * x3, f3 * y4 - f4 * y3, f3 * z4 - f4 * z3  # Phi_3 p_4 - Phi_4 p_3
+    sx, sy, sz = f2 * x1 - f1 * x2, f2 * y1 - f1 * y2, f2 * z1 - f1 * z2  # Phi_2 p_1 - Phi_1 p_2
+    mx, my, mz = y1 * z2 - z1 * y2, z1 * x2 - x1 * z2, x1 * y2 - y1 * x2
+    return (
+        (a * nx + ry * vz - rz * vy) * scale,
+        (a * ny + rz * vx - rx * vz) * scale,
+        (a * nz + rx * vy - ry * vx) * scale,
+        (nx * sx + ny * sy + nz * sz - (mx * rx + my * ry + mz * rz)) * scale,
+    )

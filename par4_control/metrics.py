@@ -46,13 +46,13 @@ def rmse(desired: np.ndarray, observed: np.ndarray) -> np.ndarray:
 
 
 def tracking_errors(q_d: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """e = q_d - q (eq. 11's e_i), N x 4."""
-    return _cols(q_d) - _cols(q)
+    """e = q_d - q (eq. 11's e_i), N x 4 (or one sample, 4)."""
+    return np.asarray(q_d, dtype=float) - np.asarray(q, dtype=float)
 
 
 def sync_errors(e: np.ndarray) -> np.ndarray:
-    """e_s = T e (eq. 11-12), N x 4: pair k = (e_i - e_j) for SYNC_PAIRS[k]."""
-    return _cols(e) @ SYNC_T.T
+    """e_s = T e (eq. 11-12), N x 4 (or one sample, 4): pair k = e_i - e_j for SYNC_PAIRS[k]."""
+    return np.asarray(e, dtype=float) @ SYNC_T.T
 
 
 def tracking_rmse(q_d: np.ndarray, q: np.ndarray) -> np.ndarray:

@@ -23,9 +23,12 @@ from .wiring import TOPICS
 
 
 def declare_from_config(node: Node, config_name: str, read_only: Iterable[str] = ()) -> dict[str, Any]:
-    """Declare every parameter of `config_name` (defaults from YAML); return the effective values."""
-    frozen = set(read_only)
+    """Declare every parameter of `config_name` (defaults from YAML); return the effective values.
+
+    The shared facts of the `/**` section (geometry, limits, model) are read-only: a robot does not
+    change shape while it runs, and every node must keep agreeing on it."""
     defaults = load_node_params(config_name)
+    frozen = set(read_only) | set(load_node_params(""))
     for name, value in defaults.items():
         if not node.has_parameter(name):
             node.declare_parameter(name, value, ParameterDescriptor(name=name, read_only=name in frozen))

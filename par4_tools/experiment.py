@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -111,7 +112,11 @@ def main(argv: list[str]) -> int:
         if code != 0:
             return code
         bags.append(bag)
-    print(f"all {len(runs)} runs in {time.monotonic() - t_all:.1f} s; writing the report", file=sys.stderr)
+    wall = time.monotonic() - t_all
+    print(f"all {len(runs)} runs in {wall:.1f} s; writing the report", file=sys.stderr)
+    (out / "RUN_INFO").write_text(
+        f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, git {revision}, {len(runs)} runs of "
+        f"{duration:g} s simulated in {wall:.0f} s wall on {os.cpu_count()} cores\n")
     from .report import analyse_bags, write_report
 
     write_report(analyse_bags(bags), out)

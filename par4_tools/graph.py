@@ -7,6 +7,8 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import yaml
+
 from par4_control.config import find_params_file
 from par4_msgs_py.wiring import EXECUTABLES, GRAPH_NODES
 
@@ -23,21 +25,29 @@ class NodeSpec:
     def module(self) -> str:
         return EXECUTABLES[self.executable].split(":")[0]
 
-    def ros_args(self) -> list[str]:
+    def ros_args(self, override_dir: Path) -> list[str]:
+        """--ros-args for this node; its overrides go into a node-specific params file, because rcl
+        lets a node's own section in a params file win over `-p` (which applies as `/**`)."""
         args = ["--ros-args"]
         for f in self.params_files:
             args += ["--params-file", f]
-        for name, value in self.params.items():
-            args += ["-p", f"{name}:={_yaml_value(value)}"]
+        if self.params:
+            path = override_dir / f"{self.executable}.params.yaml"
+            path.write_text(yaml.safe_dump({self.executable: {"ros__parameters": nest(self.params)}}))
+            args += ["--params-file", str(path)]
         return args
 
 
-def _yaml_value(value: object) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, str):
-        return json.dumps(value)
-    return json.dumps(value)
+def nest(flat: dict[str, object]) -> dict[str, object]:
+    """{"a.b": 1} -> {"a": {"b": 1}}, the form rcl's YAML parser reads."""
+    out: dict[str, object] = {}
+    for name, value in flat.items():
+        node = out
+        *parents, leaf = name.split(".")
+        for part in parents:
+            node = node.setdefault(part, {})  # type: ignore[assignment]
+        node[leaf] = value
+    return out
 
 
 @dataclass

@@ -28,11 +28,22 @@ class Proc:
     log: Path
 
 
+def _die_with_parent() -> None:
+    """Child side: get SIGTERM if the launcher dies, so no node outlives a killed launch."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
 def start(spec: NodeSpec, log_dir: Path, env: dict[str, str]) -> Proc:
     log = log_dir / f"{spec.executable}.log"
-    cmd = [sys.executable, "-m", spec.module, *spec.ros_args()]
+    cmd = [sys.executable, "-m", spec.module, *spec.ros_args(log_dir)]
     fh = log.open("w")
-    popen = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+    popen = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
+                             preexec_fn=_die_with_parent)
     fh.close()
     return Proc(spec, popen, log)
 
@@ -68,6 +79,7 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None) ->
     """Start, supervise and stop the graph; returns the exit status."""
     log_dir.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     procs: list[Proc] = []
     code = 0
     try:
@@ -103,7 +115,12 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None) ->
             if code == 0 and not _sigint_ok(rc) and p.spec.executable != "trajectory_generator":
                 print(f"[par4 launch] {p.spec.executable} stopped with {rc}:\n{tail(p.log)}", file=sys.stderr)
                 code = 1
+        signal.signal(signal.SIGTERM, previous)
     return code
+
+
+def _raise_interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
 
 
 def add_graph_arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,10 +1,20 @@
-"""ik_service: batch inverse kinematics of the platform (par4_msgs/srv/SolveIK)."""
+"""ik_service: batch inverse kinematics of the platform (par4_msgs/srv/SolveIK).
+
+Large batches are dominated by Python message objects, not by the IK (8000 poses: ~3 ms of IK).
+Requests are read with one buffer join per field, and the response reuses the request's point
+objects (the request is this call's own deserialised copy) instead of constructing one
+JointTrajectoryPoint per pose, which costs about as much as everything else together.
+"""
 
 from __future__ import annotations
 
+import array
+from operator import attrgetter
+
 import numpy as np
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+from trajectory_msgs.msg import JointTrajectory
 
 from par4_control.kinematics import Robot, solve_ik
 from par4_msgs_py.runtime import declare_from_config, run_node
@@ -20,9 +30,19 @@ class IkService(Node):
         self.robot = Robot.from_params(params)
         self.max_poses = int(params["max_poses"])
         self.create_service(SolveIK, SERVICES["solve_ik"].name, self.on_request)
+        self.add_on_set_parameters_callback(self.on_set_parameters)
         self.get_logger().info(f"serving {SERVICES['solve_ik'].name} (up to {self.max_poses} poses)")
 
+    def on_set_parameters(self, changes) -> SetParametersResult:
+        for prm in changes:
+            if prm.name == "max_poses":
+                if not isinstance(prm.value, int) or prm.value < 1:
+                    return SetParametersResult(successful=False, reason="max_poses must be an integer >= 1")
+                self.max_poses = prm.value
+        return SetParametersResult(successful=True)
+
     def on_request(self, request, response):
+        """Solve the request; its points are reused for the response (see to_trajectory)."""
         try:
             pose, vel, acc = self.parse(request.poses)
             result = solve_ik(self.robot, pose, vel, acc)
@@ -30,11 +50,15 @@ class IkService(Node):
             response.success, response.message = False, str(exc)
             self.get_logger().warning(f"refused IK request: {exc}")
             return response
+        except Exception as exc:  # a bug must cost one request, not the service
+            response.success, response.message = False, f"internal error: {type(exc).__name__}: {exc}"
+            self.get_logger().error(f"IK request failed: {type(exc).__name__}: {exc}")
+            return response
         response.success = True
         ok = int(result.ok.sum())
         response.message = f"{ok} of {len(pose)} poses solved"
         response.joints = to_trajectory(result, request.poses)
-        response.status = result.status.tolist()
+        response.status = array.array("B", np.asarray(result.status, dtype=np.uint8).tobytes())
         response.reason = result.reason
         return response
 
@@ -57,28 +81,54 @@ class IkService(Node):
 
 def _stack(points, field: str, n: int) -> np.ndarray | None:
     """(n, 4) array of a point field; None if no point has it; ValueError if only some do."""
-    lengths = {len(getattr(p, field)) for p in points}
+    values = list(map(attrgetter(field), points))
+    lengths = set(map(len, values))
     if lengths == {0}:
         return None
     if lengths != {4}:
         raise ValueError(f"mismatched lengths: every point's {field} must have 4 values (or all none)")
-    return np.array([getattr(p, field) for p in points], dtype=float).reshape(n, 4)
+    try:  # the fields are array.array('d'): one join of their buffers
+        flat = np.frombuffer(b"".join(values), dtype=np.float64)
+    except TypeError:  # plain sequences (a request built in-process without field checks)
+        flat = np.array(values, dtype=float)
+    return flat.reshape(n, 4)
 
 
 def to_trajectory(result, request: JointTrajectory) -> JointTrajectory:
+    """Joint points for `result`, one per request point, time_from_start copied through.
+
+    The request's own point objects are refilled (positions, velocities, accelerations; effort
+    emptied) and moved into the response: a solved pose gets its q (and qd, qdd when computed),
+    a failed one empty arrays. The request's points no longer hold the poses afterwards.
+    """
     out = JointTrajectory()
     out.header = request.header
     out.joint_names = list(JOINT_NAMES)
-    for i, src in enumerate(request.points):
-        pt = JointTrajectoryPoint(time_from_start=src.time_from_start)
-        if result.ok[i]:
-            pt.positions = result.q[i].tolist()
-            if result.qd is not None:
-                pt.velocities = result.qd[i].tolist()
-            if result.qdd is not None:
-                pt.accelerations = result.qdd[i].tolist()
-        out.points.append(pt)
+    points = list(request.points)
+    rows = [_row_bytes(a) for a in (result.q, result.qd, result.qdd)]
+    qb, qdb, qddb = rows
+    ok = np.asarray(result.ok).tolist()
+    arr, empty = array.array, b""
+    for i, (pt, good) in enumerate(zip(points, ok, strict=True)):
+        if good:
+            lo, hi = 32 * i, 32 * i + 32
+            pt.positions = arr("d", qb[lo:hi])
+            pt.velocities = arr("d", qdb[lo:hi] if qdb is not None else empty)
+            pt.accelerations = arr("d", qddb[lo:hi] if qddb is not None else empty)
+        else:
+            pt.positions = arr("d")
+            pt.velocities = arr("d")
+            pt.accelerations = arr("d")
+        pt.effort = arr("d")
+    out.points = points
     return out
+
+
+def _row_bytes(values: np.ndarray | None) -> bytes | None:
+    """(N, 4) float64 rows as one bytes object (32 bytes a row), or None."""
+    if values is None:
+        return None
+    return np.ascontiguousarray(values, dtype=np.float64).reshape(-1, 4).tobytes()
 
 
 def main(args: list[str] | None = None) -> int:

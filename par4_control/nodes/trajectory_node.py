@@ -49,7 +49,7 @@ class TrajectoryGenerator(Node):
         self.SolveIK = SolveIK
         self.ref_pub = publisher(self, "reference")
         self.task_pub = publisher(self, "task_reference")
-        subscription(self, "platform_pose", self.on_pose)
+        self.pose_sub = subscription(self, "platform_pose", self.on_pose)
         self.pose: np.ndarray | None = None
         self.future = None
         self.end_time: float | None = None
@@ -86,6 +86,7 @@ class TrajectoryGenerator(Node):
         )
         self.future = self.client.call_async(req)
         self.future.add_done_callback(self.on_ik)
+        self.destroy_subscription(self.pose_sub)  # planned: 200 Hz of poses would only cost CPU
 
     def on_ik(self, future) -> None:
         res = future.result()

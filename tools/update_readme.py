@@ -1,0 +1,73 @@
+#!/usr/bin/env python3
+"""Regenerate the README's generated sections, so no number or table in it is typed by hand.
+
+    tools/update_readme.py                         the interface table (from par4_msgs_py.wiring)
+    tools/update_readme.py --results out/experiment  also the results table and figures of a
+                                                   `make run`, copied to docs/results/
+Sections sit between `<!-- BEGIN name -->` and `<!-- END name -->` markers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import re
+import shutil
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from par4_msgs_py.wiring import interface_table  # noqa: E402
+
+README = REPO / "README.md"
+RESULTS = REPO / "docs" / "results"
+
+
+def replace(text: str, name: str, body: str) -> str:
+    pattern = re.compile(rf"(<!-- BEGIN {name} -->\n).*?(<!-- END {name} -->)", re.S)
+    if not pattern.search(text):
+        raise SystemExit(f"README has no {name} markers")
+    return pattern.sub(lambda m: m.group(1) + body.rstrip() + "\n" + m.group(2), text)
+
+
+def results_section(out: Path) -> str:
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    table: dict[tuple[str, str], dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for r in rows:
+        table[(r["case"], r["controller"])][r["metric"]].append(float(r["rmse_deg"]))
+    stamp = (out / "RUN_INFO").read_text().strip() if (out / "RUN_INFO").exists() else ""
+    lines = [f"Measured by `make run` ({stamp}). RMSE in degrees (eq. 39), mean over the four joints / pairs;",
+             "per-joint values and the paper's numbers side by side are in the run's `report.md`.", "",
+             "| case | controller | tracking RMSE (deg) | synchronous RMSE (deg) |", "| --- | --- | --- | --- |"]
+    for (case, ctrl), m in sorted(table.items()):
+        lines.append(f"| {case} | {ctrl} | {sum(m['tracking']) / 4:.4f} | {sum(m['sync']) / 4:.4f} |")
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    figs = sorted((out / "figures").glob("*.png"))
+    for f in figs:
+        shutil.copy(f, RESULTS / f.name)
+    shutil.copy(out / "metrics.csv", RESULTS / "metrics.csv")
+    shutil.copy(out / "report.md", RESULTS / "report.md")
+    lines.append("")
+    lines += [f"![{f.stem}](docs/results/{f.name})" for f in figs if "case1" in f.name or "xy" in f.name]
+    lines.append("")
+    lines.append("All figures: [docs/results/](docs/results/); full report: [docs/results/report.md](docs/results/report.md).")
+    return "\n".join(lines)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--results", type=Path)
+    args = ap.parse_args()
+    text = README.read_text()
+    text = replace(text, "interfaces", interface_table())
+    if args.results:
+        text = replace(text, "results", results_section(args.results))
+    README.write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
