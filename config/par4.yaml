@@ -25,15 +25,19 @@
       upper_arm_mass: 0.35      # kg, aluminium
       upper_arm_com: 0.0905     # m from B_i along the arm (L1/2)
       upper_arm_inertia: 1.2e-3 # kg·m² about its CoM, axis of rotation
-      lower_arm_mass: 0.12      # kg, carbon (split 50/50 to its ends when lumped)
+      lower_arm_mass: 0.12      # kg, carbon; a uniform rod in the plant (split 50/50 to its ends when lumped)
       platform_base_mass: 0.25  # kg, lower bar (arms 3, 4) of the plastic platform
       platform_top_mass: 0.20   # kg, upper bar (arms 1, 2), translates with the parallelogram
       platform_bar_mass: 0.04   # kg, each parallelogram bar pair lumped as one rod of length h
-      payload_mass: 0.0         # kg, on the upper bar (case study 2: 2.0)
+      payload_mass: 0.0         # kg, fixed payload on the upper bar; the fault state's payload adds to it
       gravity: 9.81             # m/s², along -z
-      viscous_friction: [0.65, 0.65, 0.65, 0.65]   # N·m·s/rad at the joint (gear + motor)
+      # N·m·s/rad at the joint (gear + motor). Chosen as b = 13.4 s^-1 x M_jj at home (0, 0, -0.5, 0):
+      # M_jj = 0.0685, 0.0685, 0.0747, 0.0747 kg·m² there (0.058-0.092 on the circle); the TDE loop
+      # at Kd*·T = 2 needs b/M of roughly 12-15 s^-1 to be linearly stable.
+      viscous_friction: [0.92, 0.92, 1.0, 1.0]
       coulomb_friction: [0.30, 0.30, 0.30, 0.30]   # N·m at the joint
-      coulomb_velocity: 0.01    # rad/s, width of the tanh smoothing of Coulomb friction
+      coulomb_velocity: 0.01    # rad/s, width of the tanh smoothing of Coulomb friction (its slope
+                                # c/v_c sets the plant's step limit: h x friction_scale x c/(v_c M) < 2)
 
 ik_service:
   ros__parameters:
@@ -76,8 +80,10 @@ controller:
     accel_filter_hz: 0.0        # low-pass on the measured q̈ for the TDE; 0 = off (paper)
     torque_limit: [95.0, 95.0, 95.0, 95.0]       # N·m at the joint (3.8 N·m x 25)
     sample_time: 0.005          # s (read-only)
-    state_timeout: 0.05         # s: older joint state -> zero torque
-    reference_timeout: 0.05     # s: no reference sample for the tick -> zero torque
+    state_timeout: 0.05         # s: joint state older than this at a tick -> zero torque
+    reference_timeout: 0.0      # s after the plan's end until the reference counts as stale; 0 = hold the end
+    blend_time: 0.1             # s over which a gain or law change blends from the old output (bumpless)
+    wait_for_subscribers: 1     # lockstep: command subscribers (plant, recorder) before the first command
 
 fault_injector:
   ros__parameters:
@@ -89,9 +95,11 @@ plant:
     clock_mode: lockstep        # lockstep | realtime (read-only)
     backend: sim                # sim | (a real drive bridge)
     sample_time: 0.005          # s, control period
-    internal_steps: 5           # integration sub-steps per period (1 kHz)
+    internal_steps: 5           # integration sub-steps per period (1 kHz; 2nd-order scheme, par4_sim.model)
     initial_pose: [0.1, 0.0, -0.5, 0.0]   # x, y, z, theta: start at rest on the circle's start
     watchdog_periods: 10        # periods without a valid command -> torque off
+    wait_for_subscribers: [1, 1]  # lockstep: tick 0 waits for this many joint_states, platform_pose subscribers
+    wait_for_faults: true       # lockstep: tick 0 waits for the fault injector's first state
     drive:
       torque_per_volt: 11.875   # N·m at the joint per volt of analog command
       command_full_scale: 8.0   # V

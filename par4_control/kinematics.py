@@ -445,10 +445,11 @@ def joint_rates(
     return np.ascontiguousarray(qd.T), None if qdd is None else np.ascontiguousarray(qdd.T)
 
 
-# Poses per vectorised pass: (4, CHUNK) float64 temporaries stay at 64 KB, under glibc's mmap
-# threshold (128 KB), so they come from the heap and stay in cache instead of being mapped and
-# page-faulted afresh on every operation (that alone was half the time at 8000 poses).
-CHUNK = 2048
+# Poses per vectorised pass. (4, CHUNK) float64 temporaries of 32 KB stay in cache and under
+# glibc's mmap threshold, so they are recycled by malloc instead of being mapped and page-faulted
+# afresh for every operation: one pass over 8000 poses took ~1.5x as long (and ~10x the page
+# faults) as 8 passes of 1024. It also bounds the memory of a 200000-pose request.
+CHUNK = 1024
 
 
 def solve_ik(
@@ -513,18 +514,20 @@ def _solve_chunk(k: _Consts, lim: Limits, pose, vel_all, acc_all, want_vel, want
     ]
     bad = np.zeros(hi - lo, dtype=bool)
     for mask, code, why in checks:
-        if mask is None:
+        if mask is None or not mask.any():
             continue
         for i in np.flatnonzero(mask & ~bad):
             status[i] = code
             reason[lo + i] = why(i)
         bad |= mask
     # cond(J) <= bound, so only poses whose bound exceeds cond_max need the exact value.
-    for i, cond in _exact_cond(arms, np.flatnonzero(~(bound <= lim.cond_max) & ~bad)):
-        if not cond <= lim.cond_max:
-            status[i] = PoseStatus.NEAR_SINGULAR
-            reason[lo + i] = f"near-singular: cond(J) = {cond:.3g} > {lim.cond_max:g}"
-            bad[i] = True
+    doubtful = ~(bound <= lim.cond_max) & ~bad
+    if doubtful.any():
+        for i, cond in _exact_cond(arms, np.flatnonzero(doubtful)):
+            if not cond <= lim.cond_max:
+                status[i] = PoseStatus.NEAR_SINGULAR
+                reason[lo + i] = f"near-singular: cond(J) = {cond:.3g} > {lim.cond_max:g}"
+                bad[i] = True
     qd = qdd = None
     if want_vel:
         vel = vel_all[lo:hi].T.copy()
@@ -538,10 +541,11 @@ def _solve_chunk(k: _Consts, lim: Limits, pose, vel_all, acc_all, want_vel, want
         blown = ~np.isfinite(qd).all(axis=0)
         if qdd is not None:
             blown |= ~np.isfinite(qdd).all(axis=0)
-        for i in np.flatnonzero(blown & ~bad):
-            status[i] = PoseStatus.NON_FINITE
-            reason[lo + i] = "joint velocity or acceleration is not finite: pose rates too large"
-            bad[i] = True
+        if blown.any():
+            for i in np.flatnonzero(blown & ~bad):
+                status[i] = PoseStatus.NON_FINITE
+                reason[lo + i] = "joint velocity or acceleration is not finite: pose rates too large"
+                bad[i] = True
     any_bad = bool(bad.any())
 
     def put(out: np.ndarray, arr: np.ndarray) -> None:  # (4, m) -> rows lo:hi, zeros where failed
@@ -620,15 +624,15 @@ def solve_fk(
             return _fk_one(k, q[0].tolist(), pose[0].tolist(), tol, max_iter)
         except (ArithmeticError, ValueError):  # inf/NaN or a singular step: the array path copes
             pass
-    qa = q.T.copy()
-    c = np.cos(qa)
-    # A_i - B_i = L1 (c u_i, -s): w = A_i - D_i = (B_i - D_i) + (A_i - B_i)
-    ax, ay, az = k.l1ca * c, k.l1sa * c, -k.l1 * np.sin(qa)
     cols = pose.T.copy()
     x, y, z, th = cols  # views: updated in place by `cols -= step`
     l2sq = k.l2 * k.l2
     it = 0
-    with np.errstate(all="ignore"):
+    with np.errstate(all="ignore"):  # non-finite joints end as "not converged", quietly
+        qa = q.T.copy()
+        c = np.cos(qa)
+        # A_i - B_i = L1 (c u_i, -s): w = A_i - D_i = (B_i - D_i) + (A_i - B_i)
+        ax, ay, az = k.l1ca * c, k.l1sa * c, -k.l1 * np.sin(qa)
         while it < max_iter:
             it += 1
             sth, cth = np.sin(th), np.cos(th)
@@ -642,8 +646,8 @@ def solve_fk(
             cols -= step
             if np.max(np.abs(step)) < tol:
                 break
-    pose = np.ascontiguousarray(cols.T)
-    residual = np.abs(closure(geo, pose, q)).max(axis=1)
+        pose = np.ascontiguousarray(cols.T)
+        residual = np.abs(closure(geo, pose, q)).max(axis=1)
     converged = np.isfinite(residual) & (residual < 1e-9)
     return FKResult(pose=pose, converged=converged, iterations=it, residual=residual)
 

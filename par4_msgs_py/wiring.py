@@ -168,7 +168,8 @@ TOPICS: dict[str, Topic] = {
     ),
     "fault_state": Topic(
         f"{NAMESPACE}/fault_state", "std_msgs/msg/Float64MultiArray", SCHEDULE,
-        "each change ahead of time + periodic", "stamp = effective sim time (s); see FAULT_FIELDS", "fault_injector", ("plant", "recorder"),
+        "each change ahead of time + periodic",
+        "stamp = effective sim time (s); see FAULT_FIELDS", "fault_injector", ("plant", "recorder"),
         FAULT_LAYOUT,
     ),
     "diagnostics": Topic(

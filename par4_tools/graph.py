@@ -75,7 +75,9 @@ def build(cfg: GraphConfig) -> list[NodeSpec]:
             # tick 0 waits for: joint_states (controller [+ recorder]), platform_pose (generator [+ recorder])
             "wait_for_subscribers": [1 + extra, 1 + extra],
         },
-        "fault_injector": {"use_sim_time": lockstep, "scenario": str(Path(cfg.scenario).resolve()) if cfg.scenario else ""},
+        "fault_injector": {
+            "use_sim_time": lockstep, "scenario": str(Path(cfg.scenario).resolve()) if cfg.scenario else "",
+        },
         "ik_service": {},
         "controller": {"use_sim_time": lockstep, "wait_for_subscribers": 1 + extra},
         "trajectory_generator": {"use_sim_time": lockstep},

@@ -140,7 +140,8 @@ def main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     cfg = GraphConfig(args.controller, args.scenario, args.mode, args.bag, args.params, args.duration,
                       {"scenario": args.scenario or "nominal", "controller": args.controller or "configured"})
-    log_dir = Path(args.log_dir or (Path(args.bag).parent / (Path(args.bag).name + "_logs") if args.bag else "out/logs"))
+    default_logs = Path(args.bag).parent / (Path(args.bag).name + "_logs") if args.bag else Path("out/logs")
+    log_dir = Path(args.log_dir) if args.log_dir else default_logs
     code = run_graph(cfg, log_dir, args.timeout)
     print(f"[par4 launch] {'done' if code == 0 else 'FAILED'} (logs in {log_dir})")
     return code

@@ -64,7 +64,8 @@ def main(argv: list[str]) -> int:
             print(parameter_value_to_python(res.values[0]))
             return 0
         param = Parameter(args.name, value=parse_value(args.value))
-        res = _call(node, SetParameters, f"{target}/set_parameters", SetParameters.Request(parameters=[param.to_parameter_msg()]))
+        request = SetParameters.Request(parameters=[param.to_parameter_msg()])
+        res = _call(node, SetParameters, f"{target}/set_parameters", request)
         result = res.results[0]
         if result.successful:
             print("Set parameter successful")

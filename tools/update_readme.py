@@ -53,7 +53,8 @@ def results_section(out: Path) -> str:
     lines.append("")
     lines += [f"![{f.stem}](docs/results/{f.name})" for f in figs if "case1" in f.name or "xy" in f.name]
     lines.append("")
-    lines.append("All figures: [docs/results/](docs/results/); full report: [docs/results/report.md](docs/results/report.md).")
+    lines.append("All figures: [docs/results/](docs/results/); "
+                 "full report: [docs/results/report.md](docs/results/report.md).")
     return "\n".join(lines)
 
 

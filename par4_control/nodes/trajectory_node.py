@@ -118,7 +118,8 @@ class TrajectoryGenerator(Node):
         self.ref_pub.publish(ref)
         self.task_pub.publish(task)
         self.end_time = Time.from_msg(ref.header.stamp).nanoseconds * 1e-9 + float(self.plan.t[-1])
-        self.get_logger().info(f"reference published: start {start.nanoseconds * 1e-9:.3f} s, end {self.end_time:.3f} s")
+        self.get_logger().info(
+            f"reference published: start {start.nanoseconds * 1e-9:.3f} s, end {self.end_time:.3f} s")
 
     def refuse(self, reason: str) -> None:
         self.get_logger().error(f"plan refused, nothing will move: {reason}")

@@ -1,0 +1,292 @@
+"""Drive bridge: controller torque command (N·m at the joint) in, joint readings out.
+
+The plant node talks only to a DriveBackend; the simulator (SimBackend) is the default one.
+
+SimBackend reproduces the testbench's signal chain, per control period T:
+    command tau (N·m) -> volts = tau / torque_per_volt -> saturate at +-full scale -> DAC code
+    (step 2 FS / 2^bits, bipolar: the top code is +FS - step) -> back to N·m -> transport delay
+    (drive.transport_delay_steps + fault command_delay_steps periods) -> x alpha_i (efficiency
+    fault) = the joint torque held over the period, integrated by model.Integrator and reported as
+    effort. Encoder: joint angle (+ fault noise) quantised to 2 pi / (counts x gear); a dropout repeats
+    a joint's last reading; velocity is the amplifier's speed estimate, the encoder counts
+    differenced over the last internal step (T / internal_steps), so it lags by half a millisecond,
+    not by half a control period. Randomness comes from one seeded numpy Generator that draws the same numbers
+    every period whatever the faults, so runs are bit-for-bit repeatable.
+
+A real drive bridge implements the same interface, so no other node changes. On the testbench
+it would be a CAN client of the STM32 boards that drive the MR-JE-40A amplifiers in torque mode:
+    reset(pose)   servo-on check, read the encoders once, refuse (ValueError) if the robot is not at
+                  rest near `pose`; it cannot move the robot there by itself
+    apply(tau)    validate_command, then condition_command's DAC code (the same arithmetic, so the
+                  reported effort matches) goes out in the period's CAN frame; alpha and the delay
+                  are physics there, not emulated
+    torque_off()  send the servo-off / zero-command frame (the amplifier's own safe state)
+    advance()     block until the board's next sample frame (the board clock paces the loop; the
+                  plant node runs in clock_mode realtime) and decode encoder counts and velocity
+    read()        the decoded counts in rad, the board's velocity, the effort it commanded
+    pose          kinematics.solve_fk of the measured angles (no ground truth on hardware)
+    set_faults()  refuse anything but the nominal state: faults are injected only in simulation
+    time, tick    from the board's sample counter
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections import deque
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from par4_control.config import ConfigError, subtree
+from par4_control.kinematics import solve_ik
+
+from .faults import MAX_DELAY_STEPS, FaultState
+from .model import N_ACT, ClosedChainModel, Integrator
+
+
+@dataclass(frozen=True)
+class DriveParams:
+    """The `plant` section's drive.* keys (and model.gear_ratio)."""
+
+    torque_per_volt: float = 11.875  # N·m at the joint per volt of analog command
+    command_full_scale: float = 8.0  # V
+    command_bits: int = 12  # DAC resolution over +-full scale
+    encoder_counts: int = 131072  # per motor revolution
+    gear_ratio: float = 25.0
+    transport_delay_steps: int = 0  # periods
+
+    @staticmethod
+    def from_params(params: dict[str, Any]) -> DriveParams:
+        d = subtree(params, "drive")
+        try:
+            out = DriveParams(
+                torque_per_volt=float(d["torque_per_volt"]),
+                command_full_scale=float(d["command_full_scale"]),
+                command_bits=int(d["command_bits"]), encoder_counts=int(d["encoder_counts"]),
+                gear_ratio=float(params["model.gear_ratio"]),
+                transport_delay_steps=int(d.get("transport_delay_steps", 0)),
+            )
+        except KeyError as exc:
+            raise ConfigError(f"missing parameter {exc}") from exc
+        positive = (out.torque_per_volt, out.command_full_scale, out.command_bits, out.encoder_counts,
+                    out.gear_ratio)
+        if not all(math.isfinite(v) and v > 0 for v in positive) or out.command_bits > 32:
+            raise ConfigError("drive parameters must be positive (command_bits <= 32)")
+        if not 0 <= out.transport_delay_steps <= MAX_DELAY_STEPS:
+            raise ConfigError(f"drive.transport_delay_steps must lie in [0, {MAX_DELAY_STEPS}]")
+        return out
+
+    @property
+    def dac_step(self) -> float:
+        """V per DAC code."""
+        return 2.0 * self.command_full_scale / 2**self.command_bits
+
+    @property
+    def encoder_step(self) -> float:
+        """rad at the joint per encoder count."""
+        return 2.0 * math.pi / (self.encoder_counts * self.gear_ratio)
+
+    @property
+    def torque_limit(self) -> tuple[float, float]:
+        """Lowest and highest joint torque the DAC can command, N·m."""
+        half = 2 ** (self.command_bits - 1)
+        return -half * self.dac_step * self.torque_per_volt, (half - 1) * self.dac_step * self.torque_per_volt
+
+
+def validate_command(tau_cmd: Any) -> np.ndarray:
+    """(4,) finite float array, or ValueError: nothing else may reach a drive."""
+    try:
+        tau = np.asarray(tau_cmd, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"torque command is not numeric: {tau_cmd!r}") from exc
+    if tau.shape != (N_ACT,):
+        raise ValueError(f"torque command must have {N_ACT} entries, got shape {tau.shape}")
+    if not np.all(np.isfinite(tau)):
+        raise ValueError(f"torque command is not finite: {tau.tolist()}")
+    return tau
+
+
+def condition_command(tau: np.ndarray, drive: DriveParams) -> np.ndarray:
+    """N·m -> volts -> saturate -> DAC code -> N·m: the torque the amplifier is asked for.
+
+    Plain floats for four values (numpy's per-call cost is larger than the work); round() is
+    round-half-even like np.round.
+    """
+    half, fs, step, tpv = 2 ** (drive.command_bits - 1), drive.command_full_scale, drive.dac_step, \
+        drive.torque_per_volt
+    codes = [min(max(round(min(max(t / tpv, -fs), fs) / step), -half), half - 1) for t in tau.tolist()]
+    return np.array([c * step * tpv for c in codes])
+
+
+@dataclass(frozen=True)
+class JointReading:
+    """What the drives report for one period: rad, rad/s, N·m (the applied joint torque)."""
+
+    q: np.ndarray
+    qd: np.ndarray
+    effort: np.ndarray
+
+
+class DriveBackend(ABC):
+    """The operations the plant node needs; see the module docstring for a hardware version."""
+
+    sample_time: float
+
+    @abstractmethod
+    def reset(self, pose: np.ndarray | None = None) -> None:
+        """Start (again) at rest at pose (x, y, z, theta), torque off, t = 0."""
+
+    @abstractmethod
+    def apply(self, tau_cmd: np.ndarray) -> None:
+        """Latch a joint torque command (N·m, (4,)) for the next periods; ValueError if invalid."""
+
+    @abstractmethod
+    def torque_off(self) -> None:
+        """Zero torque from the next period on, and drop commands still in flight."""
+
+    @abstractmethod
+    def advance(self) -> None:
+        """Run one control period with the latched command."""
+
+    @abstractmethod
+    def read(self) -> JointReading:
+        """The readings at the end of the last period."""
+
+    @property
+    @abstractmethod
+    def pose(self) -> np.ndarray:
+        """Platform pose (x, y, z, theta), m and rad."""
+
+    @abstractmethod
+    def set_faults(self, faults: FaultState) -> None:
+        """Apply a fault state from the next period on."""
+
+    @property
+    @abstractmethod
+    def time(self) -> float:
+        """s since reset."""
+
+    @property
+    @abstractmethod
+    def tick(self) -> int:
+        """Periods since reset."""
+
+    def truth(self) -> tuple[np.ndarray, np.ndarray]:
+        """True (q, qd); hardware only has its measurement."""
+        r = self.read()
+        return r.q, r.qd
+
+
+class SimBackend(DriveBackend):
+    """The simulated robot: drive signal chain + encoder model around model.Integrator."""
+
+    def __init__(
+        self, model: ClosedChainModel, drive: DriveParams, sample_time: float, internal_steps: int,
+        seed: int = 0, initial_pose: np.ndarray | None = None,
+    ) -> None:
+        if not (sample_time > 0 and internal_steps >= 1):
+            raise ConfigError("sample_time must be > 0 and internal_steps >= 1")
+        self.model = model
+        self.drive = drive
+        self.sample_time = float(sample_time)
+        self.internal_steps = int(internal_steps)
+        self.seed = int(seed)
+        self.initial_pose = np.array([0.1, 0.0, -0.5, 0.0]) if initial_pose is None else \
+            np.asarray(initial_pose, dtype=float).reshape(4)
+        self._nominal = model.params
+        self._faults = FaultState()
+        self.integrator = Integrator(model, self.sample_time / self.internal_steps)
+        self.reset()
+
+    def reset(self, pose: np.ndarray | None = None) -> None:
+        pose = self.initial_pose if pose is None else np.asarray(pose, dtype=float).reshape(4)
+        ik = solve_ik(self.model.robot, pose)
+        if not ik.ok[0]:
+            raise ValueError(f"cannot start at pose {pose.tolist()}: {ik.reason[0]}")
+        self.integrator.reset(ik.q[0], pose_hint=pose)
+        self._rng = np.random.default_rng(self.seed)
+        self._cmd: np.ndarray | None = None  # conditioned command, None = torque off
+        self._history: deque[np.ndarray] = deque(maxlen=MAX_DELAY_STEPS + self.drive.transport_delay_steps)
+        self._effort = np.zeros(N_ACT)
+        self._t, self._tick = 0.0, 0
+        self._q_read = self._quantise(ik.q[0])
+        self._qd_read = np.zeros(N_ACT)
+        self._pose = self.model.configure(ik.q[0])
+
+    def apply(self, tau_cmd: np.ndarray) -> None:
+        self._cmd = condition_command(validate_command(tau_cmd), self.drive)
+
+    def torque_off(self) -> None:
+        self._cmd = None
+        self._history.clear()
+
+    def advance(self) -> None:
+        zero = np.zeros(N_ACT)
+        cmd = zero if self._cmd is None else self._cmd
+        delay = self.drive.transport_delay_steps + self._faults.command_delay_steps
+        if delay == 0:
+            delayed = cmd
+        else:  # _history holds the commands of the previous periods, newest last
+            delayed = self._history[-delay] if len(self._history) >= delay else zero
+        applied = zero if self._cmd is None else np.asarray(self._faults.alpha) * delayed
+        f = self._faults.force
+        wrench = None if not any(f) else np.asarray(f)
+        self.integrator.advance(applied, self.internal_steps, wrench)  # SimulationError: nothing changed
+        self._history.append(cmd)
+        self._tick += 1
+        self._t = self._tick * self.sample_time  # no accumulated round-off
+        self._effort = applied
+        self._pose = self.model.pose  # advance leaves the model closed at the new q
+        self._sense()
+
+    def _quantise(self, q: np.ndarray) -> np.ndarray:
+        step = self.drive.encoder_step
+        return np.round(q / step) * step
+
+    def _sense(self) -> None:
+        noise = self._rng.standard_normal(N_ACT).tolist()  # drawn every period: same stream
+        draw = self._rng.random(N_ACT).tolist()  # whatever the faults
+        std, p, step, period = self._faults.sensor_noise_std, self._faults.encoder_dropout, \
+            self.drive.encoder_step, self.sample_time
+        old = self._q_read.tolist()
+        q = [o if u < p else round((x + std * n) / step) * step
+             for x, n, u, o in zip(self.integrator.q.tolist(), noise, draw, old, strict=True)]
+        # The amplifier's speed estimate: encoder counts differenced over the last internal step
+        # (1 ms), not over the 5 ms period, whose half-period lag alone destabilises the TDE loop.
+        h = period / self.internal_steps
+        self._qd_read = np.array([
+            0.0 if u < p else (round(x / step) - round(xp / step)) * step / h  # a frozen count reads still
+            for x, xp, u in zip(self.integrator.q.tolist(), self.integrator.q_before_last, draw, strict=True)])
+        self._q_read = np.array(q)
+
+    def read(self) -> JointReading:
+        return JointReading(self._q_read.copy(), self._qd_read.copy(), self._effort.copy())
+
+    @property
+    def pose(self) -> np.ndarray:
+        return self._pose.copy()
+
+    def set_faults(self, faults: FaultState) -> None:
+        self._faults = faults
+        n = self._nominal
+        self.model.set_params(replace(
+            n, payload_mass=n.payload_mass + faults.payload_mass, mass_scale=n.mass_scale * faults.mass_scale,
+            friction_scale=n.friction_scale * faults.friction_scale,
+        ))
+
+    @property
+    def faults(self) -> FaultState:
+        return self._faults
+
+    @property
+    def time(self) -> float:
+        return self._t
+
+    @property
+    def tick(self) -> int:
+        return self._tick
+
+    def truth(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.integrator.q, self.integrator.qd

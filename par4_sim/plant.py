@@ -1,0 +1,109 @@
+"""The simulator core behind the plant node and the offline in-process simulator (no rclpy).
+
+    plant = Plant.from_config(seed=1)          # or Plant(load_node_params("plant"), seed=1)
+    s = plant.reset()                          # at rest at plant.initial_pose, torque off
+    s = plant.step(tau)                        # one control period T = sample_time; None = torque off
+
+step() holds the command over the period and integrates `internal_steps` sub-steps; everything is
+deterministic, so the same seed and commands give bit-identical states.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from par4_control.config import ConfigError, load_node_params
+from par4_control.kinematics import Robot
+
+from .drives import DriveBackend, DriveParams, SimBackend
+from .faults import FaultState
+from .model import ClosedChainModel, PhysicalParams
+
+
+@dataclass(frozen=True)
+class PlantState:
+    """One period's outputs: the measurement the controller sees and the simulator's truth."""
+
+    t: float  # s
+    tick: int
+    q: np.ndarray  # measured, rad
+    qd: np.ndarray  # measured (backward difference), rad/s
+    effort: np.ndarray  # applied joint torque over the last period, N·m
+    q_true: np.ndarray
+    qd_true: np.ndarray
+    pose: np.ndarray  # platform (x, y, z, theta), m and rad
+
+
+class Plant:
+    """Simulated (or real, through `backend`) robot advanced one control period at a time."""
+
+    def __init__(self, params: dict[str, Any], seed: int = 0, backend: DriveBackend | None = None) -> None:
+        try:
+            self.sample_time = float(params["sample_time"])
+            self.internal_steps = int(params["internal_steps"])
+            self.initial_pose = np.asarray(params["initial_pose"], dtype=float).reshape(4)
+        except (KeyError, ValueError) as exc:
+            raise ConfigError(f"plant parameters: {exc}") from exc
+        self.model: ClosedChainModel | None = None
+        if backend is None:
+            kind = params.get("backend", "sim")
+            if kind != "sim":
+                raise ConfigError(f"backend {kind!r} needs a DriveBackend instance; only 'sim' is built in")
+            self.model = ClosedChainModel(Robot.from_params(params), PhysicalParams.from_params(params))
+            backend = SimBackend(self.model, DriveParams.from_params(params), self.sample_time,
+                                 self.internal_steps, seed=seed, initial_pose=self.initial_pose)
+        self.backend = backend
+        self._faults = FaultState()
+
+    @staticmethod
+    def from_config(path: str | Path | None = None, seed: int = 0) -> Plant:
+        """From the `plant` section of config/par4.yaml (or another parameter file)."""
+        return Plant(load_node_params("plant", path), seed=seed)
+
+    def reset(self, pose: np.ndarray | None = None) -> PlantState:
+        """At rest at pose (default initial_pose), torque off, t = 0; faults are kept."""
+        self.backend.reset(self.initial_pose if pose is None else pose)
+        return self.state()
+
+    def step(self, tau_cmd: np.ndarray | None) -> PlantState:
+        """One period with tau_cmd (N·m at the joints, (4,)) held, or torque off for None.
+
+        A non-finite or wrong-length command raises ValueError before anything moves.
+        """
+        if tau_cmd is None:
+            self.backend.torque_off()
+        else:
+            self.backend.apply(tau_cmd)
+        self.backend.advance()
+        return self.state()
+
+    def set_faults(self, faults: FaultState) -> None:
+        self.backend.set_faults(faults)
+        self._faults = faults
+
+    @property
+    def faults(self) -> FaultState:
+        return self._faults
+
+    @property
+    def t(self) -> float:
+        return self.backend.time
+
+    @property
+    def tick(self) -> int:
+        return self.backend.tick
+
+    def state(self) -> PlantState:
+        r = self.backend.read()
+        q_true, qd_true = self.backend.truth()
+        return PlantState(self.t, self.tick, r.q, r.qd, r.effort, q_true, qd_true, self.backend.pose)
+
+    def closure_error(self) -> float:
+        """Loop-closure gap of the simulated mechanism (m), from Pinocchio's frames."""
+        if self.model is None:
+            raise RuntimeError("closure_error needs the simulated backend")
+        return self.model.closure_error()

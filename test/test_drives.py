@@ -1,0 +1,189 @@
+"""par4_sim.drives and par4_sim.faults: the signal chain between command and joint, and the fault
+state's wire format."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from par4_control.config import load_node_params
+from par4_msgs_py.wiring import FAULT_FIELDS
+from par4_sim.drives import DriveBackend, DriveParams, SimBackend, condition_command
+from par4_sim.faults import MAX_DELAY_STEPS, FaultState
+from par4_sim.model import SimulationError
+from par4_sim.plant import Plant
+
+PARAMS = load_node_params("plant")
+DRIVE = DriveParams.from_params(PARAMS)
+TAU_STEP = DRIVE.dac_step * DRIVE.torque_per_volt  # N·m per DAC code
+
+
+@pytest.fixture
+def plant() -> Plant:
+    p = Plant(PARAMS, seed=0)
+    p.reset()
+    return p
+
+
+def test_params_from_config() -> None:
+    assert DRIVE.gear_ratio == PARAMS["model.gear_ratio"]
+    assert DRIVE.dac_step == pytest.approx(16.0 / 4096)
+    assert DRIVE.encoder_step == pytest.approx(2 * np.pi / (131072 * 25))
+    lo, hi = DRIVE.torque_limit
+    assert lo == pytest.approx(-95.0) and hi == pytest.approx(95.0 - TAU_STEP)
+    assert isinstance(Plant(PARAMS).backend, DriveBackend)
+
+
+def test_saturation_and_quantisation(plant: Plant) -> None:
+    lo, hi = DRIVE.torque_limit
+    s = plant.step(np.array([1e4, -1e4, 200.0, -96.0]))
+    assert np.array_equal(s.effort, [hi, lo, hi, lo])
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        cmd = rng.uniform(-90, 90, 4)
+        plant.reset()  # one period of such torques is fine; twenty in a row would wreck the robot
+        eff = plant.step(cmd).effort
+        codes = eff / TAU_STEP
+        assert np.allclose(codes, np.round(codes), atol=1e-9)  # on the DAC grid
+        assert np.all(np.abs(eff - cmd) <= TAU_STEP / 2 + 1e-12)  # nearest code
+    assert np.array_equal(condition_command(np.zeros(4), DRIVE), np.zeros(4))
+
+
+def test_a_wrecked_robot_stops_cleanly(plant: Plant) -> None:
+    """Full torque for long enough reaches a singularity: SimulationError, state unchanged."""
+    cmd = np.array([95.0, -95.0, 95.0, -95.0])
+    last = plant.state()
+    with pytest.raises(SimulationError):
+        for _ in range(200):
+            last = plant.step(cmd)
+    s = plant.state()
+    assert s.tick == last.tick and np.array_equal(s.q_true, last.q_true) and plant.closure_error() < 1e-9
+    assert plant.reset().tick == 0
+
+
+def test_alpha_scales_the_applied_torque(plant: Plant) -> None:
+    alpha = np.array([0.85, 0.75, 0.8, 0.7])
+    cmd = np.array([1.0, -2.0, 3.0, 0.5])
+    plant.set_faults(FaultState(alpha=alpha))
+    eff = plant.step(cmd).effort
+    assert np.allclose(eff, alpha * condition_command(cmd, DRIVE), rtol=0, atol=1e-15)
+
+
+def test_transport_and_fault_delay() -> None:
+    params = dict(PARAMS, **{"drive.transport_delay_steps": 1})
+    plant = Plant(params, seed=0)
+    plant.reset()
+    plant.set_faults(FaultState(command_delay_steps=2))
+    cmds = [np.full(4, float(k + 1)) for k in range(8)]
+    efforts = [plant.step(c).effort for c in cmds]
+    # 3 periods late in total: zeros first, then the commands in order.
+    for k, eff in enumerate(efforts):
+        want = np.zeros(4) if k < 3 else condition_command(cmds[k - 3], DRIVE)
+        assert np.array_equal(eff, want), k
+    # Torque off acts at once and drops what was in flight.
+    assert np.array_equal(plant.step(None).effort, np.zeros(4))
+    assert np.array_equal(plant.step(cmds[0]).effort, np.zeros(4))
+
+
+@pytest.mark.parametrize("bad", [
+    [np.nan, 0.0, 0.0, 0.0], [0.0, np.inf, 0.0, 0.0], [1.0, 2.0, 3.0], [[1.0, 2.0, 3.0, 4.0]], "abcd", None,
+])
+def test_bad_commands_are_refused_and_never_integrated(plant: Plant, bad: object) -> None:
+    s0 = plant.step(np.full(4, 0.5))
+    if bad is None:  # None is torque off at the Plant level: check the backend refuses it
+        with pytest.raises(ValueError):
+            plant.backend.apply(bad)  # type: ignore[arg-type]
+        return
+    with pytest.raises(ValueError):
+        plant.step(bad)  # type: ignore[arg-type]
+    s1 = plant.state()
+    assert s1.tick == s0.tick and np.array_equal(s1.q_true, s0.q_true)
+    assert np.all(np.isfinite(plant.step(np.full(4, 0.5)).q_true))  # still alive, last valid command
+
+
+def test_encoder_quantisation_and_speed_estimate(plant: Plant) -> None:
+    """Positions to the encoder step; velocity = counts differenced over the last internal step."""
+    step = DRIVE.encoder_step
+    h = plant.sample_time / plant.internal_steps
+    for _ in range(5):
+        s = plant.step(np.full(4, 2.0))
+        assert np.allclose(s.q / step, np.round(s.q / step), atol=1e-6)
+        assert np.all(np.abs(s.q - s.q_true) <= step / 2 + 1e-12)
+        before = np.array(plant.backend.integrator.q_before_last)
+        assert np.allclose(s.qd, (np.round(s.q_true / step) - np.round(before / step)) * step / h)
+        assert np.allclose(s.qd, s.qd_true, rtol=0.1, atol=2 * step / h)  # lags half a sub-step only
+
+
+def test_dropout_repeats_the_last_reading(plant: Plant) -> None:
+    plant.step(np.full(4, 3.0))
+    plant.set_faults(FaultState(encoder_dropout=1.0))
+    frozen = plant.state().q
+    for _ in range(3):
+        s = plant.step(np.full(4, 3.0))
+        assert np.array_equal(s.q, frozen) and np.array_equal(s.qd, np.zeros(4))
+    assert not np.array_equal(s.q_true, frozen)
+
+
+def _noisy_run(seed: int) -> np.ndarray:
+    plant = Plant(PARAMS, seed=seed)
+    plant.set_faults(FaultState(sensor_noise_std=1e-4, encoder_dropout=0.2))
+    s = plant.reset()
+    out = []
+    for _ in range(40):
+        s = plant.step(600.0 * (np.full(4, 0.3) - s.q) - 6.0 * s.qd)
+        out.append(np.concatenate([s.q, s.qd, s.effort, s.q_true, s.pose]))
+    return np.array(out)
+
+
+def test_noise_is_repeatable_with_the_seed() -> None:
+    a, b, c = _noisy_run(5), _noisy_run(5), _noisy_run(6)
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, c)
+    plant = Plant(PARAMS, seed=5)  # reset re-seeds: a second run on one plant repeats the first
+    plant.set_faults(FaultState(sensor_noise_std=1e-4, encoder_dropout=0.2))
+    first = [plant.step(np.zeros(4)).q for _ in range(3)]
+    plant.reset()
+    assert all(np.array_equal(x, plant.step(np.zeros(4)).q) for x in first)
+
+
+def test_reset_starts_at_rest_at_the_pose(plant: Plant) -> None:
+    pose = np.array([0.02, -0.03, -0.48, 0.1])
+    s = plant.reset(pose)
+    assert s.t == 0.0 and s.tick == 0
+    assert np.allclose(s.pose, pose, atol=1e-12) and np.array_equal(s.qd_true, np.zeros(4))
+    assert np.array_equal(s.effort, np.zeros(4))
+    with pytest.raises(ValueError):
+        plant.reset(np.array([0.0, 0.0, -2.0, 0.0]))  # unreachable
+    plant.reset()
+    for k in range(1, 4):
+        assert plant.step(None).t == pytest.approx(k * plant.sample_time)
+
+
+def test_fault_state_wire_format() -> None:
+    f = FaultState(alpha=(0.85, 0.75, 0.8, 0.7), payload_mass=2.0, force=(1.0, -2.0, 3.0, 0.5),
+                   mass_scale=1.1, friction_scale=0.9, sensor_noise_std=1e-4, encoder_dropout=0.05,
+                   command_delay_steps=2)
+    arr = f.to_array(12.5)
+    assert arr.shape == (len(FAULT_FIELDS),) and FAULT_FIELDS[0] == "stamp" and arr[0] == 12.5
+    named = dict(zip(FAULT_FIELDS, arr, strict=True))
+    assert named["alpha_2"] == 0.75 and named["force_z"] == 3.0 and named["torque_z"] == 0.5
+    assert named["payload_mass"] == 2.0 and named["command_delay_steps"] == 2.0
+    assert FaultState.from_array(arr) == f
+    assert FaultState.from_array(FaultState().to_array(0.0)).is_nominal
+
+
+@pytest.mark.parametrize("bad", [
+    {"alpha": (0.0, 1, 1, 1)}, {"alpha": (1.2, 1, 1, 1)}, {"alpha": (1, 1, 1)}, {"payload_mass": -1.0},
+    {"mass_scale": 0.0}, {"friction_scale": -0.1}, {"sensor_noise_std": np.nan}, {"encoder_dropout": 1.5},
+    {"command_delay_steps": 1.5}, {"command_delay_steps": MAX_DELAY_STEPS + 1}, {"force": (0, 0, np.inf, 0)},
+])
+def test_fault_state_validation(bad: dict) -> None:
+    with pytest.raises(ValueError):
+        FaultState(**bad)
+
+
+def test_sim_backend_is_the_default() -> None:
+    plant = Plant(PARAMS)
+    assert isinstance(plant.backend, SimBackend)
+    with pytest.raises(ValueError):
+        Plant(dict(PARAMS, backend="can"))
