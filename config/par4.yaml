@@ -29,12 +29,14 @@
       platform_base_mass: 0.25  # kg, lower bar (arms 3, 4) of the plastic platform
       platform_top_mass: 0.20   # kg, upper bar (arms 1, 2), translates with the parallelogram
       platform_bar_mass: 0.04   # kg, each parallelogram bar pair lumped as one rod of length h
-      payload_mass: 0.0         # kg, fixed payload on the upper bar; the fault state's payload adds to it
+      payload_mass: 0.0         # kg, fixed payload at P (lower bar); the fault state's payload adds to it
       gravity: 9.81             # m/s², along -z
-      # N·m·s/rad at the joint (gear + motor). Chosen as b = 13.4 s^-1 x M_jj at home (0, 0, -0.5, 0):
-      # M_jj = 0.0685, 0.0685, 0.0747, 0.0747 kg·m² there (0.058-0.092 on the circle); the TDE loop
-      # at Kd*·T = 2 needs b/M of roughly 12-15 s^-1 to be linearly stable.
-      viscous_friction: [0.92, 0.92, 1.0, 1.0]
+      # N·m·s/rad at the joint (gear + motor + amplifier). The paper's SPD-TDE gains sit on the discrete
+      # stability boundary (Kd*·T = 2), so the testbench must have had real joint damping; 3.5 is the
+      # smallest round value at which they stay stable on the circle with the 2 kg payload (gain check
+      # spectral radius < 0.995; M_jj 0.15-0.27 kg·m² there, 0.058-0.092 unloaded). At the motor that
+      # is 3.5 / 25² = 0.0056 N·m·s/rad, 0.59 N·m at 1000 rpm.
+      viscous_friction: [3.5, 3.5, 3.5, 3.5]
       coulomb_friction: [0.30, 0.30, 0.30, 0.30]   # N·m at the joint
       coulomb_velocity: 0.01    # rad/s, width of the tanh smoothing of Coulomb friction (its slope
                                 # c/v_c sets the plant's step limit: h x friction_scale x c/(v_c M) < 2)

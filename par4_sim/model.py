@@ -12,7 +12,7 @@ Constraints (pin.RigidConstraintModel CONTACT_3D, 15 rows): rod tip of arm i on 
 (arms 1, 2 on the upper bar, 3, 4 on the lower bar), and the parallelogram bar's tip (h along its
 local y) on the upper bar's origin, so upper bar = P + h (-sin theta, cos theta, 0). 19 - 15 = 4
 free: the shoulders. Inertias: upper arm (mass, CoM, inertia) plus the reflected rotor inertia
-rotor x gear² about the shoulder axis; lower arms uniform rods; lower bar and upper bar (+ payload)
+rotor x gear² about the shoulder axis; lower arms uniform rods; lower bar and upper bar (+ half the payload each)
 point masses; the parallelogram bars one rod of length h turning about P.
 
 Coordinate partitioning: the state is (q_a, qd_a) of the shoulders only. Every evaluation rebuilds
@@ -277,10 +277,12 @@ class ClosedChainModel:
             rot = np.diag([0.0, s * p.upper_arm_inertia + p.reflected_inertia, s * p.upper_arm_inertia])
             inert[js] = pin.Inertia(s * p.upper_arm_mass, np.array([p.upper_arm_com, 0, 0]), rot)
             inert[jl] = _rod(s * p.lower_arm_mass, self._l2, 2, -1.0)
-        inert[self.lower_bar] = pin.Inertia(s * p.platform_base_mass, np.zeros(3), np.zeros((3, 3)))
+        # The payload rides on the platform as a whole, half on each bar, so that (as the paper notes
+        # for case 2) every kinematic chain carries an equal share of it.
+        half = 0.5 * p.payload_mass
+        inert[self.lower_bar] = pin.Inertia(s * p.platform_base_mass + half, np.zeros(3), np.zeros((3, 3)))
         inert[self.bar] = _rod(s * p.platform_bar_mass, self._h, 1, 1.0)
-        inert[self.upper_bar] = pin.Inertia(s * p.platform_top_mass + p.payload_mass, np.zeros(3),
-                                            np.zeros((3, 3)))
+        inert[self.upper_bar] = pin.Inertia(s * p.platform_top_mass + half, np.zeros(3), np.zeros((3, 3)))
         self.model.gravity = pin.Motion(np.array([0, 0, -p.gravity, 0, 0, 0]))
         self._visc = [p.friction_scale * b for b in p.viscous_friction]
         self._coul = [p.friction_scale * c for c in p.coulomb_friction]
