@@ -29,7 +29,7 @@
       platform_base_mass: 0.25  # kg, lower bar (arms 3, 4) of the plastic platform
       platform_top_mass: 0.20   # kg, upper bar (arms 1, 2), translates with the parallelogram
       platform_bar_mass: 0.04   # kg, each parallelogram bar pair lumped as one rod of length h
-      payload_mass: 0.0         # kg, fixed payload at P (lower bar); the fault state's payload adds to it
+      payload_mass: 0.0         # kg, fixed payload shared by both bars; the fault state's payload adds to it
       gravity: 9.81             # m/s², along -z
       # N·m·s/rad at the joint (gear + motor + amplifier). The paper's SPD-TDE gains sit on the discrete
       # stability boundary (Kd*·T = 2), so the testbench must have had real joint damping; 3.5 is the

@@ -123,7 +123,7 @@ CONTROLLER_CODES = {name: float(i) for i, name in enumerate(CONTROLLER_TYPES)}
 FAULT_FIELDS: tuple[str, ...] = (
     "stamp",  # s, node-clock time from which this state is in force
     "alpha_1", "alpha_2", "alpha_3", "alpha_4",  # motor efficiency (eq. 9), 1 = healthy
-    "payload_mass",  # kg at the control point P (on the lower bar)
+    "payload_mass",  # kg on the platform, shared by its two bars
     "force_x", "force_y", "force_z", "torque_z",  # external wrench on the platform, N and N·m
     "mass_scale",  # modelling error: true link masses / nominal
     "friction_scale",  # modelling error: true friction / nominal

@@ -110,8 +110,8 @@ def test_mass_matrix_lumped_with_massless_lower_arms() -> None:
         m = _model(lower_arm_mass=0.0, mass_scale=scale, payload_mass=payload)
         p = m.params
         i_arm = p.reflected_inertia + scale * (p.upper_arm_inertia + p.upper_arm_mass * p.upper_arm_com**2)
-        m_b, m_t, m_p = (scale * p.platform_base_mass + payload, scale * p.platform_top_mass,
-                         scale * p.platform_bar_mass)
+        m_b, m_t, m_p = (scale * p.platform_base_mass + payload / 2, scale * p.platform_top_mass + payload / 2,
+                         scale * p.platform_bar_mass)  # the payload is shared by both bars
         h = GEO.h
         for pose in _workspace(3)[::5]:
             q = _ik(pose)
@@ -187,7 +187,7 @@ def test_unpowered_platform_falls(model: ClosedChainModel) -> None:
 
 
 def test_payload_and_mass_scale_at_run_time(model: ClosedChainModel) -> None:
-    """A 2 kg payload at P (lower bar) adds J_z^T m g to G; mass_scale scales the link weights."""
+    """A 2 kg payload (on both bars) adds J_z^T m g to G; mass_scale scales the link weights."""
     q = _ik(np.array([0.03, 0.02, -0.5, 0.1]))
     g0 = model.gravity(q)
     j = K.jacobian(GEO, model.pose, q)[0]

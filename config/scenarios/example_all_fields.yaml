@@ -1,6 +1,6 @@
 # Every documented scenario field, for operators building their own (not part of the paper).
 #   alpha_1..alpha_4     motor efficiency (eq. 9), 1 = healthy, (0, 1]
-#   payload_mass         kg at the control point P
+#   payload_mass         kg on the platform (shared by both bars)
 #   force_x/y/z, torque_z  external wrench on the platform, N and N·m (J^T F_ext in eq. 9)
 #   mass_scale           modelling error: true link masses / the nominal model's
 #   friction_scale       modelling error: true friction / nominal
