@@ -1,9 +1,11 @@
 """ik_service: batch inverse kinematics of the platform (par4_msgs/srv/SolveIK).
 
-Large batches are dominated by Python message objects, not by the IK (8000 poses: ~3 ms of IK).
-Requests are read with one buffer join per field, and the response reuses the request's point
-objects (the request is this call's own deserialised copy) instead of constructing one
-JointTrajectoryPoint per pose, which costs about as much as everything else together.
+Large batches are dominated by Python message objects, not by the IK (8000 poses: ~2-4 ms of IK,
+~50-100 ms for rclpy to deserialise the request). Requests are read with one buffer join per field,
+and the response reuses the request's point objects (the request is this call's own deserialised
+copy): constructing a JointTrajectoryPoint per pose costs ~4x as much as refilling one.
+Exceptions other than the ValueError of a bad request are caught too: a bug costs one request
+(success = false, "internal error: ..."), not the service.
 """
 
 from __future__ import annotations
@@ -50,16 +52,15 @@ class IkService(Node):
             response.success, response.message = False, str(exc)
             self.get_logger().warning(f"refused IK request: {exc}")
             return response
+        try:
+            response.joints = to_trajectory(result, request.poses)
+            response.status = array.array("B", np.asarray(result.status, dtype=np.uint8).tobytes())
+            response.reason = result.reason
         except Exception as exc:  # a bug must cost one request, not the service
-            response.success, response.message = False, f"internal error: {type(exc).__name__}: {exc}"
-            self.get_logger().error(f"IK request failed: {type(exc).__name__}: {exc}")
-            return response
+            self.get_logger().error(f"IK response failed: {type(exc).__name__}: {exc}")
+            return type(response)(success=False, message=f"internal error: {type(exc).__name__}: {exc}")
         response.success = True
-        ok = int(result.ok.sum())
-        response.message = f"{ok} of {len(pose)} poses solved"
-        response.joints = to_trajectory(result, request.poses)
-        response.status = array.array("B", np.asarray(result.status, dtype=np.uint8).tobytes())
-        response.reason = result.reason
+        response.message = f"{int(result.ok.sum())} of {len(pose)} poses solved"
         return response
 
     def parse(self, traj: JointTrajectory) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:

@@ -8,6 +8,8 @@ the plan, which is how `par4 launch` knows a run is over.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import rclpy
 from builtin_interfaces.msg import Duration
@@ -20,6 +22,8 @@ from par4_control.config import ConfigError
 from par4_control.trajectory import check_rates, path_from_params, plan
 from par4_msgs_py.runtime import declare_from_config, publisher, run_node, subscription
 from par4_msgs_py.wiring import JOINT_NAMES, POSE_NAMES, SERVICES
+
+IK_RETRY = 10.0  # s of wall time without an IK answer before the request is sent again
 
 
 def duration(t: float) -> Duration:
@@ -52,6 +56,7 @@ class TrajectoryGenerator(Node):
         self.pose_sub = subscription(self, "platform_pose", self.on_pose)
         self.pose: np.ndarray | None = None
         self.future = None
+        self.asked = 0.0
         self.end_time: float | None = None
         self.exit_code = 0
         self.timer = self.create_timer(0.05, self.step, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -69,6 +74,13 @@ class TrajectoryGenerator(Node):
                 self.get_logger().info(f"trajectory complete at t = {now:.3f} s")
                 self.finish(0)
             return
+        if self.future is not None and not self.future.done() and time.monotonic() - self.asked > IK_RETRY:
+            # A request sent right after discovery can go unanswered (the server had not yet matched
+            # our reply reader): ask again rather than wait forever.
+            self.get_logger().warning(f"no IK answer after {IK_RETRY:.0f} s; asking again")
+            self.future.cancel()
+            self.future = None
+            self.pose_sub = self.pose_sub or subscription(self, "platform_pose", self.on_pose)
         if self.future is not None or self.pose is None or not self.client.service_is_ready():
             return
         p = self.params
@@ -86,9 +98,14 @@ class TrajectoryGenerator(Node):
         )
         self.future = self.client.call_async(req)
         self.future.add_done_callback(self.on_ik)
-        self.destroy_subscription(self.pose_sub)  # planned: 200 Hz of poses would only cost CPU
+        self.asked = time.monotonic()
+        if self.pose_sub is not None:
+            self.destroy_subscription(self.pose_sub)  # planned: 200 Hz of poses would only cost CPU
+            self.pose_sub = None
 
     def on_ik(self, future) -> None:
+        if future.cancelled() or future is not self.future:
+            return
         res = future.result()
         if res is None or not res.success:
             self.refuse(f"IK service refused the plan: {getattr(res, 'message', 'no response')}")
