@@ -7,6 +7,7 @@ in any ROS 2 node.
 
 from __future__ import annotations
 
+import gc
 import sys
 from collections.abc import Callable, Iterable
 from typing import Any
@@ -63,6 +64,10 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     code = 0
     try:
         node = factory()
+        # Start-up objects never die: move them out of the collector's view, and collect young
+        # objects less often, so a 200 Hz loop is not paused by full collections of them.
+        gc.freeze()
+        gc.set_threshold(50_000, 20, 100)
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

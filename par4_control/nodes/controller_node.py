@@ -1,9 +1,10 @@
 """controller: PD, SPD or SPD-TDE at 200 Hz on the node clock.
 
-Lockstep (use_sim_time): the tick is the arrival of the plant's state for that tick; the first
-command waits until the reference exists and `wait_for_subscribers` listen on the command topic,
-so start-up never depends on process timing. Real time: a 200 Hz timer on the node clock uses the
-latest state. Gains and controller_type change live through the standard parameter services; each
+A tick is the arrival of the plant's state for that tick (200 Hz), so the command answers the
+newest measurement at once. Lockstep (use_sim_time): the first command waits until the reference
+exists and `wait_for_subscribers` listen on the command topic, so start-up never depends on process
+timing. Real time: a 200 Hz timer on the node clock watches for a state that stops coming and then
+commands zero torque. Gains and controller_type change live through the standard parameter services; each
 change is validated as a whole (gain_check) and taken at the next tick, blended over blend_time.
 """
 
@@ -109,6 +110,8 @@ class ControllerNode(Node):
         self.state = (stamp, q, qd)
         if self.lockstep:
             self.try_tick(stamp)
+        elif stamp > self.last_tick:
+            self.tick(stamp)
 
     # ---- ticks --------------------------------------------------------------------------------
     def retry_pending(self) -> None:
@@ -125,7 +128,10 @@ class ControllerNode(Node):
         self.tick(stamp)
 
     def on_timer(self) -> None:
-        self.tick(self.get_clock().now().nanoseconds * 1e-9)
+        """Real time: ticks come with the states; if they stop, command zero torque each period."""
+        now = self.get_clock().now().nanoseconds * 1e-9
+        if self.state is None or now - self.state[0] > float(self.params["state_timeout"]):
+            self.tick(now)
 
     def tick(self, now: float) -> None:
         wall = time.perf_counter()

@@ -64,20 +64,20 @@ class PlantNode(Node):
         self.applied_fault_stamp: float | None = None
         self.last_cmd: np.ndarray | None = None
         self.missed = 0  # consecutive periods without a valid command
-        self.counts = {"ticks": 0, "rejected": 0, "watchdog_off": 0, "refused_publishers": 0}
+        self.counts = {"ticks": 0, "rejected": 0, "watchdog_off": 0, "refused_publishers": 0, "late_commands": 0}
         self.step_us: list[float] = []
-        self.wait_us: list[float] = []  # lockstep: state out -> command in
-        self.sent_at = 0.0
+        self.wait_us: list[float] = []  # state out -> first command in (lockstep: the whole round trip)
+        self.period_ms: list[float] = []  # realtime: timer period
+        self.sent_at: float | None = None
+        self.last_tick_wall: float | None = None
         self.started = False
         self.awaiting = False
         self.refusing = False
-        self.t_offset = 0.0  # realtime: node-clock time of t = 0
 
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.mode == "lockstep":
             self.create_timer(0.01, self.try_start, clock=steady)
         else:
-            self.t_offset = self.get_clock().now().nanoseconds * 1e-9
             self.create_timer(self.period, self.on_realtime_tick, clock=steady)
         self.create_timer(1.0, self.publish_diagnostics, clock=steady)
         self.get_logger().info(f"plant ({self.mode}) at {1 / self.period:.0f} Hz, "
@@ -86,7 +86,9 @@ class PlantNode(Node):
     # ---- time -----------------------------------------------------------------------------------
     def now(self) -> float:
         """Time on the graph's clock: sim time in lockstep, the node clock in real time."""
-        return self.plant.t + self.t_offset
+        if self.mode == "lockstep":
+            return self.plant.t
+        return self.get_clock().now().nanoseconds * 1e-9
 
     def stamp(self):
         return Time(nanoseconds=int(round(self.now() * 1e9))).to_msg()
@@ -121,9 +123,11 @@ class PlantNode(Node):
         tau = self.valid_command(msg)
         if tau is not None:
             self.last_cmd, self.missed = tau, 0
-        if self.mode == "lockstep" and self.awaiting:
+        if self.sent_at is not None:
             self.wait_us.append((time.perf_counter() - self.sent_at) * 1e6)
-            del self.wait_us[:-1000]
+            del self.wait_us[:-20000]
+            self.sent_at = None
+        if self.mode == "lockstep" and self.awaiting:
             if tau is None:
                 self.missed += 1
             self.awaiting = False
@@ -192,7 +196,14 @@ class PlantNode(Node):
             self.publish_tick()
             return
         self.missed += 1  # reset by every valid command that arrives before the next tick
+        if self.missed > 1 and self.last_cmd is not None:
+            self.counts["late_commands"] += 1  # no fresh command for the period just ended
         self.refusing = self.cmd_sub.get_publisher_count() > 1
+        wall = time.perf_counter()
+        if self.last_tick_wall is not None:
+            self.period_ms.append((wall - self.last_tick_wall) * 1e3)
+            del self.period_ms[:-20000]
+        self.last_tick_wall = wall
         self.advance()
         self.publish_tick()
 
@@ -220,7 +231,10 @@ class PlantNode(Node):
             "faults_applied": str(self.plant.faults),
             "step_cost_us_p50": f"{np.percentile(cost, 50):.1f}",
             "step_cost_us_p99": f"{np.percentile(cost, 99):.1f}",
-            "command_wait_us_p50": f"{np.percentile(self.wait_us or [0.0], 50):.1f}",
+            "state_to_command_us_p50": f"{np.percentile(self.wait_us or [0.0], 50):.1f}",
+            "state_to_command_us_p99": f"{np.percentile(self.wait_us or [0.0], 99):.1f}",
+            "period_ms_p50": f"{np.percentile(self.period_ms or [0.0], 50):.3f}",
+            "period_ms_p99": f"{np.percentile(self.period_ms or [0.0], 99):.3f}",
             "command_publishers": str(self.cmd_sub.get_publisher_count()),
             **{k: str(v) for k, v in self.counts.items()},
         }

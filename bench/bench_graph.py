@@ -1,0 +1,129 @@
+#!/usr/bin/env python3
+"""Controller compute per tick; lockstep real-time factor of the whole five-process graph; real-time
+mode period jitter, state -> command latency and deadline misses. Prints figures, asserts nothing.
+
+    .venv/bin/python bench/bench_graph.py [--lockstep-seconds 10] [--realtime-seconds 50]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+
+from par4_control.controllers import Controller, Gains  # noqa: E402
+from par4_control.reference import JointReference  # noqa: E402
+from par4_msgs_py.convert import pack  # noqa: E402
+from par4_msgs_py.wiring import COMMAND_LAYOUT, CONTROLLER_STATE_LAYOUT  # noqa: E402
+
+
+def controller_compute(n: int = 20000) -> None:
+    ctrl = Controller(Gains())
+    t = np.arange(8001) * 0.005
+    q = 0.1 * np.sin(np.outer(t, np.ones(4)))
+    ref = JointReference(0.0, t, q, q, q)
+    rng = np.random.default_rng(0)
+    times = []
+    for k in range(n):
+        q_m, qd_m = rng.normal(size=4) * 1e-3, rng.normal(size=4) * 1e-3
+        t0 = time.perf_counter()
+        a, b, c = ref.sample((k % 8000) * 0.005)
+        out = ctrl.update(a, b, c, q_m, qd_m)
+        pack(COMMAND_LAYOUT, out.tau)
+        pack(CONTROLLER_STATE_LAYOUT, np.zeros(CONTROLLER_STATE_LAYOUT.shape))
+        times.append(time.perf_counter() - t0)
+    us = np.array(times) * 1e6
+    print(f"controller compute per tick (SPD-TDE, reference lookup + law + 2 messages packed): "
+          f"p50 {np.percentile(us, 50):.1f} us, p99 {np.percentile(us, 99):.1f} us (target p99 < 100 us)")
+
+
+class Probe:
+    """Watches /clock and /diagnostics from this process while the graph runs."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from rosgraph_msgs.msg import Clock
+
+        rclpy.init()
+        self.rclpy = rclpy
+        self.node = rclpy.create_node("bench_graph_probe")
+        self.clock: list[tuple[float, float]] = []
+        self.diag: dict[str, dict[str, str]] = {}
+        self.node.create_subscription(Clock, "/clock", self.on_clock, QoSProfile(depth=10,
+                                      reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self.on_diag, 10)
+        self.stop = False
+        self.thread = threading.Thread(target=self.spin, daemon=True)
+        self.thread.start()
+
+    def spin(self) -> None:
+        while not self.stop:
+            self.rclpy.spin_once(self.node, timeout_sec=0.05)
+
+    def on_clock(self, msg) -> None:
+        self.clock.append((time.perf_counter(), msg.clock.sec + msg.clock.nanosec * 1e-9))
+
+    def on_diag(self, msg) -> None:
+        for st in msg.status:
+            self.diag[st.name] = {kv.key: kv.value for kv in st.values}
+
+    def close(self) -> None:
+        self.stop = True
+        self.thread.join()
+        self.node.destroy_node()
+        self.rclpy.try_shutdown()
+
+
+def run(mode: str, seconds: float, probe: Probe, log: Path) -> None:
+    from par4_tools.graph import GraphConfig
+    from par4_tools.launch import run_graph
+
+    code = run_graph(GraphConfig(controller="spd_tde", mode=mode, duration=seconds), log, timeout=20 * seconds + 120)
+    if code != 0:
+        print(f"  {mode} run failed ({code}); logs in {log}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--lockstep-seconds", type=float, default=10.0)
+    ap.add_argument("--realtime-seconds", type=float, default=50.0)
+    args = ap.parse_args()
+    controller_compute()
+    probe = Probe()
+    try:
+        run("lockstep", args.lockstep_seconds, probe, REPO / "out" / "bench_graph" / "lockstep")
+        pts = [(w, s) for w, s in probe.clock if s > 0]
+        if len(pts) > 10:
+            (w0, s0), (w1, s1) = pts[0], pts[-1]
+            print(f"lockstep real-time factor of the whole graph: {(s1 - s0) / (w1 - w0):.2f}x "
+                  f"({s1 - s0:.1f} s simulated in {w1 - w0:.1f} s wall; target >= 10x)")
+        probe.diag.clear()
+        run("realtime", args.realtime_seconds, probe, REPO / "out" / "bench_graph" / "realtime")
+        plant, ctrl = probe.diag.get("par4/plant", {}), probe.diag.get("par4/controller", {})
+        ticks = max(int(plant.get("ticks", "0")), 1)
+        late = int(plant.get("late_commands", "0"))
+        print(f"realtime: plant period p50 {plant.get('period_ms_p50')} ms, p99 {plant.get('period_ms_p99')} ms; "
+              f"state -> command p50 {plant.get('state_to_command_us_p50')} us, p99 "
+              f"{plant.get('state_to_command_us_p99')} us (target < 2 ms)")
+        print(f"realtime: {late} periods without a fresh command in {ticks} ticks = "
+              f"{late * 10000 / ticks:.1f} per 10,000 (target <= 10); controller compute p99 "
+              f"{ctrl.get('compute_us_p99')} us, controller deadline misses {ctrl.get('deadline_miss')}")
+    finally:
+        probe.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
