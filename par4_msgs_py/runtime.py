@@ -8,14 +8,16 @@ in any ROS 2 node.
 from __future__ import annotations
 
 import gc
+import signal
 import sys
 from collections.abc import Callable, Iterable
 from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from par4_control.config import ConfigError, load_node_params
 
@@ -57,9 +59,14 @@ def subscription(node: Node, key: str, callback: Callable, raw: bool = False):
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Jazzy demo shape: init, spin, Ctrl-C / external shutdown, destroy, try_shutdown.
 
-    The node may set `exit_code` (int) and call `rclpy.try_shutdown()` to stop with that status.
+    SIGINT and SIGTERM end the spin between callbacks, never inside one, so a node's last tick
+    is published whole (rclpy's own handler would shut the context down mid-callback). The node
+    may set `exit_code` (int) and call `rclpy.try_shutdown()` to stop with that status.
     """
-    rclpy.init(args=sys.argv if args is None else args)
+    rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
+    stop: list[int] = []
+    previous = {sig: signal.signal(sig, lambda signum, frame: stop.append(signum))
+                for sig in (signal.SIGINT, signal.SIGTERM)}
     node = None
     code = 0
     try:
@@ -68,13 +75,18 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         # objects less often, so a 200 Hz loop is not paused by full collections of them.
         gc.freeze()
         gc.set_threshold(50_000, 20, 100)
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ConfigError as exc:
         print(f"[par4] configuration refused: {exc}", file=sys.stderr)
         code = 2
     finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         if node is not None:
             code = code or int(getattr(node, "exit_code", 0) or 0)
             node.destroy_node()

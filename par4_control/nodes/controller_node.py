@@ -121,11 +121,21 @@ class ControllerNode(Node):
     def try_tick(self, stamp: float) -> None:
         if stamp <= self.last_tick:
             return  # this tick is answered already
-        if self.reference is None or self.cmd_pub.get_subscription_count() < self.wait_for:
+        if self.reference is None or not self.listeners_ready():
             self.pending = stamp  # lockstep: the plant waits for us, so wait for what we need
             return
         self.pending = None
         self.tick(stamp)
+
+    def listeners_ready(self) -> bool:
+        """Lockstep: the plant (and, when recording, the recorder) listen to what we publish."""
+        recorder = self.wait_for > 1
+        return (self.cmd_pub.get_subscription_count() >= self.wait_for
+                and (not recorder or self.state_pub.get_subscription_count() >= 1))
+
+    def destroy_node(self) -> None:
+        self.get_logger().info(f"stopping after {self.counts['ticks']} commands: {self.counts}")
+        super().destroy_node()
 
     def on_timer(self) -> None:
         """Real time: ticks come with the states; if they stop, command zero torque each period."""

@@ -1,0 +1,84 @@
+"""The whole graph: five processes in lockstep on the paper's circle, recorded.
+
+One module-scoped set of runs (a shortened circle) serves every assertion: SPD-TDE tracks far better
+than PD; the ROS run equals the in-process simulator to 1e-9; a second identical run gives the same
+bag contents; nothing published is missing from the bag.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+
+from par4_sim import offline
+from par4_tools.graph import GraphConfig
+from par4_tools.launch import run_graph
+from par4_tools.report import analyse_bag, read_run
+
+DURATION = 3.0  # s of the circle: long enough to separate the laws, short enough for the suite
+DETERMINISTIC = ("/clock", "/par4/joint_states", "/par4/platform_pose", "/par4/reference", "/par4/task_reference",
+                 "/par4/torque_command", "/par4/controller_state", "/par4/fault_state")
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    base = tmp_path_factory.mktemp("graph")
+    out = {}
+    for name, ctrl in (("pd", "pd"), ("spd_tde", "spd_tde"), ("spd_tde_again", "spd_tde")):
+        bag = base / name
+        cfg = GraphConfig(controller=ctrl, mode="lockstep", bag=str(bag), duration=DURATION,
+                          metadata={"case": "case1_nominal", "controller": ctrl})
+        code = run_graph(cfg, base / f"{name}_logs", timeout=300)
+        assert code == 0, (base / f"{name}_logs").as_posix()
+        out[name] = (bag, base / f"{name}_logs")
+    return out
+
+
+def test_spd_tde_tracks_far_better_than_pd(runs):
+    pd, tde = analyse_bag(runs["pd"][0]), analyse_bag(runs["spd_tde"][0])
+    assert np.all(np.isfinite(pd.tracking_rmse_deg)) and np.all(np.isfinite(tde.tracking_rmse_deg))
+    assert tde.tracking_rmse_deg.mean() < 0.3 * pd.tracking_rmse_deg.mean()
+    assert tde.sync_rmse_deg.mean() < 0.3 * pd.sync_rmse_deg.mean()
+
+
+def test_lockstep_run_equals_the_in_process_simulator(runs):
+    ros = read_run(runs["spd_tde"][0])
+    sim = offline.run("spd_tde", None, duration=DURATION)
+    n = min(len(sim.t), len(ros.t))
+    assert n >= int(DURATION / 0.005)
+    assert np.allclose(ros.t[:n], sim.t[:n], atol=1e-9, rtol=0)
+    assert np.allclose(ros.q[:n], sim.q[:n], atol=1e-9, rtol=0)
+    assert np.allclose(ros.q_d[:n], sim.q_d[:n], atol=1e-9, rtol=0)
+    assert np.allclose(ros.tau[:n], sim.tau[:n], atol=1e-9, rtol=0)
+
+
+def _payloads(bag: Path) -> dict[str, list[bytes]]:
+    out: dict[str, list[bytes]] = {}
+    with AnyReader([bag]) as reader:
+        for conn, _, raw in reader.messages():
+            out.setdefault(conn.topic, []).append(bytes(raw))
+    return out
+
+
+def test_identical_lockstep_runs_give_identical_bag_contents(runs):
+    a, b = _payloads(runs["spd_tde"][0]), _payloads(runs["spd_tde_again"][0])
+    for topic in DETERMINISTIC:
+        n = min(len(a[topic]), len(b[topic]))  # the run's last ticks depend on when the launcher stops it
+        assert n > 0 and a[topic][:n] == b[topic][:n], topic
+
+
+def test_nothing_published_is_missing_from_the_bag(runs):
+    bag, logs = runs["spd_tde"]
+    counts = {t: len(v) for t, v in _payloads(bag).items()}
+    plant_ticks = int(re.search(r"after (\d+) ticks", (logs / "plant.log").read_text()).group(1))
+    commands = int(re.search(r"stopping after (\d+) commands", (logs / "controller.log").read_text()).group(1))
+    assert counts["/par4/joint_states"] == plant_ticks + 1  # tick 0 and one per step
+    assert counts["/par4/platform_pose"] == plant_ticks + 1
+    assert counts["/clock"] == plant_ticks + 1
+    assert counts["/par4/torque_command"] == commands
+    assert counts["/par4/controller_state"] == commands
+    assert counts["/par4/reference"] == 1 and counts["/par4/task_reference"] == 1
