@@ -1,0 +1,38 @@
+"""`par4 launch` failure paths: an unreachable path is refused before anything moves, a malformed
+scenario is refused at start with file, line and reason, and the launcher exits non-zero."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+
+import yaml
+
+from par4_control.config import DEFAULT_PARAMS_FILE
+from par4_tools.graph import GraphConfig
+from par4_tools.launch import run_graph
+
+
+def test_unreachable_path_is_refused_before_anything_moves(tmp_path):
+    doc = yaml.safe_load(DEFAULT_PARAMS_FILE.read_text())
+    doc["trajectory_generator"]["ros__parameters"]["circle"]["radius"] = 0.6  # far outside the workspace
+    params = tmp_path / "par4.yaml"
+    params.write_text(yaml.safe_dump(doc))
+    logs = tmp_path / "logs"
+    code = run_graph(GraphConfig(params_file=str(params), duration=2.0), logs, timeout=120)
+    assert code == 1
+    gen = (logs / "trajectory_generator.log").read_text()
+    assert "plan refused, nothing will move" in gen and "unreachable" in gen
+    assert int(re.search(r"after (\d+) ticks", (logs / "plant.log").read_text()).group(1)) == 0
+
+
+def test_malformed_scenario_is_refused_at_start(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("fault_injector:\n  ros__parameters:\n    scenario:\n      initial: {alpha_9: 0.5}\n")
+    proc = subprocess.run([sys.executable, "-m", "par4_sim.nodes.fault_node", "--ros-args", "-p",
+                           f"scenario:={bad}"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert f"{bad}:4: unknown fault field 'alpha_9'" in proc.stderr
+    logs = tmp_path / "logs"
+    assert run_graph(GraphConfig(scenario=str(bad), duration=1.0), logs, timeout=120) == 1
