@@ -57,7 +57,7 @@ LATCHED = QoS(reliable=True, transient_local=True, depth=1)
 # Fault states are published ahead of their effective time (field "stamp"), so a late joiner must
 # get every pending one: keep the scenario's whole schedule.
 SCHEDULE = QoS(reliable=True, transient_local=True, depth=100)
-CLOCK = QoS(reliable=True, transient_local=False, depth=10)
+CLOCK = QoS(reliable=True, transient_local=False, depth=1000)  # as deep as a stream: the bag holds every tick
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,423 @@
+"""Typed rosbag2 (MCAP, version 9) writing and reading over `rosbags`, without rosbag2 itself.
+
+Facts this module is built on (checked against rosbags 0.11.9, rclpy 7.1 / Fast DDS):
+
+* rosbags' Writer defaults to sqlite3; we always ask for MCAP, version 9, and create every
+  connection from the Jazzy typestore, so the MCAP carries ros2msg schemas (Foxglove, PlotJuggler
+  and mcap_ros2 decode from them) and the type hash (RIHS01).
+* Raw CDR from an rclpy subscription created with ``raw=True`` is accepted. rclpy's
+  ``serialize_message`` output is not safe to store: a message ending in an empty float64 sequence
+  (e.g. a JointState without effort) comes out with trailing padding that rosbags' deserializer
+  refuses ("CDR message size mismatch"), and other messages carry uninitialised padding bytes.
+  Serialise with :func:`serialize` (the typestore's ``serialize_cdr``) instead.
+* Raw CDR delivered by Fast DDS keeps whatever stale bytes the publisher's payload pool held in the
+  alignment padding, so identical messages can arrive as different bytes. :func:`canonical` re-encodes
+  through the typestore (zero padding); the recorder uses it so bag payloads are deterministic.
+* rosbags' MCAP writer closes a chunk only past 1 MiB and writes the summary (and metadata.yaml) only
+  on close; it has no chunk-size option. :class:`BagWriter` plugs in a subclass that closes chunks at
+  ``chunk_bytes`` and on :meth:`BagWriter.flush`, and flushes the file each time, so a SIGKILLed
+  recording loses at most the pending chunk (measured with the recorder at the experiment's four
+  200 Hz streams, 64 KiB chunks: 28-290 messages, at most 0.36 s). Neither rosbags' reader ("File
+  end magic is invalid") nor mcap's seeking reader (it reads garbage as the footer) opens such a
+  truncated file; :func:`recover` scans it linearly and stops at the first incomplete record, and
+  :func:`reindex` rewrites it as a complete bag.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import subprocess
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import yaml
+from mcap.exceptions import McapError
+from mcap.records import Channel as McapChannel
+from mcap.records import Chunk, Message, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from rosbags.interfaces import (
+    Connection,
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer, WriterError
+from rosbags.rosbag2.metadata import parse_qos
+from rosbags.rosbag2.storage_mcap import McapWriter
+from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys.store import Typestore
+
+from par4_msgs_py import wiring
+
+VERSION = 9
+STORAGE = StoragePlugin.MCAP
+# 64 KiB is ~0.25 s of the experiment's streams (~250 kB/s): the SIGKILL loss bound stays small
+# while chunk and index overhead stays well under 1 %.
+DEFAULT_CHUNK_BYTES = 64 * 1024
+SIDECAR = "par4_recorder.json"  # counts and custom data, rewritten on every flush and on close
+
+
+class BagError(RuntimeError):
+    """A bag that cannot be written or read as asked; the message says why."""
+
+
+@lru_cache(maxsize=1)
+def typestore() -> Typestore:
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def check_type(msgtype: str, store: Typestore | None = None) -> None:
+    """Refuse types the Jazzy typestore does not know (e.g. par4_msgs), naming the fix."""
+    store = store or typestore()
+    if msgtype not in store.fielddefs:
+        raise BagError(
+            f"message type {msgtype!r} is not in the rosbags ROS2_JAZZY typestore; recorded topics "
+            "must use standard interfaces, or register the definition first "
+            "(rosbags.typesys.get_types_from_msg + Typestore.register) and pass that typestore"
+        )
+
+
+def serialize(msg: object, msgtype: str) -> bytes:
+    """A rosbags message object -> canonical CDR (what a raw subscription delivers, zero padding)."""
+    return bytes(typestore().serialize_cdr(msg, msgtype))
+
+
+def deserialize(data: bytes | memoryview, msgtype: str) -> Any:
+    return typestore().deserialize_cdr(bytes(data), msgtype)
+
+
+def canonical(data: bytes | memoryview, msgtype: str) -> bytes:
+    """Re-encode CDR so that equal messages are equal bytes (padding zeroed); validates as it goes."""
+    store = typestore()
+    return bytes(store.serialize_cdr(store.deserialize_cdr(bytes(data), msgtype), msgtype))
+
+
+def qos_to_rosbags(qos: wiring.QoS) -> Qos:
+    """Wiring QoS -> rosbags' offered-QoS record (deadline etc. unspecified, as rmw's defaults)."""
+    zero = QosTime(0, 0)
+    return Qos(
+        history=QosHistory.KEEP_LAST,
+        depth=qos.depth,
+        reliability=QosReliability.RELIABLE if qos.reliable else QosReliability.BEST_EFFORT,
+        durability=QosDurability.TRANSIENT_LOCAL if qos.transient_local else QosDurability.VOLATILE,
+        deadline=zero,
+        lifespan=zero,
+        liveliness=QosLiveliness.SYSTEM_DEFAULT,
+        liveliness_lease_duration=zero,
+        avoid_ros_namespace_conventions=False,
+    )
+
+
+def qos_from_rosbags(profiles: Sequence[Qos]) -> wiring.QoS:
+    """The recorded offered QoS -> wiring QoS (the first profile; volatile reliable when none)."""
+    if not profiles:
+        return wiring.STREAM
+    q = profiles[0]
+    return wiring.QoS(
+        reliable=q.reliability != QosReliability.BEST_EFFORT,
+        transient_local=q.durability == QosDurability.TRANSIENT_LOCAL,
+        depth=max(1, q.depth),
+    )
+
+
+def git_revision(repo: str | Path | None = None) -> str:
+    """`git describe`-style revision of the checkout ("unknown" outside git), for custom_data."""
+    cwd = Path(repo) if repo else Path(__file__).resolve().parent.parent
+    try:
+        out = subprocess.run(
+            ["git", "describe", "--always", "--dirty", "--abbrev=12"],
+            cwd=cwd, capture_output=True, text=True, timeout=10, check=True,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return out.stdout.strip() or "unknown"
+
+
+class _ChunkedMcapWriter(McapWriter):
+    """rosbags' MCAP storage with a configurable chunk size and an explicit flush."""
+
+    chunk_bytes = DEFAULT_CHUNK_BYTES
+
+    def write(self, connection: Connection, timestamp: int, data: bytes | memoryview) -> None:
+        super().write(connection, timestamp, data)
+        if self.chunk.bio.tell() >= self.chunk_bytes:
+            self.flush()
+
+    def flush(self) -> None:
+        # Only a chunk holding messages is closed: schema/channel records of topics that have not
+        # spoken yet stay pending and land in front of their first message.
+        if self.chunk.msgs:
+            self.close_chunk()
+        self.bio.flush()
+
+
+class _Writer(Writer):
+    STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: _ChunkedMcapWriter}
+
+
+def _stringify(custom_data: Mapping[str, Any]) -> dict[str, str]:
+    """custom_data must be str -> str; other values are stored as JSON so they round-trip."""
+    return {str(k): v if isinstance(v, str) else json.dumps(v) for k, v in custom_data.items()}
+
+
+class BagWriter:
+    """Writes one rosbag2 bag directory: ``<path>/<name>.mcap`` + ``metadata.yaml`` (+ sidecar)."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        custom_data: Mapping[str, Any] | None = None,
+        *,
+        chunk_bytes: int = DEFAULT_CHUNK_BYTES,
+        store: Typestore | None = None,
+    ) -> None:
+        self.path = Path(path)
+        self._store = store or typestore()
+        try:
+            self._writer = _Writer(self.path, version=VERSION, storage_plugin=STORAGE)
+            self._writer.open()
+        except WriterError as exc:
+            raise BagError(str(exc)) from exc
+        storage = self._writer.storage
+        assert isinstance(storage, _ChunkedMcapWriter)
+        storage.chunk_bytes = max(1, int(chunk_bytes))
+        self._storage = storage
+        self._connections: dict[str, Connection] = {}
+        self.counts: dict[str, int] = {}
+        self.custom_data: dict[str, str] = {}
+        for key, value in _stringify(custom_data or {}).items():
+            self.set_custom_data(key, value)
+        self._closed = False
+        self._write_sidecar()
+
+    @property
+    def mcap_path(self) -> Path:
+        return self._storage.path
+
+    def set_custom_data(self, key: str, value: Any) -> None:
+        (key, value), = _stringify({key: value}).items()
+        self.custom_data[key] = value
+        self._writer.set_custom_data(key, value)
+
+    def add_topic(self, topic: str, msgtype: str, qos: wiring.QoS | Sequence[Qos] = ()) -> Connection:
+        """Register a topic with its schema and the QoS its publishers offer (recorded per topic)."""
+        if topic in self._connections:
+            raise BagError(f"topic {topic} already added")
+        check_type(msgtype, self._store)
+        offered = [qos_to_rosbags(qos)] if isinstance(qos, wiring.QoS) else list(qos)
+        conn = self._writer.add_connection(
+            topic, msgtype, typestore=self._store, offered_qos_profiles=offered
+        )
+        self._connections[topic] = conn
+        self.counts[topic] = 0
+        return conn
+
+    def write(self, topic: str, log_time_ns: int, data: bytes | memoryview, *, canon: bool = False) -> None:
+        """Append serialized CDR; `canon` re-encodes it first (deterministic bytes, validated)."""
+        conn = self._connections.get(topic)
+        if conn is None:
+            raise BagError(f"topic {topic} was not added to {self.path}")
+        if canon:
+            data = canonical(data, conn.msgtype)
+        self._writer.write(conn, int(log_time_ns), data)
+        self.counts[topic] += 1
+
+    def write_message(self, topic: str, log_time_ns: int, msg: object) -> None:
+        """Append a rosbags message object (typestore classes), serialised canonically."""
+        conn = self._connections.get(topic)
+        if conn is None:
+            raise BagError(f"topic {topic} was not added to {self.path}")
+        self.write(topic, log_time_ns, serialize(msg, conn.msgtype))
+
+    def flush(self) -> None:
+        """Close the pending chunk and push it to the OS: it survives a SIGKILL from now on."""
+        if not self._closed:
+            self._storage.flush()
+            self._write_sidecar()
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self.set_custom_data("par4.message_counts", json.dumps(self.counts, sort_keys=True))
+        self._writer.close()
+        self._closed = True
+        self._write_sidecar(closed=True)
+
+    def abort(self) -> None:
+        if not self._closed:
+            self._writer.abort()
+            self._closed = True
+
+    def _write_sidecar(self, closed: bool = False) -> None:
+        # Atomic replace: a reader (or a SIGKILL) never sees half a file.
+        body = {"closed": closed, "counts": self.counts, "custom_data": self.custom_data}
+        tmp = self.path / (SIDECAR + ".tmp")
+        tmp.write_text(json.dumps(body, indent=1, sort_keys=True))
+        tmp.replace(self.path / SIDECAR)
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+# --- reading ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    name: str
+    msgtype: str
+    count: int
+    qos: wiring.QoS
+
+
+@dataclass(frozen=True)
+class BagInfo:
+    path: Path
+    storage: str
+    version: int
+    custom_data: dict[str, str]
+    topics: dict[str, TopicInfo] = field(default_factory=dict)
+    start_ns: int = 0
+    duration_ns: int = 0
+
+
+@dataclass(frozen=True)
+class RawMessage:
+    topic: str
+    msgtype: str
+    log_time_ns: int
+    data: bytes
+
+
+def read_metadata(path: str | Path) -> dict[str, Any]:
+    """The bag directory's metadata.yaml (rosbag2_bagfile_information), or BagError."""
+    meta = Path(path) / "metadata.yaml"
+    try:
+        doc = yaml.safe_load(meta.read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise BagError(f"{meta}: {exc} (a killed recording has none: use bag.recover/reindex)") from exc
+    return doc.get("rosbag2_bagfile_information", {})
+
+
+def read_info(path: str | Path) -> BagInfo:
+    path = Path(path)
+    meta = read_metadata(path)
+    topics = {}
+    for entry in meta.get("topics_with_message_count", []):
+        tm = entry["topic_metadata"]
+        topics[tm["name"]] = TopicInfo(
+            tm["name"], tm["type"], int(entry.get("message_count", 0)),
+            qos_from_rosbags(parse_qos(tm.get("offered_qos_profiles") or [])),
+        )
+    return BagInfo(
+        path=path,
+        storage=str(meta.get("storage_identifier", "")),
+        version=int(meta.get("version", 0)),
+        custom_data={str(k): str(v) for k, v in (meta.get("custom_data") or {}).items()},
+        topics=topics,
+        start_ns=int(meta.get("starting_time", {}).get("nanoseconds_since_epoch", 0)),
+        duration_ns=int(meta.get("duration", {}).get("nanoseconds", 0)),
+    )
+
+
+def iter_raw(path: str | Path, topics: Sequence[str] | None = None) -> Iterator[RawMessage]:
+    """Messages of a closed bag in log-time order (rosbags' reader), optionally only `topics`."""
+    with Reader(Path(path)) as reader:
+        conns = [c for c in reader.connections if topics is None or c.topic in topics]
+        if not conns:
+            return
+        for conn, t, data in reader.messages(connections=conns):
+            yield RawMessage(conn.topic, conn.msgtype, t, bytes(data))
+
+
+def connection_qos(path: str | Path) -> dict[str, tuple[str, wiring.QoS]]:
+    """topic -> (msgtype, offered QoS) as recorded in the bag."""
+    with Reader(Path(path)) as reader:
+        out: dict[str, tuple[str, wiring.QoS]] = {}
+        for c in reader.connections:
+            out[c.topic] = (c.msgtype, qos_from_rosbags(getattr(c.ext, "offered_qos_profiles", [])))
+        return out
+
+
+def mcap_file(path: str | Path) -> Path:
+    path = Path(path)
+    if path.is_file():
+        return path
+    files = sorted(path.glob("*.mcap"))
+    if not files:
+        raise BagError(f"no .mcap file in {path}")
+    return files[0]
+
+
+def recover(path: str | Path) -> Iterator[RawMessage]:
+    """Messages of a possibly truncated MCAP (a SIGKILLed recording), in file order.
+
+    Scans records linearly and stops quietly at the first incomplete one; every chunk that was
+    completely written is returned whole, a partial chunk not at all.
+    """
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, McapChannel] = {}
+    with mcap_file(path).open("rb") as f:
+        records = StreamReader(f, emit_chunks=True, record_size_limit=1 << 30).records
+        while True:
+            try:
+                record = next(records)
+                inner = _chunk_records(record) if isinstance(record, Chunk) else [record]
+            except StopIteration:
+                return
+            except (McapError, struct.error, EOFError, ValueError):
+                return  # truncated tail: end of what was flushed
+            for rec in inner:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, McapChannel):
+                    channels[rec.id] = rec
+                elif isinstance(rec, Message) and rec.channel_id in channels:
+                    ch = channels[rec.channel_id]
+                    schema = schemas.get(ch.schema_id)
+                    yield RawMessage(ch.topic, schema.name if schema else "", rec.log_time, rec.data)
+
+
+def _chunk_records(chunk: Chunk) -> list[Any]:
+    if chunk.compression == "" and len(chunk.data) != chunk.uncompressed_size:
+        raise ValueError("truncated chunk")
+    return breakup_chunk(chunk)
+
+
+def reindex(src: str | Path, dst: str | Path) -> int:
+    """Rewrite a killed recording `src` as a complete bag `dst`; returns the messages recovered.
+
+    QoS comes from the wiring (the recorder offers the wiring's profiles), custom data from the
+    recorder's sidecar when there is one.
+    """
+    src = Path(src)
+    side = src / SIDECAR if src.is_dir() else src.parent / SIDECAR
+    custom: dict[str, str] = {}
+    if side.exists():
+        custom = dict(json.loads(side.read_text()).get("custom_data", {}))
+    custom["par4.recovered_from"] = str(src)
+    qos = {t.name: t.qos for t in wiring.TOPICS.values()}
+    n = 0
+    with BagWriter(dst, custom) as out:
+        for m in recover(src):
+            if m.topic not in out.counts:
+                out.add_topic(m.topic, m.msgtype, qos.get(m.topic, wiring.STREAM))
+            out.write(m.topic, m.log_time_ns, m.data)
+            n += 1
+    return n

@@ -1,0 +1,338 @@
+"""The recorder as a child process: every published sample is in the bag, readable by rosbags and by
+mcap + mcap_ros2; SIGINT and SIGTERM close cleanly; after SIGKILL the flushed chunks are recoverable.
+
+Waits have generous deadlines (they only bound a hang); nothing asserts on durations.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from builtin_interfaces.msg import Time  # noqa: E402
+from mcap.reader import make_reader  # noqa: E402
+from mcap_ros2.decoder import DecoderFactory  # noqa: E402
+from rclpy.duration import Duration  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+
+from par4_msgs_py import wiring  # noqa: E402
+from par4_msgs_py.convert import joint_state, pack, qos_profile  # noqa: E402
+from par4_tools import bag  # noqa: E402
+
+REPO = Path(__file__).resolve().parent.parent
+WAIT = 60.0  # s, upper bound on any wait (a hang fails instead of blocking CI)
+N = 300  # samples per stream topic
+METADATA = {"case": "1", "controller": "spd_tde", "scenario": "nominal", "gains": "kp=[1,2,3,4]"}
+JS, CS, TC, FS = (wiring.TOPICS[k].name for k in ("joint_states", "controller_state", "torque_command",
+                                                  "fault_state"))
+
+
+def _node(domain_id: int | None = None):
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    n = rclpy.create_node("recorder_test_pub", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(n)
+    yield n
+    ex.shutdown()
+    n.destroy_node()
+    rclpy.try_shutdown(context=ctx)
+
+
+@pytest.fixture
+def node():
+    yield from _node()
+
+
+def kill_domain() -> int:
+    """A second private domain for the SIGKILL test: a killed participant stays in discovery until
+    its lease expires (~20 s with Fast DDS), and meanwhile reliable writers of the same topics keep
+    waiting for its acknowledgements; other tests must not meet it."""
+    return 1 + (int(os.environ["ROS_DOMAIN_ID"]) + 49) % 100
+
+
+@pytest.fixture
+def kill_node():
+    yield from _node(kill_domain())
+
+
+def start_recorder(bag_path: Path, env: dict[str, str], *params: str) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "par4_tools.recorder_node", "--ros-args", "-p", f"bag_path:={bag_path}",
+           "-p", f"metadata:='{json.dumps(METADATA)}'", "-p", "flush_period:=0.1"]
+    for p in params:
+        cmd += ["-p", p]
+    return subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+
+
+def stop(proc: subprocess.Popen, sig: int) -> tuple[int, str]:
+    proc.send_signal(sig)
+    out, _ = proc.communicate(timeout=WAIT)
+    return proc.returncode, out
+
+
+def publishers(node):
+    return {key: node.create_publisher(
+        type(msg_for(key, 0)), wiring.TOPICS[key].name, qos_profile(wiring.TOPICS[key].qos))
+        for key in ("joint_states", "controller_state", "torque_command", "fault_state")}
+
+
+def values(key: str, i: int) -> np.ndarray:
+    layout = wiring.TOPICS[key].layout
+    size = layout.size if layout else wiring.N_JOINTS
+    return np.arange(size, dtype=float) * 0.001 + i
+
+
+def msg_for(key: str, i: int):
+    if key == "joint_states":
+        sec, nanosec = divmod(i * 5_000_000, 1_000_000_000)  # tick i at 200 Hz
+        v = values(key, i)
+        return joint_state(Time(sec=sec, nanosec=nanosec), v, -v, 2 * v)
+    return pack(wiring.TOPICS[key].layout, values(key, i))
+
+
+def wait_matched(pubs, proc) -> None:
+    deadline = time.monotonic() + WAIT
+    while any(p.get_subscription_count() == 0 for p in pubs.values()):
+        assert proc.poll() is None, proc.communicate()[0]
+        assert time.monotonic() < deadline, "recorder never matched the publishers"
+        time.sleep(0.05)
+
+
+def wait_sidecar(path: Path, topic: str, n: int, proc) -> None:
+    """Until the recorder's last flush counted n samples of `topic` (it has taken them)."""
+    deadline = time.monotonic() + WAIT
+    while True:
+        assert proc.poll() is None and time.monotonic() < deadline
+        try:
+            if json.loads((path / bag.SIDECAR).read_text())["counts"].get(topic, 0) >= n:
+                return
+        except (OSError, ValueError):
+            pass
+        time.sleep(0.05)
+
+
+def handshake(path: Path, proc, probes: dict[str, tuple]) -> None:
+    """Publish one probe per writer and wait until the recorder has taken it.
+
+    A writer that counts the recorder's subscription may still be unknown to the recorder's reader
+    (discovery is not symmetric), and a volatile reader skips what it missed; after its probe is
+    recorded, nothing that writer publishes can fall in that gap.
+    """
+    wait_matched({t: p for t, (p, _) in probes.items()}, proc)
+    for pub, msg in probes.values():
+        pub.publish(msg)
+    for topic in probes:
+        wait_sidecar(path, topic, 1, proc)
+
+
+def publish_all(node, proc, path: Path, n: int = N) -> dict[str, int]:
+    """A latched fault_state before matching (it must still arrive), a probe (index -1) per stream,
+    then n samples per stream."""
+    pubs = publishers(node)
+    pubs["fault_state"].publish(msg_for("fault_state", 7))
+    streams = ("joint_states", "controller_state", "torque_command")
+    handshake(path, proc, {wiring.TOPICS[k].name: (pubs[k], msg_for(k, -1)) for k in streams})
+    wait_matched(pubs, proc)
+    for i in range(n):
+        for key in ("joint_states", "controller_state", "torque_command"):
+            pubs[key].publish(msg_for(key, i))
+    for p in pubs.values():
+        assert p.wait_for_all_acked(Duration(seconds=WAIT))
+    return {JS: n + 1, CS: n + 1, TC: n + 1, FS: 1}
+
+
+def check_decoded(topic: str, i: int, msg) -> None:
+    """A decoded message (rosbags or mcap_ros2 object) equals what was published as sample i."""
+    key = {t.name: k for k, t in wiring.TOPICS.items()}[topic]
+    if topic == JS:
+        assert list(msg.name) == list(wiring.JOINT_NAMES)
+        np.testing.assert_array_equal(np.asarray(msg.position), values(key, i))
+        np.testing.assert_array_equal(np.asarray(msg.velocity), -values(key, i))
+        assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == i * 5_000_000
+    else:
+        np.testing.assert_array_equal(np.asarray(msg.data), values(key, i))
+        layout = wiring.TOPICS[key].layout
+        assert [(d.label, d.size) for d in msg.layout.dim] == list(layout.dims)
+
+
+def index_of(topic: str, msg) -> int:
+    data = msg.position if topic == JS else msg.data
+    return int(round(float(data[0])))
+
+
+def test_sigint_records_everything_readable_by_rosbags_and_mcap(node, ros_env, tmp_path):
+    path = tmp_path / "run"
+    proc = start_recorder(path, ros_env)
+    sent = publish_all(node, proc, path)
+    rc, out = stop(proc, signal.SIGINT)
+    assert rc == 0, out
+    assert "bag closed" in out
+
+    info = bag.read_info(path)
+    assert info.storage == "mcap" and info.version == 9
+    for key, value in METADATA.items():
+        assert info.custom_data[key] == value
+    assert info.custom_data["git_revision"]
+    counts = json.loads(info.custom_data["par4.message_counts"])
+    sidecar = json.loads((path / bag.SIDECAR).read_text())
+    assert sidecar["closed"] is True
+    for topic, n in sent.items():
+        assert counts[topic] == n and sidecar["counts"][topic] == n and info.topics[topic].count == n
+    assert set(info.topics) == {wiring.TOPICS[k].name for k in wiring.RECORDED}
+    assert info.topics[FS].qos.transient_local and not info.topics[JS].qos.transient_local
+
+    # rosbags: every sample, in order per topic, decodes to what was sent; payloads are canonical.
+    seen: dict[str, list[int]] = {t: [] for t in sent}
+    for m in bag.iter_raw(path, list(sent)):
+        assert bag.canonical(m.data, m.msgtype) == m.data
+        decoded = bag.deserialize(m.data, m.msgtype)
+        i = index_of(m.topic, decoded)
+        check_decoded(m.topic, i, decoded)
+        seen[m.topic].append(i)
+    every = [-1, *range(N)]  # the probe, then the samples
+    assert seen == {JS: every, CS: every, TC: every, FS: [7]}
+
+    # mcap + mcap_ros2: the schemas are in the file, the same samples decode.
+    mcap_counts: Counter[str] = Counter()
+    with bag.mcap_file(path).open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for schema, channel, _message, decoded in reader.iter_decoded_messages(topics=list(sent)):
+            assert schema is not None and schema.encoding == "ros2msg" and schema.data
+            check_decoded(channel.topic, index_of(channel.topic, decoded), decoded)
+            mcap_counts[channel.topic] += 1
+            if channel.topic == FS:
+                assert "transient_local" in channel.metadata["offered_qos_profiles"]
+        assert reader.get_summary().statistics.message_count == sum(c.count for c in info.topics.values())
+    assert dict(mcap_counts) == sent
+
+
+def test_sigterm_closes_cleanly(node, ros_env, tmp_path):
+    path = tmp_path / "run"
+    proc = start_recorder(path, ros_env)
+    sent = publish_all(node, proc, path, n=50)
+    rc, out = stop(proc, signal.SIGTERM)
+    assert rc == 0, out
+    info = bag.read_info(path)
+    assert {t: info.topics[t].count for t in sent} == sent
+    assert sum(1 for _ in bag.iter_raw(path, list(sent))) == sum(sent.values())
+
+
+def test_sigkill_leaves_flushed_chunks_recoverable(kill_node, ros_env, tmp_path):
+    path = tmp_path / "run"
+    env = dict(ros_env, ROS_DOMAIN_ID=str(kill_domain()))
+    proc = start_recorder(path, env, "flush_period:=0.2", "chunk_kib:=8")
+    sent = publish_all(kill_node, proc, path, n=400)
+    # The sidecar is rewritten after each flush: once it counts everything, it is all on disk.
+    deadline = time.monotonic() + WAIT
+    flushed: dict[str, int] = {}
+    while sum(flushed.values()) < sum(sent.values()):
+        assert time.monotonic() < deadline, "recorder never flushed"
+        time.sleep(0.1)
+        try:
+            flushed = json.loads((path / bag.SIDECAR).read_text())["counts"]
+        except (OSError, ValueError):
+            pass
+    proc.kill()
+    proc.communicate(timeout=WAIT)
+    assert not (path / "metadata.yaml").exists()  # a killed rosbag2 recording has no metadata
+
+    recovered: Counter[str] = Counter()
+    for m in bag.recover(path):
+        decoded = bag.deserialize(m.data, m.msgtype)
+        if m.topic in sent:
+            check_decoded(m.topic, index_of(m.topic, decoded), decoded)
+        recovered[m.topic] += 1
+    assert sum(recovered.values()) > 0
+    for topic, n in flushed.items():
+        assert recovered[topic] >= n  # everything counted at the last flush is on disk
+
+    fixed = tmp_path / "fixed"
+    assert bag.reindex(path, fixed) == sum(recovered.values())
+    info = bag.read_info(fixed)
+    assert info.custom_data["case"] == METADATA["case"]
+    assert sum(1 for _ in bag.iter_raw(fixed)) == sum(recovered.values())
+
+
+def test_unknown_message_type_fails_clearly(tmp_path):
+    w = bag.BagWriter(tmp_path / "b")
+    with pytest.raises(bag.BagError, match="par4_msgs/msg/Nope.*not in the rosbags ROS2_JAZZY typestore"):
+        w.add_topic("/x", "par4_msgs/msg/Nope", wiring.STREAM)
+    w.close()
+
+
+def test_serialize_message_output_is_not_what_rosbags_reads():
+    """The fact bag.py documents: rclpy's serialize_message can end in padding rosbags refuses."""
+    from rclpy.serialization import serialize_message
+
+    msg = JointState(name=list(wiring.JOINT_NAMES), position=[0.1, 0.2, 0.3, 0.4])  # no velocity/effort
+    with pytest.raises(Exception, match="size mismatch"):
+        bag.deserialize(serialize_message(msg), "sensor_msgs/msg/JointState")
+    store = bag.typestore()
+    ok = store.types["sensor_msgs/msg/JointState"](
+        header=store.types["std_msgs/msg/Header"](
+            stamp=store.types["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=""),
+        name=list(wiring.JOINT_NAMES), position=np.array([0.1, 0.2, 0.3, 0.4]),
+        velocity=np.zeros(0), effort=np.zeros(0))
+    assert list(bag.deserialize(bag.serialize(ok, "sensor_msgs/msg/JointState"),
+                                "sensor_msgs/msg/JointState").name) == list(wiring.JOINT_NAMES)
+
+
+def test_sim_time_keeps_samples_from_before_clock_starts(node, ros_env, tmp_path):
+    from rosgraph_msgs.msg import Clock
+
+    path = tmp_path / "sim"
+    proc = start_recorder(path, ros_env, "use_sim_time:=true")
+    js = node.create_publisher(JointState, JS, qos_profile(wiring.STREAM))
+    clock = node.create_publisher(Clock, wiring.TOPICS["clock"].name, qos_profile(wiring.CLOCK))
+    handshake(path, proc, {JS: (js, msg_for("joint_states", -1))})
+    for i in range(3):  # no /clock yet
+        js.publish(msg_for("joint_states", i))
+    wait_sidecar(path, JS, 4, proc)
+    # The first /clock, 5 s; recorded (taken) before the next samples are published.
+    handshake(path, proc, {wiring.TOPICS["clock"].name: (clock, Clock(clock=Time(sec=5, nanosec=0)))})
+    for i in range(3, 6):
+        js.publish(msg_for("joint_states", i))
+    assert js.wait_for_all_acked(Duration(seconds=WAIT))
+    rc, out = stop(proc, signal.SIGINT)
+    assert rc == 0, out
+    logged = [(index_of(m.topic, bag.deserialize(m.data, m.msgtype)), m.log_time_ns)
+              for m in bag.iter_raw(path, [JS])]
+    assert sorted(logged) == [(-1, 0), (0, 0), (1, 0), (2, 0), (3, 5 * 10**9), (4, 5 * 10**9), (5, 5 * 10**9)]
+    assert "/clock" in bag.read_info(path).custom_data["par4.log_time"]
+
+
+def test_identical_runs_give_identical_payloads(node, ros_env, tmp_path):
+    """Fast DDS hands over stale bytes in CDR padding once its payload pool recycles (more samples
+    than the writer's depth, strings of varying length); the recorder re-encodes, so two identical
+    runs store identical payload bytes (without re-encoding these runs differ)."""
+    def one_run(path: Path) -> list[bytes]:
+        proc = start_recorder(path, ros_env)
+        pub = node.create_publisher(JointState, JS, qos_profile(wiring.STREAM))
+        handshake(path, proc, {JS: (pub, msg_for("joint_states", -1))})
+        for i in range(n):
+            msg = msg_for("joint_states", i)
+            msg.header.frame_id = "f" * (i % 7)
+            msg.name = [n + "x" * ((i + k) % 5) for k, n in enumerate(wiring.JOINT_NAMES)]
+            pub.publish(msg)
+        assert pub.wait_for_all_acked(Duration(seconds=WAIT))
+        rc, out = stop(proc, signal.SIGINT)
+        assert rc == 0, out
+        node.destroy_publisher(pub)
+        return [m.data for m in bag.iter_raw(path, [JS])]
+
+    n = wiring.STREAM.depth + 300
+    first, second = one_run(tmp_path / "a"), one_run(tmp_path / "b")
+    assert len(first) == n + 1 and first == second
