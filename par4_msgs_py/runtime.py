@@ -10,7 +10,8 @@ from __future__ import annotations
 import gc
 import signal
 import sys
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import rclpy
@@ -56,6 +57,21 @@ def subscription(node: Node, key: str, callback: Callable, raw: bool = False):
     return node.create_subscription(msg_class(t), t.name, callback, qos_profile(t.qos), raw=raw)
 
 
+@contextmanager
+def stop_on_signals() -> Iterator[list[int]]:
+    """SIGINT/SIGTERM append to the yielded list instead of interrupting: loops check it between
+    callbacks (rclpy's own handlers would shut the context down mid-callback). Restored on exit.
+    Use with rclpy.init(..., signal_handler_options=SignalHandlerOptions.NO)."""
+    stop: list[int] = []
+    previous = {sig: signal.signal(sig, lambda signum, frame: stop.append(signum))
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Jazzy demo shape: init, spin, Ctrl-C / external shutdown, destroy, try_shutdown.
 
@@ -64,9 +80,11 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     may set `exit_code` (int) and call `rclpy.try_shutdown()` to stop with that status.
     """
     rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
-    stop: list[int] = []
-    previous = {sig: signal.signal(sig, lambda signum, frame: stop.append(signum))
-                for sig in (signal.SIGINT, signal.SIGTERM)}
+    with stop_on_signals() as stop:
+        return _spin(factory, stop)
+
+
+def _spin(factory: Callable[[], Node], stop: list[int]) -> int:
     node = None
     code = 0
     try:
@@ -85,8 +103,6 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         print(f"[par4] configuration refused: {exc}", file=sys.stderr)
         code = 2
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
         if node is not None:
             code = code or int(getattr(node, "exit_code", 0) or 0)
             node.destroy_node()

@@ -11,12 +11,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import signal
 import sys
 import time
 from collections.abc import Callable
+from contextlib import ExitStack
 from pathlib import Path
-from types import FrameType
 
 import rclpy
 from rclpy.duration import Duration
@@ -27,6 +26,7 @@ from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
 
 from par4_msgs_py.convert import qos_profile
+from par4_msgs_py.runtime import stop_on_signals
 from par4_msgs_py.wiring import TOPICS
 
 from .bag import BagError, connection_qos, iter_raw
@@ -142,12 +142,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ["play", *argv]
     ns = parse_args(remove_ros_args(args)[1:])
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop: list[int] = []
-
-    def on_signal(signum: int, _frame: FrameType | None) -> None:
-        stop.append(signum)
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    signals = ExitStack()
+    stop = signals.enter_context(stop_on_signals())
     node = Node("player")
     code = 0
     try:
@@ -169,8 +165,7 @@ def main(argv: list[str] | None = None) -> int:
         code = 2
     finally:
         node.destroy_node()
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+        signals.close()
         rclpy.try_shutdown()
     return code
 

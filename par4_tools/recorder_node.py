@@ -30,13 +30,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import struct
 import sys
 import time
+from contextlib import ExitStack
 from dataclasses import replace
 from functools import partial
-from types import FrameType
 
 import rclpy
 from rclpy.exceptions import InvalidHandle
@@ -49,6 +48,7 @@ from rclpy.subscription import Subscription
 from rclpy.utilities import remove_ros_args
 
 from par4_msgs_py.convert import msg_class, qos_profile
+from par4_msgs_py.runtime import stop_on_signals
 from par4_msgs_py.wiring import RECORDED, TOPICS
 
 from .bag import DEFAULT_CHUNK_BYTES, BagError, BagWriter, git_revision
@@ -200,12 +200,8 @@ def main(argv: list[str] | None = None) -> int:
     # which the samples already received by DDS can no longer be taken. Here a signal only ends the
     # spin loop; we drain, then close the bag.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop: list[int] = []
-
-    def on_signal(signum: int, _frame: FrameType | None) -> None:
-        stop.append(signum)
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    signals = ExitStack()
+    stop = signals.enter_context(stop_on_signals())
     rec: Recorder | None = None
     executor = SingleThreadedExecutor()
     code = 0
@@ -232,8 +228,7 @@ def main(argv: list[str] | None = None) -> int:
             executor.remove_node(rec)
             rec.destroy_node()
         executor.shutdown()
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+        signals.close()
         rclpy.try_shutdown()
     return code
 
