@@ -63,6 +63,7 @@ def test_spd_tde_is_eq23_with_one_sample_delay():
             assert np.allclose(out.N_hat, taus[k - 1] - g.m_bar * qdd_past)
 
 
+@pytest.mark.filterwarnings("ignore:invalid value encountered")
 def test_output_is_saturated_and_never_nan():
     ctrl = Controller(Gains(controller_type="pd"))
     out = ctrl.update(np.full(4, 10.0), np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(4))

@@ -4,6 +4,7 @@
     tools/update_readme.py                         the interface table (from par4_msgs_py.wiring)
     tools/update_readme.py --results out/experiment  also the results table and figures of a
                                                    `make run`, copied to docs/results/
+    tools/update_readme.py --bench bench.txt       also the benchmark figures: `make bench > bench.txt`
 Sections sit between `<!-- BEGIN name -->` and `<!-- END name -->` markers.
 """
 
@@ -58,14 +59,25 @@ def results_section(out: Path) -> str:
     return "\n".join(lines)
 
 
+def _date(path: Path) -> str:
+    import time
+
+    return time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(path.stat().st_mtime))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--results", type=Path)
+    ap.add_argument("--bench", type=Path, help="output of `make bench`, pasted verbatim")
     args = ap.parse_args()
     text = README.read_text()
     text = replace(text, "interfaces", interface_table())
     if args.results:
         text = replace(text, "results", results_section(args.results))
+    if args.bench:
+        out = args.bench.read_text().strip()
+        text = replace(text, "bench", f"`make bench`, {_date(args.bench)}:\n\n"
+                       f"```\n{out}\n```")
     README.write_text(text)
     return 0
 
