@@ -4,7 +4,6 @@ whole five-node graph in lockstep and recorded, then the report from the bags al
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import subprocess
@@ -14,7 +13,7 @@ from pathlib import Path
 
 from par4_control.config import CONFIG_DIR, load_node_params
 
-from .graph import GraphConfig
+from .graph import GraphConfig, run_metadata
 from .launch import run_graph
 
 CASES = {
@@ -84,7 +83,6 @@ def main(argv: list[str]) -> int:
         parser.error(f"unknown case or controller: {', '.join(bad)}")
     out = Path(args.out)
     (out / "bags").mkdir(parents=True, exist_ok=True)
-    params = load_node_params("controller")
     duration = args.duration or float(load_node_params("trajectory_generator")["circle.duration"])
     revision = git_revision()
     bags = []
@@ -96,11 +94,9 @@ def main(argv: list[str]) -> int:
         if bag.exists():
             shutil.rmtree(bag)
         shutil.rmtree(out / "bags" / f"{name}_logs", ignore_errors=True)
-        gains = {k: params[k] for k in ("kp", "kd", "beta", "kp_star", "kd_star", "m_bar", "delay_steps")}
-        meta = {"case": CASES[case], "controller": ctrl, "scenario": f"config/scenarios/{CASES[case]}.yaml",
-                "gains": json.dumps(gains), "git_revision": revision, "mode": "lockstep"}
         cfg = GraphConfig(ctrl, str(CONFIG_DIR / "scenarios" / f"{CASES[case]}.yaml"), "lockstep", str(bag), None,
-                          args.duration, meta)
+                          args.duration)
+        cfg.metadata = run_metadata(cfg, case=CASES[case], git_revision=revision)
         print(f"[{i}/{len(runs)}] {name}", file=sys.stderr)
         progress = ClockProgress(name, duration)
         t0 = time.monotonic()

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import yaml
 
-from par4_control.config import find_params_file
+from par4_control.config import find_params_file, load_node_params
 from par4_msgs_py.wiring import EXECUTABLES, GRAPH_NODES
 
 MODES = ("lockstep", "realtime")
@@ -59,6 +59,19 @@ class GraphConfig:
     params_file: str | None = None
     duration: float | None = None  # override the circle's duration (s)
     metadata: dict[str, str] = field(default_factory=dict)
+
+
+GAIN_KEYS = ("controller_type", "kp", "kd", "beta", "kp_star", "kd_star", "m_bar", "delay_steps")
+
+
+def run_metadata(cfg: GraphConfig, **extra: str) -> dict[str, str]:
+    """What a bag's custom_data says about its run: scenario, controller, gains (the recorder adds
+    the git revision)."""
+    params = load_node_params("controller", cfg.params_file)
+    if cfg.controller:
+        params["controller_type"] = cfg.controller
+    return {"scenario": cfg.scenario or "nominal", "controller": str(params["controller_type"]),
+            "gains": json.dumps({k: params[k] for k in GAIN_KEYS}), "mode": cfg.mode, **extra}
 
 
 def build(cfg: GraphConfig) -> list[NodeSpec]:

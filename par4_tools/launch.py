@@ -16,7 +16,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .graph import MODES, GraphConfig, NodeSpec, build
+from .graph import MODES, GraphConfig, NodeSpec, build, run_metadata
 
 STOP_GRACE = 10.0  # s a node gets to exit after SIGINT before SIGTERM, then SIGKILL
 
@@ -138,8 +138,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--log-dir", default=None, help="node logs (default: <bag>/logs or out/logs)")
     parser.add_argument("--timeout", type=float, default=1800.0, help="wall-clock limit in s")
     args = parser.parse_args(argv)
-    cfg = GraphConfig(args.controller, args.scenario, args.mode, args.bag, args.params, args.duration,
-                      {"scenario": args.scenario or "nominal", "controller": args.controller or "configured"})
+    cfg = GraphConfig(args.controller, args.scenario, args.mode, args.bag, args.params, args.duration)
+    cfg.metadata = run_metadata(cfg)
     default_logs = Path(args.bag).parent / (Path(args.bag).name + "_logs") if args.bag else Path("out/logs")
     log_dir = Path(args.log_dir) if args.log_dir else default_logs
     code = run_graph(cfg, log_dir, args.timeout)

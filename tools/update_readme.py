@@ -21,6 +21,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
+from par4_control.metrics import comparable, paper_case, paper_reference  # noqa: E402
 from par4_msgs_py.wiring import interface_table  # noqa: E402
 
 README = REPO / "README.md"
@@ -42,17 +43,31 @@ def results_section(out: Path) -> str:
     stamp = (out / "RUN_INFO").read_text().strip() if (out / "RUN_INFO").exists() else ""
     lines = [f"Measured by `make run` ({stamp}). RMSE in degrees (eq. 39), mean over the four joints / pairs;",
              "per-joint values and the paper's numbers side by side are in the run's `report.md`.", "",
-             "| case | controller | tracking RMSE (deg) | synchronous RMSE (deg) |", "| --- | --- | --- | --- |"]
+             "| case | controller | tracking RMSE (deg) | paper | synchronous RMSE (deg) | paper |",
+             "| --- | --- | --- | --- | --- | --- |"]
+
+    def paper(case: str, kind: str, ctrl: str) -> str:
+        n = paper_case(case)
+        ref = paper_reference(n, kind, ctrl)
+        if ref is None:
+            return "-"
+        return f"{sum(ref) / 4:.4f}" if comparable(n) else "(= case 2, copy)"
+
     for (case, ctrl), m in sorted(table.items()):
-        lines.append(f"| {case} | {ctrl} | {sum(m['tracking']) / 4:.4f} | {sum(m['sync']) / 4:.4f} |")
-    RESULTS.mkdir(parents=True, exist_ok=True)
+        lines.append(f"| {case} | {ctrl} | {sum(m['tracking']) / 4:.4f} | {paper(case, 'tracking', ctrl)} | "
+                     f"{sum(m['sync']) / 4:.4f} | {paper(case, 'sync', ctrl)} |")
+    lines += ["", "The paper's Tables 7-8 (case 3) repeat Tables 5-6 digit for digit, so case 3 has no reference."]
+    (RESULTS / "figures").mkdir(parents=True, exist_ok=True)
     figs = sorted((out / "figures").glob("*.png"))
-    for f in figs:
-        shutil.copy(f, RESULTS / f.name)
+    for f in figs:  # same layout as the run's folder, so report.md's links work here too
+        shutil.copy(f, RESULTS / "figures" / f.name)
+    shutil.copy(out / "RUN_INFO", RESULTS / "RUN_INFO")
     shutil.copy(out / "metrics.csv", RESULTS / "metrics.csv")
     shutil.copy(out / "report.md", RESULTS / "report.md")
     lines.append("")
-    lines += [f"![{f.stem}](docs/results/{f.name})" for f in figs if "case1" in f.name or "xy" in f.name]
+    shown = ("case1_nominal_tracking_error", "case1_nominal_sync_error", "case3_efficiency_loss_tracking_error",
+             "case1_nominal_control", "case1_nominal_xy")
+    lines += [f"![{f.stem}](docs/results/figures/{f.name})" for f in figs if f.stem in shown]
     lines.append("")
     lines.append("All figures: [docs/results/](docs/results/); "
                  "full report: [docs/results/report.md](docs/results/report.md).")
