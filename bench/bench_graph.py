@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 import threading
 import time
@@ -48,21 +49,16 @@ def controller_compute(n: int = 20000) -> None:
 
 
 class Probe:
-    """Watches /clock and /diagnostics from this process while the graph runs."""
+    """Watches /diagnostics from this process while the graph runs."""
 
     def __init__(self) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
-        from rosgraph_msgs.msg import Clock
 
         rclpy.init()
         self.rclpy = rclpy
         self.node = rclpy.create_node("bench_graph_probe")
-        self.clock: list[tuple[float, float]] = []
         self.diag: dict[str, dict[str, str]] = {}
-        self.node.create_subscription(Clock, "/clock", self.on_clock, QoSProfile(depth=10,
-                                      reliability=ReliabilityPolicy.BEST_EFFORT))
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self.on_diag, 10)
         self.stop = False
         self.thread = threading.Thread(target=self.spin, daemon=True)
@@ -71,9 +67,6 @@ class Probe:
     def spin(self) -> None:
         while not self.stop:
             self.rclpy.spin_once(self.node, timeout_sec=0.05)
-
-    def on_clock(self, msg) -> None:
-        self.clock.append((time.perf_counter(), msg.clock.sec + msg.clock.nanosec * 1e-9))
 
     def on_diag(self, msg) -> None:
         for st in msg.status:
@@ -103,12 +96,16 @@ def main() -> int:
     controller_compute()
     probe = Probe()
     try:
-        run("lockstep", args.lockstep_seconds, probe, REPO / "out" / "bench_graph" / "lockstep")
-        pts = [(w, s) for w, s in probe.clock if s > 0]
-        if len(pts) > 10:
-            (w0, s0), (w1, s1) = pts[0], pts[-1]
-            print(f"lockstep real-time factor of the whole graph: {(s1 - s0) / (w1 - w0):.2f}x "
-                  f"({s1 - s0:.1f} s simulated in {w1 - w0:.1f} s wall; target >= 10x)")
+        log = REPO / "out" / "bench_graph" / "lockstep"
+        run("lockstep", args.lockstep_seconds, probe, log)
+        # From the plant's own log: wall stamps of tick 0 and of its stop, and the sim time reached.
+        text = (log / "plant.log").read_text()
+        start = re.search(r"\[INFO\] \[([\d.]+)\] \[plant\]: subscribers and fault state present", text)
+        end = re.search(r"\[INFO\] \[([\d.]+)\] \[plant\]: stopping at t = ([\d.]+) s", text)
+        if start and end:
+            wall, sim = float(end.group(1)) - float(start.group(1)), float(end.group(2))
+            print(f"lockstep real-time factor of the whole graph: {sim / wall:.2f}x ({sim:.1f} s simulated in "
+                  f"{wall:.1f} s wall, plant tick 0 to stop; target >= 10x)")
         probe.diag.clear()
         run("realtime", args.realtime_seconds, probe, REPO / "out" / "bench_graph" / "realtime")
         plant, ctrl = probe.diag.get("par4/plant", {}), probe.diag.get("par4/controller", {})

@@ -8,6 +8,7 @@ in any ROS 2 node.
 from __future__ import annotations
 
 import gc
+import os
 import signal
 import sys
 from collections.abc import Callable, Iterable, Iterator
@@ -57,6 +58,17 @@ def subscription(node: Node, key: str, callback: Callable, raw: bool = False):
     return node.create_subscription(msg_class(t), t.name, callback, qos_profile(t.qos), raw=raw)
 
 
+def make_executor():
+    """rclpy's EventsExecutor (rclpy.experimental in Jazzy's 7.1): it reacts to a message without
+    rebuilding a wait set per callback, which halves the lockstep round trip here (1.07 -> 0.45 ms
+    p50 state -> command). PAR4_EXECUTOR=single selects the classic SingleThreadedExecutor."""
+    if os.environ.get("PAR4_EXECUTOR", "events") == "single":
+        return SingleThreadedExecutor()
+    from rclpy.experimental import EventsExecutor
+
+    return EventsExecutor()
+
+
 @contextmanager
 def stop_on_signals() -> Iterator[list[int]]:
     """SIGINT/SIGTERM append to the yielded list instead of interrupting: loops check it between
@@ -93,7 +105,7 @@ def _spin(factory: Callable[[], Node], stop: list[int]) -> int:
         # objects less often, so a 200 Hz loop is not paused by full collections of them.
         gc.freeze()
         gc.set_threshold(50_000, 20, 100)
-        executor = SingleThreadedExecutor()
+        executor = make_executor()
         executor.add_node(node)
         while not stop and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
