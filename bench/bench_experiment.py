@@ -26,11 +26,14 @@ def main() -> int:
                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     t0 = time.perf_counter()
     cmd = [sys.executable, "-m", "par4_tools.cli", "experiment", "--out", args.out, "--duration", str(args.duration)]
-    code = subprocess.call(cmd, env=env, cwd=REPO)
+    log = Path(args.out + ".log")
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with log.open("w") as fh:  # the experiment's own progress goes to the log, figures to stdout
+        code = subprocess.call(cmd, env=env, cwd=REPO, stdout=fh, stderr=subprocess.STDOUT)
     wall = time.perf_counter() - t0
     simulated = 9 * args.duration
     print(f"experiment: 9 runs x {args.duration:g} s simulated in {wall:.1f} s wall "
-          f"({simulated / wall:.2f}x real time overall, report included); exit {code}")
+          f"({simulated / wall:.2f}x real time overall, report included); exit {code}, log {log}")
     return code
 
 
