@@ -19,7 +19,7 @@ import json
 import re
 import sys
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -241,6 +241,12 @@ def _read(path: Path) -> tuple[RunData, dict[str, str], list[str]]:
     d.events = _events(faults, params, log, d.t)
     if plans:
         d.window = (min(p[0] for p in plans), max(p[1] for p in plans))
+    # Time axis from the trajectory's start (0 in lockstep already), not the epoch of a real-time run.
+    origin = d.window[0] if d.window is not None else (float(d.t[0]) if d.t.size else 0.0)
+    if origin:
+        d.t = d.t - origin
+        d.events = [replace(e, t=e.t - origin) for e in d.events]
+        d.window = (d.window[0] - origin, d.window[1] - origin) if d.window is not None else None
     return d, custom, warnings
 
 
