@@ -16,6 +16,7 @@ publisher on the command topic makes the plant refuse every command (torque off)
 from __future__ import annotations
 
 import time
+from collections import deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -32,6 +33,7 @@ from par4_msgs_py.wiring import COMMAND_LAYOUT, FAULT_LAYOUT
 from par4_sim.faults import FaultState
 from par4_sim.plant import Plant
 
+STATS_WINDOW = 2000
 READ_ONLY = ("clock_mode", "backend", "sample_time", "internal_steps", "wait_for_subscribers")
 
 
@@ -65,9 +67,11 @@ class PlantNode(Node):
         self.last_cmd: np.ndarray | None = None
         self.missed = 0  # consecutive periods without a valid command
         self.counts = {"ticks": 0, "rejected": 0, "watchdog_off": 0, "refused_publishers": 0, "late_commands": 0}
-        self.step_us: list[float] = []
-        self.wait_us: list[float] = []  # state out -> first command in (lockstep: the whole round trip)
-        self.period_ms: list[float] = []  # realtime: timer period
+        # Rolling windows for /diagnostics (2000 ticks = 10 s): short enough that computing their
+        # percentiles once a second does not itself delay a tick.
+        self.step_us: deque[float] = deque(maxlen=STATS_WINDOW)
+        self.wait_us: deque[float] = deque(maxlen=STATS_WINDOW)  # state out -> first command in
+        self.period_ms: deque[float] = deque(maxlen=STATS_WINDOW)  # realtime: timer period
         self.sent_at: float | None = None
         self.last_tick_wall: float | None = None
         self.started = False
@@ -125,7 +129,6 @@ class PlantNode(Node):
             self.last_cmd, self.missed = tau, 0
         if self.sent_at is not None:
             self.wait_us.append((time.perf_counter() - self.sent_at) * 1e6)
-            del self.wait_us[:-20000]
             self.sent_at = None
         if self.mode == "lockstep" and self.awaiting:
             if tau is None:
@@ -160,7 +163,6 @@ class PlantNode(Node):
         t0 = time.perf_counter()
         self.plant.step(tau)
         self.step_us.append((time.perf_counter() - t0) * 1e6)
-        del self.step_us[:-1000]
         self.counts["ticks"] += 1
 
     def publish_tick(self) -> None:
@@ -202,7 +204,6 @@ class PlantNode(Node):
         wall = time.perf_counter()
         if self.last_tick_wall is not None:
             self.period_ms.append((wall - self.last_tick_wall) * 1e3)
-            del self.period_ms[:-20000]
         self.last_tick_wall = wall
         self.advance()
         self.publish_tick()
