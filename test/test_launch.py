@@ -36,3 +36,20 @@ def test_malformed_scenario_is_refused_at_start(tmp_path):
     assert f"{bad}:4: unknown fault field 'alpha_9'" in proc.stderr
     logs = tmp_path / "logs"
     assert run_graph(GraphConfig(scenario=str(bad), duration=1.0), logs, timeout=120) == 1
+
+
+def test_ros_launch_file_builds_the_same_graph():
+    """launch/par4.launch.py cannot run here (no launch wheels); it must at least take its nodes from
+    par4_tools.graph.build, so it cannot drift from `par4 launch`."""
+    import ast
+
+    from par4_control.config import CONFIG_DIR
+
+    tree = ast.parse((CONFIG_DIR.parent / "launch" / "par4.launch.py").read_text())
+    imports = {(n.module, a.name) for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) for a in n.names}
+    assert ("par4_tools.graph", "build") in imports and ("par4_tools.graph", "GraphConfig") in imports
+    calls = {n.func.id for n in ast.walk(tree) if isinstance(n, ast.Call) and isinstance(n.func, ast.Name)}
+    assert "build" in calls
+    args = {n.args[0].value for n in ast.walk(tree) if isinstance(n, ast.Call)
+            and getattr(n.func, "id", "") == "DeclareLaunchArgument"}
+    assert args == {"controller", "scenario", "mode", "bag"}
