@@ -29,7 +29,7 @@ from par4_msgs_py.wiring import COMMAND_LAYOUT, CONTROLLER_STATE_LAYOUT  # noqa:
 
 
 def controller_compute(n: int = 20000) -> None:
-    ctrl = Controller(Gains())
+    ctrl = Controller(Gains.configured())
     t = np.arange(8001) * 0.005
     q = 0.1 * np.sin(np.outer(t, np.ones(4)))
     ref = JointReference(0.0, t, q, q, q)

@@ -18,7 +18,7 @@ switch of law or gains is blended over `blend_ticks` ticks from the old output t
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -36,17 +36,25 @@ GAIN_NAMES = ("kp", "kd", "beta", "kp_star", "kd_star", "m_bar", "torque_limit")
 class Gains:
     """Everything a law needs; vectors are the diagonals of the paper's diagonal matrices (SI)."""
 
-    controller_type: str = "spd_tde"
-    kp: np.ndarray = field(default_factory=lambda: np.full(N, 653.125))
-    kd: np.ndarray = field(default_factory=lambda: np.full(N, 5.9375))
-    beta: np.ndarray = field(default_factory=lambda: np.full(N, 0.15))
-    kp_star: np.ndarray = field(default_factory=lambda: np.full(N, 4200.0))
-    kd_star: np.ndarray = field(default_factory=lambda: np.full(N, 400.0))
-    m_bar: np.ndarray = field(default_factory=lambda: np.full(N, 0.007125))
-    torque_limit: np.ndarray = field(default_factory=lambda: np.full(N, 95.0))
-    delay_steps: int = 1
-    accel_filter_hz: float = 0.0
-    sample_time: float = 0.005
+    # No defaults: the numbers live in config/par4.yaml (`controller:`), see from_params/configured.
+    controller_type: str
+    kp: np.ndarray
+    kd: np.ndarray
+    beta: np.ndarray
+    kp_star: np.ndarray
+    kd_star: np.ndarray
+    m_bar: np.ndarray
+    torque_limit: np.ndarray
+    delay_steps: int
+    accel_filter_hz: float
+    sample_time: float
+
+    @staticmethod
+    def configured(params_file=None) -> Gains:
+        """The gains of config/par4.yaml (or another parameter file)."""
+        from .config import load_node_params
+
+        return Gains.from_params(load_node_params("controller", params_file))
 
     @staticmethod
     def from_params(params: dict[str, Any]) -> Gains:

@@ -59,20 +59,21 @@ _WARM_JUMP = 0.05  # rad: larger jumps in q_a restart the closure from scratch (
 class PhysicalParams:
     """The `model.*` parameters (SI), plus the run-time modelling errors of the fault state."""
 
-    rotor_inertia: float = 0.4e-4
-    gear_ratio: float = 25.0
-    upper_arm_mass: float = 0.35
-    upper_arm_com: float = 0.0905
-    upper_arm_inertia: float = 1.2e-3
-    lower_arm_mass: float = 0.12
-    platform_base_mass: float = 0.25
-    platform_top_mass: float = 0.20
-    platform_bar_mass: float = 0.04
-    payload_mass: float = 0.0
-    gravity: float = 9.81
-    viscous_friction: tuple[float, ...] = (0.92, 0.92, 1.0, 1.0)
-    coulomb_friction: tuple[float, ...] = (0.30,) * 4
-    coulomb_velocity: float = 0.01
+    # No defaults: every value comes from config/par4.yaml (`model.*`) through from_params.
+    rotor_inertia: float
+    gear_ratio: float
+    upper_arm_mass: float
+    upper_arm_com: float
+    upper_arm_inertia: float
+    lower_arm_mass: float
+    platform_base_mass: float
+    platform_top_mass: float
+    platform_bar_mass: float
+    payload_mass: float
+    gravity: float
+    viscous_friction: tuple[float, ...]
+    coulomb_friction: tuple[float, ...]
+    coulomb_velocity: float
     mass_scale: float = 1.0  # true link masses / nominal (not the rotor, not the payload)
     friction_scale: float = 1.0
 

@@ -11,6 +11,7 @@ PAPER_TABLE2 = {  # paper Table 2, in the paper's units (V/rad, V s/rad, V s^2/r
     "kp": [55, 55, 53.5, 40], "kd": [0.5, 0.5, 0.45, 0.25], "beta": [0.15] * 4,
     "kp_star": [4200, 4200, 4150, 4100], "kd_star": [400, 400, 395, 390], "m_bar": [0.0006] * 4,
 }
+GAINS = Gains.configured()
 VOLT = 11.875  # N·m at the joint per volt: 3.8 N·m peak at 8 V, x25 gear
 M_TEST = [np.diag([0.05, 0.05, 0.06, 0.06]) + 0.004 * (np.ones((4, 4)) - np.eye(4))]
 B_TEST = np.full(4, 0.9)
@@ -33,10 +34,10 @@ def test_sync_matrix_is_eq12():
 def test_pd_and_spd_laws():
     q_d, q = np.array([0.1, 0.2, 0.3, 0.4]), np.array([0.09, 0.21, 0.27, 0.41])
     qd_d, qd = np.array([1.0, 0, 0, 0]), np.zeros(4)
-    pd = Controller(Gains(controller_type="pd")).update(q_d, qd_d, np.zeros(4), q, qd)
-    g = Gains(controller_type="pd")
+    pd = Controller(GAINS.with_changes(controller_type="pd")).update(q_d, qd_d, np.zeros(4), q, qd)
+    g = GAINS.with_changes(controller_type="pd")
     assert np.allclose(pd.tau, g.kp * (q_d - q) + g.kd * (qd_d - qd))
-    spd = Controller(Gains(controller_type="spd")).update(q_d, qd_d, np.zeros(4), q, qd)
+    spd = Controller(GAINS.with_changes(controller_type="spd")).update(q_d, qd_d, np.zeros(4), q, qd)
     c = np.eye(4) + np.diag(g.beta) @ T_SYNC
     assert np.allclose(spd.E, c @ (q_d - q)) and np.allclose(spd.E_dot, c @ (qd_d - qd))
     assert np.allclose(spd.tau, g.kp * spd.E + g.kd * spd.E_dot)
@@ -44,7 +45,7 @@ def test_pd_and_spd_laws():
 
 
 def test_spd_tde_is_eq23_with_one_sample_delay():
-    g = Gains(controller_type="spd_tde")
+    g = GAINS.with_changes(controller_type="spd_tde")
     ctrl = Controller(g)
     rng = np.random.default_rng(1)
     qs = [rng.normal(size=4) * 1e-3 for _ in range(4)]
@@ -65,7 +66,7 @@ def test_spd_tde_is_eq23_with_one_sample_delay():
 
 @pytest.mark.filterwarnings("ignore:invalid value encountered")
 def test_output_is_saturated_and_never_nan():
-    ctrl = Controller(Gains(controller_type="pd"))
+    ctrl = Controller(GAINS.with_changes(controller_type="pd"))
     out = ctrl.update(np.full(4, 10.0), np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(4))
     assert np.allclose(out.tau, 95.0)
     out = ctrl.update(np.full(4, np.inf), np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(4))
@@ -74,11 +75,11 @@ def test_output_is_saturated_and_never_nan():
 
 def _run_switch(blend_ticks: int) -> np.ndarray:
     """SPD-TDE for 30 ticks on a frozen plant (its torque winds up), then a switch to PD."""
-    ctrl = Controller(Gains(controller_type="spd_tde"), blend_ticks=blend_ticks)
+    ctrl = Controller(GAINS.with_changes(controller_type="spd_tde"), blend_ticks=blend_ticks)
     taus = []
     for k in range(60):
         if k == 30:
-            ctrl.set_gains(Gains(controller_type="pd"))
+            ctrl.set_gains(GAINS.with_changes(controller_type="pd"))
         q_d = np.full(4, 0.02 + 0.002 * np.sin(0.05 * k))
         taus.append(ctrl.update(q_d, np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(4)).tau)
     return np.abs(np.diff(np.array(taus), axis=0)).max(axis=1)
@@ -98,7 +99,7 @@ def test_expm_matches_series_for_a_rotation():
 
 def test_paper_gains_pass_the_check_on_the_damped_model():
     for kind in ("pd", "spd", "spd_tde"):
-        v = validate(Gains(controller_type=kind), M_TEST, B_TEST)
+        v = validate(GAINS.with_changes(controller_type=kind), M_TEST, B_TEST)
         assert v.ok, v.reasons
         assert v.spectral_radius < 1
 
@@ -116,14 +117,14 @@ def test_paper_gains_pass_the_check_on_the_damped_model():
     ],
 )
 def test_bad_gains_are_refused_with_a_reason(change, words):
-    v = validate(Gains().with_changes(**change), M_TEST, B_TEST)
+    v = validate(GAINS.with_changes(**change), M_TEST, B_TEST)
     assert not v.ok
     assert words in str(v)
 
 
 def test_closed_loop_pd_matches_simulation():
     """The margin's model is the loop it claims to be: iterate Phi against a direct simulation."""
-    g = Gains(controller_type="pd")
+    g = GAINS.with_changes(controller_type="pd")
     phi = closed_loop(g, M_TEST[0], B_TEST)
     from par4_control.gain_check import discretise
 
