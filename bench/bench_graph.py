@@ -25,7 +25,7 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 from par4_control.controllers import Controller, Gains  # noqa: E402
 from par4_control.reference import JointReference  # noqa: E402
 from par4_msgs_py.convert import pack  # noqa: E402
-from par4_msgs_py.wiring import COMMAND_LAYOUT, CONTROLLER_STATE_LAYOUT  # noqa: E402
+from par4_msgs_py.wiring import COMMAND_LAYOUT, CONTROLLER_STATE_LAYOUT, TOPICS  # noqa: E402
 
 
 def controller_compute(n: int = 20000) -> None:
@@ -59,7 +59,7 @@ class Probe:
         self.rclpy = rclpy
         self.node = rclpy.create_node("bench_graph_probe")
         self.diag: dict[str, dict[str, str]] = {}
-        self.node.create_subscription(DiagnosticArray, "/diagnostics", self.on_diag, 10)
+        self.node.create_subscription(DiagnosticArray, TOPICS["diagnostics"].name, self.on_diag, 10)
         self.stop = False
         self.thread = threading.Thread(target=self.spin, daemon=True)
         self.thread.start()

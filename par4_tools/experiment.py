@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from par4_control.config import CONFIG_DIR, load_node_params
+from par4_msgs_py.wiring import TOPICS
 
 from .graph import GraphConfig, run_metadata
 from .launch import run_graph
@@ -47,7 +48,7 @@ class ClockProgress:
         if not rclpy.ok():
             rclpy.init(args=None)
         self.node = rclpy.create_node("par4_experiment_progress")
-        self.node.create_subscription(Clock, "/clock", self.on_clock,
+        self.node.create_subscription(Clock, TOPICS["clock"].name, self.on_clock,
                                       QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
         self.last_print = 0.0
         self.started = time.monotonic()

@@ -14,14 +14,16 @@ import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
+from par4_msgs_py.wiring import RECORDED, TOPICS
 from par4_sim import offline
 from par4_tools.graph import GraphConfig
 from par4_tools.launch import run_graph
 from par4_tools.report import analyse_bag, read_run
 
 DURATION = 3.0  # s of the circle: long enough to separate the laws, short enough for the suite
-DETERMINISTIC = ("/clock", "/par4/joint_states", "/par4/platform_pose", "/par4/reference", "/par4/task_reference",
-                 "/par4/torque_command", "/par4/controller_state", "/par4/fault_state")
+# Every recorded topic but the two that carry wall-clock timing or start-up order.
+DETERMINISTIC = tuple(TOPICS[k].name for k in RECORDED if k not in ("diagnostics", "parameter_events"))
+N = {k: t.name for k, t in TOPICS.items()}
 
 
 @pytest.fixture(scope="module")
@@ -76,9 +78,9 @@ def test_nothing_published_is_missing_from_the_bag(runs):
     counts = {t: len(v) for t, v in _payloads(bag).items()}
     plant_ticks = int(re.search(r"after (\d+) ticks", (logs / "plant.log").read_text()).group(1))
     commands = int(re.search(r"stopping after (\d+) commands", (logs / "controller.log").read_text()).group(1))
-    assert counts["/par4/joint_states"] == plant_ticks + 1  # tick 0 and one per step
-    assert counts["/par4/platform_pose"] == plant_ticks + 1
-    assert counts["/clock"] == plant_ticks + 1
-    assert counts["/par4/torque_command"] == commands
-    assert counts["/par4/controller_state"] == commands
-    assert counts["/par4/reference"] == 1 and counts["/par4/task_reference"] == 1
+    assert counts[N["joint_states"]] == plant_ticks + 1  # tick 0 and one per step
+    assert counts[N["platform_pose"]] == plant_ticks + 1
+    assert counts[N["clock"]] == plant_ticks + 1
+    assert counts[N["torque_command"]] == commands
+    assert counts[N["controller_state"]] == commands
+    assert counts[N["reference"]] == 1 and counts[N["task_reference"]] == 1

@@ -50,9 +50,9 @@ class Probe:
         t = TOPICS
         self.node.create_subscription(JointState, t["joint_states"].name, self.states.append,
                                       qos_profile(t["joint_states"].qos))
-        self.node.create_subscription(DiagnosticArray, "/diagnostics", self.diags.append, 10)
+        self.node.create_subscription(DiagnosticArray, t["diagnostics"].name, self.diags.append, 10)
         self.node.create_subscription(
-            Clock, "/clock", lambda m: self.clocks.append(m.clock.sec + m.clock.nanosec * 1e-9),
+            Clock, t["clock"].name, lambda m: self.clocks.append(m.clock.sec + m.clock.nanosec * 1e-9),
             qos_profile(t["clock"].qos))
         self.cmd = self.node.create_publisher(msg_class(t["torque_command"]), t["torque_command"].name,
                                               qos_profile(t["torque_command"].qos))
