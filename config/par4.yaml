@@ -86,6 +86,7 @@ controller:
     reference_timeout: 0.0      # s after the plan's end until the reference counts as stale; 0 = hold the end
     blend_time: 0.1             # s over which a gain or law change blends from the old output (bumpless)
     wait_for_subscribers: 1     # lockstep: command subscribers (plant, recorder) before the first command
+    auto_enable: true           # ask the drive bridge to enable (/par4/enable) once, when first active with a plan
 
 fault_injector:
   ros__parameters:

@@ -8,9 +8,13 @@ E_dot = (I + beta T) e_dot (eq. 15). Laws:
     SPD-TDE  tau = M_bar (qdd_d + Kd* E_dot + Kp* E) + tau_{t-L} - M_bar qdd_{t-L}   (eq. 23)
 
 TDE details the paper leaves open, decided here: L is `delay_steps` control periods; tau_{t-L} is
-the command this controller sent L ticks ago after its own saturation (what the drive was asked to
-apply); qdd_{t-L} is the second backward difference of the measured positions centred on t-L,
-(q_{k-L+1} - 2 q_{k-L} + q_{k-L-1}) / T^2, optionally low-passed (off by default, as in the paper).
+what the drives actually applied L periods ago, as they report it (the joint state's effort: at tick
+k it is the drive output over period k-1). Using the controller's own past commands instead lets the
+estimate wind up whenever the drives did not apply them (watchdog, e-stop, brakes, a stalled
+controller): it then remembers torque that never acted. Without a reported effort (offline unit
+use) the controller's own saturated commands stand in. qdd_{t-L} is the second backward
+difference of the measured positions centred on t-L, (q_{k-L+1} - 2 q_{k-L} + q_{k-L-1}) / T^2,
+optionally low-passed (off by default, as in the paper).
 The histories are kept whatever law runs, so a switch to SPD-TDE finds valid past data; every
 switch of law or gains is blended over `blend_ticks` ticks from the old output to the new one.
 """
@@ -112,8 +116,9 @@ class Controller:
     def reset(self) -> None:
         depth = max(self.gains.delay_steps, 1) + 2
         self._q_hist: deque[np.ndarray] = deque(maxlen=depth)
-        self._tau_hist: deque[np.ndarray] = deque(maxlen=depth)
+        self._tau_hist: deque[np.ndarray] = deque(maxlen=depth)  # tau_{k-1}, tau_{k-2}, ... newest last
         self._qdd_filtered = np.zeros(N)
+        self._pending_tau: np.ndarray | None = None  # last command, tau_{k-1} when no effort is given
         self._previous, self._blend_left = None, 0
 
     def set_gains(self, gains: Gains) -> None:
@@ -156,10 +161,16 @@ class Controller:
         return Output(g.m_bar * u + n_hat, e, e_s, big_e, big_e_dot, n_hat, u)
 
     def update(self, q_d: np.ndarray, qd_d: np.ndarray, qdd_d: np.ndarray, q: np.ndarray,
-               qd: np.ndarray) -> Output:
-        """One tick. Inputs must be finite (the node checks); the output torque is saturated and a
-        non-finite result (which finite inputs cannot produce) is replaced by zero, never sent."""
+               qd: np.ndarray, applied: np.ndarray | None = None) -> Output:
+        """One tick. `applied`: the drive output over the last period (the state's effort), which
+        becomes tau_{k-1} of the TDE; None = this controller's previous command stands in.
+        Inputs must be finite (the node checks); the output torque is saturated and a non-finite
+        result (which finite inputs cannot produce) is replaced by zero, never sent."""
         self._q_hist.append(np.array(q, dtype=float))
+        if applied is not None:
+            self._tau_hist.append(np.array(applied, dtype=float))
+        elif self._pending_tau is not None:
+            self._tau_hist.append(self._pending_tau)
         out = self._law(self.gains, q_d, qd_d, qdd_d, q, qd)
         if self._blend_left > 0 and self._previous is not None:
             old = self._law(self._previous, q_d, qd_d, qdd_d, q, qd)
@@ -168,11 +179,13 @@ class Controller:
             self._blend_left -= 1
         limit = self.gains.torque_limit
         out.tau = np.clip(np.nan_to_num(out.tau, nan=0.0, posinf=0.0, neginf=0.0), -limit, limit)
-        self._tau_hist.append(out.tau.copy())
+        self._pending_tau = out.tau.copy()
         return out
 
     def hold(self) -> None:
-        """A tick with zero torque (stale input): the TDE's past is no longer contiguous, drop it."""
+        """A tick with zero torque (stale input): the TDE's past is no longer contiguous, drop it.
+        It re-enters from what the drives report, never from torque it remembers commanding."""
         self._q_hist.clear()
         self._tau_hist.clear()
+        self._pending_tau = None
         self._qdd_filtered = np.zeros(N)

@@ -47,8 +47,28 @@ def pack(layout: Layout, values: np.ndarray | Sequence[float]) -> Float64MultiAr
     return msg
 
 
+def check_layout(layout: Layout, msg: Float64MultiArray) -> None:
+    """A message's layout must be empty (plain data, row-major) or exactly the wiring's: the same
+    labels, sizes and strides, no data_offset. Anything else says the data means something else."""
+    dims = msg.layout.dim
+    if msg.layout.data_offset != 0:
+        raise LayoutError(f"data_offset must be 0, got {msg.layout.data_offset}")
+    if not dims:
+        return
+    stride = layout.size
+    expected = []
+    for label, size in layout.dims:
+        expected.append((label, size, stride))
+        stride //= size
+    got = [(d.label, d.size, d.stride) for d in dims]
+    if got != expected:
+        raise LayoutError(f"layout {got} does not match {expected} (label, size, stride)")
+
+
 def unpack(layout: Layout, msg: Float64MultiArray, require_finite: bool = True) -> np.ndarray:
-    """Float64MultiArray -> array of `layout.shape`; refuses wrong sizes and (by default) NaN/inf."""
+    """Float64MultiArray -> array of `layout.shape`; refuses a layout that is not the wiring's (or
+    empty), wrong sizes and (by default) NaN/inf."""
+    check_layout(layout, msg)
     data = np.asarray(msg.data, dtype=float)
     if data.size != layout.size:
         raise LayoutError(f"expected {layout.size} values for layout {layout.dims}, got {data.size}")

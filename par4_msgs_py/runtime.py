@@ -58,11 +58,17 @@ def subscription(node: Node, key: str, callback: Callable, raw: bool = False):
     return node.create_subscription(msg_class(t), t.name, callback, qos_profile(t.qos), raw=raw)
 
 
-def make_executor():
+def make_executor(message_info: bool = False):
     """rclpy's EventsExecutor (rclpy.experimental in Jazzy's 7.1): it reacts to a message without
     rebuilding a wait set per callback, which halves the lockstep round trip here (1.07 -> 0.45 ms
-    p50 state -> command). PAR4_EXECUTOR=single selects the classic SingleThreadedExecutor."""
-    if os.environ.get("PAR4_EXECUTOR", "events") == "single":
+    p50 state -> command). PAR4_EXECUTOR=single selects the classic SingleThreadedExecutor.
+
+    A node that judges its inputs by their message info (publication sequence numbers: see
+    par4_msgs_py.sources) gets the classic executor: rclpy 7.1's EventsExecutor fails on
+    subscription callbacks that take the message info ("SystemError: null argument to internal
+    routine"), and a guard that ran beside the loop instead of on the sample itself would let the
+    first message of a second source through."""
+    if message_info or os.environ.get("PAR4_EXECUTOR", "events") == "single":
         return SingleThreadedExecutor()
     from rclpy.experimental import EventsExecutor
 
@@ -105,7 +111,7 @@ def _spin(factory: Callable[[], Node], stop: list[int]) -> int:
         # objects less often, so a 200 Hz loop is not paused by full collections of them.
         gc.freeze()
         gc.set_threshold(50_000, 20, 100)
-        executor = make_executor()
+        executor = make_executor(bool(getattr(node, "MESSAGE_INFO", False)))
         executor.add_node(node)
         while not stop and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)

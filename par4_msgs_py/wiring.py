@@ -140,7 +140,8 @@ TOPICS: dict[str, Topic] = {
     ),
     "joint_states": Topic(
         f"{NAMESPACE}/joint_states", "sensor_msgs/msg/JointState", STREAM, "200 Hz",
-        "position rad, velocity rad/s, effort N·m (applied joint torque)",
+        "position rad, velocity rad/s, effort N·m (drive output: the command after saturation, DAC, "
+        "delay and torque-off; before efficiency loss)",
         "plant", ("controller", "recorder"),
     ),
     "platform_pose": Topic(
@@ -173,7 +174,7 @@ TOPICS: dict[str, Topic] = {
         FAULT_LAYOUT,
     ),
     "diagnostics": Topic(
-        "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", STREAM, "1 Hz", "-",
+        "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", STREAM, "1 Hz + on every safety change", "-",
         "plant, controller", ("recorder",),
     ),
     "parameter_events": Topic(
@@ -187,7 +188,16 @@ SERVICES: dict[str, Service] = {
         f"{NAMESPACE}/solve_ik", "par4_msgs/srv/SolveIK", "ik_service", ("trajectory_generator",),
         "poses m / rad in, joints rad, rad/s, rad/s² out",
     ),
+    # Servo enable / emergency stop at the drive bridge: false = torque off and brakes at once,
+    # latched until true; true = release into control if a single fresh command stream exists.
+    "enable": Service(
+        f"{NAMESPACE}/enable", "std_srvs/srv/SetBool", "plant", ("controller (auto_enable)", "operator"),
+        "data: true = enable, false = e-stop (latched)",
+    ),
 }
+
+# Diagnostic status names (the `name` of a DiagnosticStatus on /diagnostics), per node.
+DIAGNOSTIC_NAMES = {"plant": "par4/plant", "controller": "par4/controller"}
 
 # Topics every run records (rosbag2), by wiring key.
 RECORDED: tuple[str, ...] = tuple(TOPICS)

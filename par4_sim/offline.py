@@ -99,7 +99,7 @@ def run(controller_type: str | None = None, scenario_path: str | Path | None = N
         s = plant.state()
         now = stamp_seconds(now_plant)
         q_d, qd_d, qdd_d = ref.sample(now)
-        out = ctrl.update(q_d, qd_d, qdd_d, s.q, s.qd)
+        out = ctrl.update(q_d, qd_d, qdd_d, s.q, s.qd, s.effort)
         times[k] = now
         for name, val in (("q_d", q_d), ("q", s.q), ("e", out.e), ("e_s", out.e_s), ("tau", out.tau),
                           ("pose", s.pose)):

@@ -137,3 +137,16 @@ def test_closed_loop_pd_matches_simulation():
         x = ad @ x + bd @ tau
         z = phi @ z
     assert np.allclose(z[:4], x[:4], atol=1e-12)
+
+
+def test_tde_uses_the_applied_torque_and_cannot_wind_up_while_the_drives_are_off():
+    """Held at rest off the reference with the drives off (effort 0): an estimator fed its own
+    commands accumulates them tick after tick; one fed what the drives applied stays put."""
+    g = Gains.configured()
+    q_d, z = np.full(4, 0.01), np.zeros(4)
+    own, applied = Controller(g), Controller(g)
+    for _ in range(50):
+        t_own = own.update(q_d, z, z, z, z).tau
+        t_applied = applied.update(q_d, z, z, z, z, applied=z).tau
+    assert np.all(np.abs(t_own) > 40 * np.abs(t_applied))  # one M_bar u more every tick
+    assert np.allclose(t_applied, g.m_bar * g.kp_star * (g.coupling() @ q_d))  # M_bar u, nothing remembered

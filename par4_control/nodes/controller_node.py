@@ -4,12 +4,28 @@ A tick is the arrival of the plant's state for that tick (200 Hz), so the comman
 newest measurement at once. Lockstep (use_sim_time): the first command waits until the reference
 exists and `wait_for_subscribers` listen on the command topic, so start-up never depends on process
 timing. Real time: a 200 Hz timer on the node clock watches for a state that stops coming and then
-commands zero torque. Gains and controller_type change live through the standard parameter services; each
-change is validated as a whole (gain_check) and taken at the next tick, blended over blend_time.
+commands zero torque.
+
+Safety of the loop:
+- only the newest state is ever answered: the state subscription keeps one sample (depth 1), and in
+  real time a state older than `state_timeout` is dropped, so a stall (SIGSTOP, CPU starvation, a
+  slow callback) is followed by one answer to the present, never by a burst through a backlog;
+- the TDE's tau(t-L) is what the drives report they applied (the state's effort), so nothing the
+  drives did not apply (watchdog, e-stop, brakes) can wind the estimator up;
+- joint states from more than one publisher are refused (SourceGuard: who actually sends) and the
+  controller commands zero torque until one source remains;
+- parameter services and the (large) reference run on an auxiliary thread (AuxThread), so a gain
+  check or a plan arrival never delays a tick; an accepted change is handed over whole and taken at
+  the next tick, blended over blend_time;
+- the sampled reference is clamped to the joint limits (counted on /diagnostics);
+- with `auto_enable`, once it first has a plan and a fresh state it asks the drive bridge to
+  enable (/par4/enable); after an e-stop only an explicit enable re-enables.
 """
 
 from __future__ import annotations
 
+import sys
+import threading
 import time
 from collections import deque
 
@@ -19,17 +35,33 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.time import Time
+from std_srvs.srv import SetBool
 
 from par4_control.config import ConfigError
 from par4_control.controllers import GAIN_NAMES, Controller, Gains
 from par4_control.gain_check import validate
 from par4_control.reference import JointReference
-from par4_msgs_py.convert import LayoutError, joint_arrays, pack
+from par4_msgs_py.aux_thread import AuxThread
+from par4_msgs_py.convert import LayoutError, joint_arrays, pack, qos_profile
 from par4_msgs_py.runtime import declare_from_config, publisher, run_node, subscription
-from par4_msgs_py.wiring import COMMAND_LAYOUT, CONTROLLER_CODES, CONTROLLER_STATE_LAYOUT, JOINT_NAMES
+from par4_msgs_py.sources import SourceGuard
+from par4_msgs_py.wiring import (
+    COMMAND_LAYOUT,
+    CONTROLLER_CODES,
+    CONTROLLER_STATE_LAYOUT,
+    DIAGNOSTIC_NAMES,
+    JOINT_NAMES,
+    SERVICES,
+    TOPICS,
+    QoS,
+)
 
 LIVE = set(GAIN_NAMES) | {"controller_type", "delay_steps", "accel_filter_hz"}
 TIMEOUTS = {"state_timeout", "reference_timeout", "blend_time"}
+# The loop answers the newest state only: a reliable reader that keeps one sample.
+LATEST_STATE = QoS(reliable=True, transient_local=False, depth=1)
+# A parameter check or a plan hands the GIL back to the loop within this (s; Python's default 5 ms).
+SWITCH_INTERVAL = 0.0005
 
 
 def stamp_seconds(stamp) -> float:
@@ -37,8 +69,11 @@ def stamp_seconds(stamp) -> float:
 
 
 class ControllerNode(Node):
+    MESSAGE_INFO = True  # on_state judges the sender by its message info (runtime.make_executor)
+
     def __init__(self) -> None:
-        super().__init__("controller")
+        super().__init__("controller", start_parameter_services=False)
+        sys.setswitchinterval(SWITCH_INTERVAL)
         params = declare_from_config(self, "controller", read_only=("sample_time", "wait_for_subscribers"))
         self.params = params
         self.gains = Gains.from_params(params)
@@ -50,24 +85,41 @@ class ControllerNode(Node):
         self.lockstep = bool(self.get_parameter("use_sim_time").value)
         self.sample_time = float(params["sample_time"])
         self.wait_for = int(params["wait_for_subscribers"])
+        self.q_min = np.asarray(params["limits.q_min"], dtype=float)
+        self.q_max = np.asarray(params["limits.q_max"], dtype=float)
 
         self.cmd_pub = publisher(self, "torque_command")
         self.state_pub = publisher(self, "controller_state")
         self.diag_pub = publisher(self, "diagnostics")
-        subscription(self, "joint_states", self.on_state)
-        subscription(self, "reference", self.on_reference)
+        t = TOPICS["joint_states"]
+        from sensor_msgs.msg import JointState
+
+        self.state_sub = self.create_subscription(JointState, t.name, self.on_state, qos_profile(LATEST_STATE))
         self.add_on_set_parameters_callback(self.on_set_parameters)
 
         self.reference: JointReference | None = None
-        self.state: tuple[float, np.ndarray, np.ndarray] | None = None
+        self.state: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None
         self.last_tick = -np.inf
         self.pending: float | None = None
         self.tick_index = 0
-        self.counts = {"ticks": 0, "stale_state": 0, "stale_reference": 0, "bad_state": 0, "deadline_miss": 0}
+        self.guard = SourceGuard(grace=20 * self.sample_time, hold=1.0)
+        self.counts = {"ticks": 0, "stale_state": 0, "stale_reference": 0, "bad_state": 0, "deadline_miss": 0,
+                       "dropped_old_states": 0, "refused_source": 0, "reference_clamped": 0,
+                       "source_conflicts": 0}
         self.compute_us: deque[float] = deque(maxlen=2000)
         self.periods: deque[float] = deque(maxlen=2000)
         self.last_wall: float | None = None
         self.last_verdict = str(verdict)
+        self._staged: tuple[Gains, int] | None = None  # accepted on the aux thread, taken by the next tick
+        self._staged_lock = threading.Lock()
+        self.enable_state = "not requested"
+        self._enable_future = None
+        self._retry_enable = False
+
+        # Parameter services, the reference and the enable client live on the auxiliary thread.
+        self.aux = AuxThread(self)
+        subscription(self.aux.node, "reference", self.on_reference)
+        self.enable_client = self.aux.node.create_client(SetBool, SERVICES["enable"].name)
 
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.lockstep:
@@ -75,6 +127,7 @@ class ControllerNode(Node):
         else:
             self.create_timer(self.sample_time, self.on_timer)
         self.create_timer(1.0, self.publish_diagnostics, clock=steady)
+        self.aux.start()
         self.get_logger().info(
             f"{self.gains.controller_type} at {1 / self.sample_time:.0f} Hz "
             f"({'lockstep on sim time' if self.lockstep else 'real time'}); gain check: {verdict.tde_norm:.3f} "
@@ -87,31 +140,64 @@ class ControllerNode(Node):
 
     # ---- inputs -------------------------------------------------------------------------------
     def on_reference(self, msg) -> None:
+        """Aux thread: parse the whole plan there, hand it over as one value."""
         try:
-            self.reference = reference_from_msg(msg)
+            ref = reference_from_msg(msg)
         except ValueError as exc:
             self.get_logger().error(f"reference refused: {exc}")
             return
+        self.reference = ref
         self.get_logger().info(
-            f"reference: {len(msg.points)} samples from t = {self.reference.t0:.3f} s to {self.reference.end:.3f} s"
-        )
-        self.retry_pending()
+            f"reference: {len(msg.points)} samples from t = {ref.t0:.3f} s to {ref.end:.3f} s")
+        # A tick waiting for it (lockstep) is retried by the loop's own 20 ms timer: the
+        # EventsExecutor has no guard conditions, and ticks never run on this thread.
 
-    def on_state(self, msg) -> None:
+    def now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def on_state(self, msg, info) -> None:
+        if not self.guard.admit(info.get("publication_sequence_number"), time.monotonic()):
+            self.counts["refused_source"] += 1
+            self.counts["source_conflicts"] = self.guard.conflicts
+            self.state = None  # whichever source is genuine, none can be trusted now
+            self.get_logger().error(
+                "joint states from more than one publisher: refusing them (zero torque) until one source "
+                f"remains; publishers: {self.state_publishers()}", throttle_duration_sec=1.0)
+            if self.lockstep:  # the plant waits for an answer: zero torque keeps time going
+                stamp = stamp_seconds(msg.header.stamp)
+                if stamp > self.last_tick:
+                    self.tick(stamp)
+            return
         try:
-            q, qd, _ = joint_arrays(msg)
+            q, qd, effort = joint_arrays(msg)
             if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
                 raise LayoutError("non-finite position or velocity")
+            if not np.all(np.isfinite(effort)):
+                raise LayoutError("non-finite or missing effort (the drives' applied torque)")
         except LayoutError as exc:
             self.counts["bad_state"] += 1
             self.get_logger().warning(f"joint state rejected: {exc}", throttle_duration_sec=1.0)
             return
         stamp = stamp_seconds(msg.header.stamp)
-        self.state = (stamp, q, qd)
+        if not self.lockstep:
+            age, limit = self.now() - stamp, float(self.params["state_timeout"])
+            if age > limit:
+                self.counts["dropped_old_states"] += 1  # after a stall: answer the present, not the past
+                return
+            if age < -limit:  # a stamp from the future would make every genuine state look answered
+                self.counts["bad_state"] += 1
+                self.get_logger().warning(f"joint state stamped {-age:.3f} s in the future: rejected",
+                                          throttle_duration_sec=1.0)
+                return
+        self.state = (stamp, q, qd, effort)
         if self.lockstep:
             self.try_tick(stamp)
         elif stamp > self.last_tick:
             self.tick(stamp)
+
+    def state_publishers(self) -> str:
+        infos = self.get_publishers_info_by_topic(TOPICS["joint_states"].name)
+        return ", ".join(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos) or "none"
 
     # ---- ticks --------------------------------------------------------------------------------
     def retry_pending(self) -> None:
@@ -135,13 +221,23 @@ class ControllerNode(Node):
 
     def destroy_node(self) -> None:
         self.get_logger().info(f"stopping after {self.counts['ticks']} commands: {self.counts}")
+        self.aux.stop()
         super().destroy_node()
 
     def on_timer(self) -> None:
         """Real time: ticks come with the states; if they stop, command zero torque each period."""
-        now = self.get_clock().now().nanoseconds * 1e-9
+        now = self.now()
         if self.state is None or now - self.state[0] > float(self.params["state_timeout"]):
             self.tick(now)
+
+    def take_staged(self) -> None:
+        with self._staged_lock:
+            staged, self._staged = self._staged, None
+        if staged is not None:
+            gains, blend = staged
+            self.ctrl.blend_ticks = blend
+            self.ctrl.set_gains(gains)
+            self.gains = gains
 
     def tick(self, now: float) -> None:
         wall = time.perf_counter()
@@ -149,12 +245,14 @@ class ControllerNode(Node):
             self.periods.append(wall - self.last_wall)
         self.last_wall = wall
         self.last_tick = now
+        self.take_staged()
         p = self.params
         stale = None
+        reference = self.reference
         if self.state is None or now - self.state[0] > float(p["state_timeout"]):
             stale, key = "no joint state for this tick", "stale_state"
-        elif self.reference is None or (
-            float(p["reference_timeout"]) > 0 and now > self.reference.end + float(p["reference_timeout"])
+        elif reference is None or (
+            float(p["reference_timeout"]) > 0 and now > reference.end + float(p["reference_timeout"])
         ):
             stale, key = "no reference for this tick", "stale_reference"
         if stale is not None:
@@ -163,14 +261,40 @@ class ControllerNode(Node):
             self.get_logger().warning(f"{stale}: commanding zero torque", throttle_duration_sec=1.0)
             self.publish(now, np.zeros(4), None)
             return
-        q_d, qd_d, qdd_d = self.reference.sample(now)
-        _, q, qd = self.state
-        out = self.ctrl.update(q_d, qd_d, qdd_d, q, qd)
+        q_d, qd_d, qdd_d = reference.sample(now)
+        outside = (q_d < self.q_min) | (q_d > self.q_max)
+        if np.any(outside):  # a reference beyond the joint limits is held at them
+            self.counts["reference_clamped"] += 1
+            q_d = np.clip(q_d, self.q_min, self.q_max)
+            qd_d, qdd_d = np.where(outside, 0.0, qd_d), np.where(outside, 0.0, qdd_d)
+        _, q, qd, effort = self.state
+        out = self.ctrl.update(q_d, qd_d, qdd_d, q, qd, effort)
         self.publish(now, out.tau, (q_d, q, out))
         spent = time.perf_counter() - wall
         self.compute_us.append(spent * 1e6)
         if spent > self.sample_time:
             self.counts["deadline_miss"] += 1
+        if self._enable_future is None and bool(p["auto_enable"]):
+            self.request_enable()
+
+    def request_enable(self) -> None:
+        """Once, when first active: ask the bridge to enable (retried at 1 Hz while it refuses)."""
+        if not self.enable_client.service_is_ready():
+            self.enable_state = "waiting for the enable service"
+            return
+        self._enable_future = self.enable_client.call_async(SetBool.Request(data=True))
+        self._enable_future.add_done_callback(self.on_enable_answer)
+        self.enable_state = "requested"
+
+    def on_enable_answer(self, future) -> None:
+        res = future.result()
+        if res is not None and res.success:
+            self.enable_state = f"granted: {res.message}"
+            self.get_logger().info(f"drive bridge enabled: {res.message}")
+        else:
+            self.enable_state = f"refused: {getattr(res, 'message', 'no answer')}"
+            self.get_logger().warning(f"enable {self.enable_state}; asking again in 1 s")
+            self._retry_enable = True
 
     def publish(self, now: float, tau: np.ndarray, detail) -> None:
         tau = np.where(np.isfinite(tau), tau, 0.0)  # never a NaN to an actuator
@@ -186,7 +310,7 @@ class ControllerNode(Node):
         self.tick_index += 1
         self.counts["ticks"] += 1
 
-    # ---- live parameters ----------------------------------------------------------------------
+    # ---- live parameters (aux thread) ---------------------------------------------------------
     def on_set_parameters(self, changes) -> SetParametersResult:
         updated = dict(self.params)
         for prm in changes:
@@ -197,7 +321,7 @@ class ControllerNode(Node):
             value = updated[name]
             if not isinstance(value, float | int) or not np.isfinite(value) or value < 0:
                 return self._refuse(f"{name} must be a finite number >= 0 s")
-        if names & LIVE:
+        if names & (LIVE | {"blend_time"}):
             try:
                 candidate = Gains.from_params(updated)
             except ConfigError as exc:
@@ -205,9 +329,8 @@ class ControllerNode(Node):
             verdict = validate(candidate, self.masses, self.damping)
             if not verdict.ok:
                 return self._refuse(str(verdict))
-            self.ctrl.blend_ticks = self._blend_ticks(updated)
-            self.ctrl.set_gains(candidate)  # taken at the next tick: callbacks never interleave a tick
-            self.gains = candidate
+            with self._staged_lock:  # taken whole at the next tick
+                self._staged = (candidate, self._blend_ticks(updated))
             self.last_verdict = (f"accepted {sorted(names & LIVE)}: eq. 25 {verdict.tde_norm:.3f}, "
                                  f"spectral radius {verdict.spectral_radius:.4f}")
             self.get_logger().info(self.last_verdict)
@@ -221,10 +344,18 @@ class ControllerNode(Node):
 
     # ---- diagnostics --------------------------------------------------------------------------
     def publish_diagnostics(self) -> None:
-        st = DiagnosticStatus(name="par4/controller", hardware_id="par4")
+        if self._retry_enable and bool(self.params["auto_enable"]):
+            self._retry_enable = False
+            self.request_enable()
+        elif self._enable_future is None and self.enable_state.startswith("waiting"):
+            self.request_enable()
+        st = DiagnosticStatus(name=DIAGNOSTIC_NAMES["controller"], hardware_id="par4")
         stale = self.counts["stale_state"] + self.counts["stale_reference"]
-        st.level = DiagnosticStatus.WARN if stale or self.counts["deadline_miss"] else DiagnosticStatus.OK
-        st.message = f"{self.ctrl.gains.controller_type}, {self.counts['ticks']} ticks"
+        conflict = self.guard.in_conflict(time.monotonic())
+        st.level = (DiagnosticStatus.ERROR if conflict else
+                    DiagnosticStatus.WARN if stale or self.counts["deadline_miss"] else DiagnosticStatus.OK)
+        st.message = ("refusing joint states: several publishers" if conflict
+                      else f"{self.ctrl.gains.controller_type}, {self.counts['ticks']} ticks")
         comp = np.array(self.compute_us) if self.compute_us else np.zeros(1)
         per = np.array(self.periods) * 1e3 if self.periods else np.zeros(1)
         values = {
@@ -235,6 +366,9 @@ class ControllerNode(Node):
             "period_ms_p50": f"{np.percentile(per, 50):.3f}",
             "period_ms_p99": f"{np.percentile(per, 99):.3f}",
             "last_parameter_change": self.last_verdict,
+            "joint_state_publishers": self.state_publishers(),
+            "joint_state_senders": str(self.guard.active_senders(time.monotonic())),
+            "enable": self.enable_state,
             **{k: str(v) for k, v in self.counts.items()},
         }
         st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
