@@ -100,8 +100,8 @@ plant:
     sample_time: 0.005          # s, control period
     internal_steps: 5           # integration sub-steps per period (1 kHz; 2nd-order scheme, par4_sim.model)
     initial_pose: [0.1, 0.0, -0.5, 0.0]   # x, y, z, theta: start at rest on the circle's start
-    watchdog_periods: 10        # periods without a valid command -> torque off
-    wait_for_subscribers: [1, 1]  # lockstep: tick 0 waits for this many joint_states, platform_pose subscribers
+    watchdog_periods: 3         # periods without a valid command -> torque off, brakes on, latched (live, 1..20)
+    wait_for_subscribers: [0, 0]  # tick 0 waits for this many joint_states, platform_pose subscribers (launchers set it)
     wait_for_faults: true       # lockstep: tick 0 waits for the fault injector's first state
     drive:
       torque_per_volt: 11.875   # N·m at the joint per volt of analog command

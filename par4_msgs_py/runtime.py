@@ -105,6 +105,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
 def _spin(factory: Callable[[], Node], stop: list[int]) -> int:
     node = None
     code = 0
+    why = "shutdown"
     try:
         node = factory()
         # Start-up objects never die: move them out of the collector's view, and collect young
@@ -115,13 +116,20 @@ def _spin(factory: Callable[[], Node], stop: list[int]) -> int:
         executor.add_node(node)
         while not stop and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
+        if stop:
+            why = f"signal {signal.Signals(stop[0]).name}"
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        why = "interrupted"
     except ConfigError as exc:
         print(f"[par4] configuration refused: {exc}", file=sys.stderr)
         code = 2
+    except BaseException as exc:
+        why = f"exception {exc!r}"
+        raise
     finally:
         if node is not None:
+            if hasattr(node, "safe_stop"):  # an actuator node: torque off before anything else
+                node.safe_stop(why)
             code = code or int(getattr(node, "exit_code", 0) or 0)
             node.destroy_node()
         rclpy.try_shutdown()

@@ -173,6 +173,15 @@ class DriveBackend(ABC):
     def tick(self) -> int:
         """Periods since reset."""
 
+    @abstractmethod
+    def set_brake(self, engaged: bool) -> None:
+        """Servo brakes: engaged = joints held, drive output zero."""
+
+    @property
+    @abstractmethod
+    def brake_engaged(self) -> bool:
+        """Whether the brakes hold the joints."""
+
     def truth(self) -> tuple[np.ndarray, np.ndarray]:
         """True (q, qd); hardware only has its measurement."""
         r = self.read()
@@ -214,6 +223,14 @@ class SimBackend(DriveBackend):
         self._q_read = self._quantise(ik.q[0])
         self._qd_read = np.zeros(N_ACT)
         self._pose = self.model.configure(ik.q[0])
+        self._brake = False
+
+    def set_brake(self, engaged: bool) -> None:
+        self._brake = bool(engaged)
+
+    @property
+    def brake_engaged(self) -> bool:
+        return self._brake
 
     def apply(self, tau_cmd: np.ndarray) -> None:
         self._cmd = condition_command(validate_command(tau_cmd), self.drive)
@@ -233,7 +250,11 @@ class SimBackend(DriveBackend):
         applied = zero if self._cmd is None else np.asarray(self._faults.alpha) * delayed
         f = self._faults.force
         wrench = None if not any(f) else np.asarray(f)
-        self.integrator.advance(applied, self.internal_steps, wrench)  # SimulationError: nothing changed
+        if self._brake:  # joints held: nothing moves, the drive outputs nothing
+            applied = zero
+            self.integrator.reset(self.integrator.q, pose_hint=self._pose)
+        else:
+            self.integrator.advance(applied, self.internal_steps, wrench)  # SimulationError: nothing changed
         self._history.append(cmd)
         self._tick += 1
         self._t = self._tick * self.sample_time  # no accumulated round-off

@@ -69,17 +69,25 @@ class Plant:
         self.backend.reset(self.initial_pose if pose is None else pose)
         return self.state()
 
-    def step(self, tau_cmd: np.ndarray | None) -> PlantState:
-        """One period with tau_cmd (N·m at the joints, (4,)) held, or torque off for None.
+    def step(self, tau_cmd: np.ndarray | None, fresh: bool = True) -> PlantState:
+        """One period with tau_cmd (N·m at the joints, (4,)) held, or torque off for None;
+        fresh=False: no new command this period, the drive keeps its latched one.
 
         A non-finite or wrong-length command raises ValueError before anything moves.
         """
         if tau_cmd is None:
             self.backend.torque_off()
-        else:
+        elif fresh:
             self.backend.apply(tau_cmd)
         self.backend.advance()
         return self.state()
+
+    def set_brake(self, engaged: bool) -> None:
+        self.backend.set_brake(engaged)
+
+    @property
+    def brake_engaged(self) -> bool:
+        return self.backend.brake_engaged
 
     def set_faults(self, faults: FaultState) -> None:
         self.backend.set_faults(faults)

@@ -13,6 +13,7 @@ from par4_control.config import find_params_file, load_node_params
 from par4_msgs_py.wiring import EXECUTABLES, GRAPH_NODES
 
 MODES = ("lockstep", "realtime")
+REALTIME_START_DELAY = 1.0  # s between the plan and the path start in real time
 
 
 @dataclass
@@ -93,7 +94,10 @@ def build(cfg: GraphConfig) -> list[NodeSpec]:
         },
         "ik_service": {},
         "controller": {"use_sim_time": lockstep, "wait_for_subscribers": 1 + extra},
-        "trajectory_generator": {"use_sim_time": lockstep},
+        # Real time: the path starts a second after the plan, once the controller has asked the
+        # drive bridge to enable and the brakes are released (lockstep starts enabled at tick 0).
+        "trajectory_generator": {"use_sim_time": lockstep,
+                                 **({} if lockstep else {"start_delay": REALTIME_START_DELAY})},
     }
     if cfg.controller:
         per_node["controller"]["controller_type"] = cfg.controller

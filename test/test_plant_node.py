@@ -13,9 +13,10 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_srvs.srv import SetBool
 
 from par4_msgs_py.convert import msg_class, pack, qos_profile
-from par4_msgs_py.wiring import COMMAND_LAYOUT, FAULT_LAYOUT, TOPICS
+from par4_msgs_py.wiring import COMMAND_LAYOUT, FAULT_LAYOUT, SERVICES, TOPICS
 
 REPO = Path(__file__).resolve().parent.parent
 WAIT = 30.0  # s: generous bound for discovery and start-up, never a timing assertion
@@ -48,7 +49,7 @@ class Probe:
         self.diags: list[DiagnosticArray] = []
         self.clocks: list[float] = []
         t = TOPICS
-        self.node.create_subscription(JointState, t["joint_states"].name, self.states.append,
+        self.node.create_subscription(JointState, t["joint_states"].name, self.on_state,
                                       qos_profile(t["joint_states"].qos))
         self.node.create_subscription(DiagnosticArray, t["diagnostics"].name, self.diags.append, 10)
         self.node.create_subscription(
@@ -58,6 +59,21 @@ class Probe:
                                               qos_profile(t["torque_command"].qos))
         self.fault = self.node.create_publisher(msg_class(t["fault_state"]), t["fault_state"].name,
                                                 qos_profile(t["fault_state"].qos))
+        self.enable_client = self.node.create_client(SetBool, SERVICES["enable"].name)
+        self.answer: list[float] | None = None  # when set, every state is answered with this command
+        self.answered = 0
+
+    def on_state(self, msg: JointState) -> None:
+        self.states.append(msg)
+        if self.answer is not None:
+            self.cmd.publish(pack(COMMAND_LAYOUT, self.answer))
+            self.answered += 1
+
+    def enable(self, on: bool = True) -> SetBool.Response:
+        assert self.enable_client.wait_for_service(timeout_sec=WAIT)
+        future = self.enable_client.call_async(SetBool.Request(data=on))
+        assert self.spin_until(future.done)
+        return future.result()
 
     def spin_until(self, cond, limit: float = WAIT) -> bool:
         deadline = time.monotonic() + limit
@@ -115,18 +131,114 @@ def test_lockstep_advances_only_on_commands_and_refuses_a_second_publisher(probe
         assert not probe.spin_until(lambda: len(probe.states) > 1, limit=1.0)  # waits for the command
         for k in range(5):
             probe.cmd.publish(pack(COMMAND_LAYOUT, [0.5, 0.5, 0.5, 0.5]))
-            assert probe.spin_until(lambda k=k: len(probe.states) == k + 2)
+            assert probe.spin_until(lambda k=k: len(probe.states) == k + 2 and len(probe.clocks) == k + 2)
         assert probe.clocks[-5:] == pytest.approx([0.005, 0.010, 0.015, 0.020, 0.025])  # one period a command
         assert np.allclose(probe.states[-1].effort, 0.5, atol=0.05)  # applied, to the DAC step (0.046 N·m)
-        second = probe.node.create_publisher(msg_class(TOPICS["torque_command"]), TOPICS["torque_command"].name,
+        # A second publisher that never sends takes nothing away from the one that does.
+        silent = probe.node.create_publisher(msg_class(TOPICS["torque_command"]), TOPICS["torque_command"].name,
                                              qos_profile(TOPICS["torque_command"].qos))
-        assert probe.spin_until(lambda: int(probe.plant_diag().get("command_publishers", 0)) == 2)
+        assert probe.spin_until(lambda: probe.plant_diag().get("command_publishers", "").count("plant_probe") == 2)
         n = len(probe.states)
         probe.cmd.publish(pack(COMMAND_LAYOUT, [0.5, 0.5, 0.5, 0.5]))
         assert probe.spin_until(lambda: len(probe.states) == n + 1)
-        assert np.allclose(probe.states[-1].effort, 0.0)  # refused: torque off, but time still advances
-        assert int(probe.plant_diag().get("refused_publishers", 0)) >= 1 or probe.spin_until(
-            lambda: int(probe.plant_diag().get("refused_publishers", 0)) >= 1)
-        probe.node.destroy_publisher(second)
+        assert np.allclose(probe.states[-1].effort, 0.5, atol=0.05)
+        # The second one sends: refused from its first message on (torque off, time still advances).
+        n = len(probe.states)
+        silent.publish(pack(COMMAND_LAYOUT, [5.0, 5.0, 5.0, 5.0]))
+        assert probe.spin_until(lambda: len(probe.states) == n + 1)
+        assert np.allclose(probe.states[-1].effort, 0.0)
+        probe.cmd.publish(pack(COMMAND_LAYOUT, [0.5, 0.5, 0.5, 0.5]))
+        assert probe.spin_until(lambda: len(probe.states) == n + 2)
+        assert np.allclose(probe.states[-1].effort, 0.0)
+        assert probe.spin_until(lambda: int(probe.plant_diag().get("refused_source", 0)) >= 1)
+        assert int(probe.plant_diag()["source_conflicts"]) >= 1
+        probe.node.destroy_publisher(silent)
     finally:
         stop(proc)
+
+
+def diag_int(probe: Probe, key: str) -> int:
+    return int(probe.plant_diag().get(key, 0))
+
+
+def test_realtime_bridge_holds_until_enabled_then_watchdog_trips_within_three_periods(probe, ros_env):
+    proc = start_plant(ros_env, "clock_mode:=realtime")
+    try:
+        assert probe.spin_until(lambda: len(probe.states) >= 100)
+        # Not enabled: the brakes hold the platform where it started (no fall), torque off.
+        first = np.array(probe.states[0].position)
+        assert all(np.allclose(m.position, first, atol=1e-4) for m in probe.states)
+        assert all(np.allclose(m.effort, 0.0) for m in probe.states)
+        refused = probe.enable()
+        assert not refused.success and "no valid command" in refused.message  # no command stream yet
+        probe.answer = [0.3, 0.3, 0.3, 0.3]
+        assert probe.spin_until(lambda: probe.answered >= 20)
+        assert probe.enable().success
+        assert probe.spin_until(lambda: np.allclose(probe.states[-1].effort, 0.3, atol=0.05))
+        assert probe.spin_until(lambda: probe.plant_diag().get("brakes") == "released")
+        # The commanding side dies: torque off within 3 periods of the last command's period.
+        probe.answer = None
+        n = len(probe.states)
+        assert probe.spin_until(lambda: len(probe.states) >= n + 20)
+        tail = [np.any(np.abs(m.effort) > 0) for m in probe.states[n:]]
+        held = int(np.argmin(tail)) if not all(tail) else len(tail)
+        assert held <= 3 and not any(tail[held:]), tail
+        assert probe.spin_until(lambda: probe.plant_diag().get("enabled") == "false")
+        assert "watchdog" in probe.plant_diag()["disable_reason"] and diag_int(probe, "watchdog_trips") == 1
+        # Latched: commands again do not re-enable by themselves.
+        probe.answer = [0.3, 0.3, 0.3, 0.3]
+        n = len(probe.states)
+        assert probe.spin_until(lambda: len(probe.states) >= n + 20)
+        assert all(np.allclose(m.effort, 0.0) for m in probe.states[n:])
+        assert probe.enable().success
+        assert probe.spin_until(lambda: np.allclose(probe.states[-1].effort, 0.3, atol=0.05))
+    finally:
+        out = stop(proc)
+    assert "torque off, brakes on: node stopping (signal SIGINT)" in out
+    assert proc.returncode == 0
+
+
+def test_estop_bad_layouts_saturation_and_soft_limits(probe, ros_env):
+    proc = start_plant(ros_env, "clock_mode:=realtime")
+    try:
+        probe.answer = [0.2, 0.2, 0.2, 0.2]
+        assert probe.spin_until(lambda: probe.answered >= 20)
+        assert probe.enable().success
+        assert probe.spin_until(lambda: np.allclose(probe.states[-1].effort, 0.2, atol=0.05))
+        # E-stop: torque off at once and latched while commands keep coming.
+        assert probe.enable(False).success
+        n = len(probe.states)
+        assert probe.spin_until(lambda: len(probe.states) >= n + 20)
+        assert all(np.allclose(m.effort, 0.0) for m in probe.states[n + 2:])
+        assert probe.spin_until(lambda: "e-stop" in probe.plant_diag().get("disable_reason", ""))
+        assert probe.enable().success
+        # A layout that contradicts [joint 4] is refused, however long its data.
+        bad = pack(COMMAND_LAYOUT, [0.1, 0.1, 0.1, 0.1])
+        bad.layout.dim[0].label = "signal"
+        probe.cmd.publish(bad)
+        offset = pack(COMMAND_LAYOUT, [0.1, 0.1, 0.1, 0.1])
+        offset.layout.data_offset = 2
+        probe.cmd.publish(offset)
+        assert probe.spin_until(lambda: diag_int(probe, "rejected") >= 2)
+        # A huge command is clipped at the drive's range, and counted.
+        probe.answer = [1e6, 0.0, 0.0, 0.0]
+        assert probe.spin_until(lambda: diag_int(probe, "saturated_ticks") >= 5)
+        assert float(probe.plant_diag()["saturation_s"].split(",")[0].split("=")[1]) > 0
+        # ... and drives joint 1 to its soft limit: disabled there, the brakes hold it, the node lives.
+        assert probe.spin_until(lambda: "soft limit" in probe.plant_diag().get("disable_reason", ""))
+        n = len(probe.states)
+        assert probe.spin_until(lambda: len(probe.states) >= n + 40)
+        q1 = [m.position[0] for m in probe.states[n:]]
+        assert max(q1) < 0.95 and np.ptp(q1) < 1e-4  # held, short of the end stop
+        assert proc.poll() is None
+        # Re-enabled beyond the limit: the outward torque is cut, the arm does not go further.
+        assert probe.enable().success
+        n = len(probe.states)
+        assert probe.spin_until(lambda: len(probe.states) >= n + 40)
+        assert max(m.position[0] for m in probe.states[n:]) <= max(q1) + 0.011  # SOFT_LIMIT_TOLERANCE
+        assert diag_int(probe, "soft_limit_cuts") > 0 or probe.spin_until(
+            lambda: diag_int(probe, "soft_limit_cuts") > 0)
+    finally:
+        proc.send_signal(15)
+        out, _ = proc.communicate(timeout=30)
+    assert "torque off, brakes on: node stopping (signal SIGTERM)" in out

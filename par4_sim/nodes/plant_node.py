@@ -6,11 +6,27 @@ Publishes /par4/joint_states and /par4/platform_pose every control period and ap
 - lockstep: the plant owns /clock. Tick k (clock, state) goes out, then the plant waits until the
   command for period k arrives and only then advances. Tick 0 waits for `wait_for_subscribers`
   (joint_states, platform_pose) and for the fault state, so the run never depends on start-up order.
-- realtime: a wall-clock 200 Hz timer; the latest valid command is held.
+- realtime: a wall-clock 200 Hz timer; the latest valid command is held. Tick 0 waits for
+  `wait_for_subscribers` too (the brakes hold meanwhile), so a bag asked for at start holds it.
 
-A non-finite or wrong-length command is rejected, counted and logged (throttled); after
-`watchdog_periods` periods without a valid command the drives turn torque off and say so. A second
-publisher on the command topic makes the plant refuse every command (torque off) until it is gone.
+Safety lives here, whatever the rest of the graph does:
+- enable / e-stop: `/par4/enable` (std_srvs/SetBool). Disabled = torque off and servo brakes on
+  (the joints are held). Real time starts disabled: the controller asks for enable once it is active
+  with a plan (its auto_enable), and enable is granted only while a fresh command stream from one
+  source exists. A lockstep simulation starts enabled (its tick 0 waits for the first command
+  anyway). Every disable latches until the next enable: e-stop (enable false), watchdog, soft limit,
+  simulation fault.
+- watchdog: `watchdog_periods` (live) periods without a valid command -> disabled.
+- one source: commands from more than one publisher, judged by who actually sends (publication
+  sequence numbers, par4_msgs_py.sources), are refused (torque off) until one remains; a publisher
+  that never sends is reported, never obeyed or refused.
+- commands are checked fully: layout empty or exactly the wiring's, 4 finite values; saturation at
+  the drive's range is counted per joint (s) on /diagnostics.
+- soft limits (`/** limits.q_min/q_max`): crossing one disables (brakes hold the arm before the
+  mechanical end stops); while beyond one after a re-enable, torque that would push further out is
+  cut. No input ends the process: a simulation fault disables and the node keeps running.
+- every way the node ends (SIGINT, SIGTERM, launcher teardown, an exception) commands torque off
+  and brakes first (safe_stop); the drives' own command timeout covers a SIGKILL.
 """
 
 from __future__ import annotations
@@ -21,23 +37,34 @@ from collections import deque
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
+from std_srvs.srv import SetBool
 
 from par4_control.config import ConfigError
 from par4_msgs_py.convert import LayoutError, joint_state, unpack
 from par4_msgs_py.runtime import declare_from_config, publisher, run_node, subscription
-from par4_msgs_py.wiring import COMMAND_LAYOUT, FAULT_LAYOUT
+from par4_msgs_py.sources import SourceGuard
+from par4_msgs_py.wiring import COMMAND_LAYOUT, DIAGNOSTIC_NAMES, FAULT_LAYOUT, JOINT_NAMES, SERVICES, TOPICS
+from par4_sim.drives import DriveParams
 from par4_sim.faults import FaultState
+from par4_sim.model import SimulationError
 from par4_sim.plant import Plant
 
 STATS_WINDOW = 2000
 READ_ONLY = ("clock_mode", "backend", "sample_time", "internal_steps", "wait_for_subscribers")
+NOT_ENABLED = "not enabled yet (call /par4/enable)"
+# rad: beyond a soft limit after a re-enable, moving this much further out disables again (gravity
+# can pull an arm outward even when its outward torque is cut).
+SOFT_LIMIT_TOLERANCE = 0.01
 
 
 class PlantNode(Node):
+    MESSAGE_INFO = True  # on_command judges the sender by its message info (runtime.make_executor)
+
     def __init__(self) -> None:
         super().__init__("plant")
         self.declare_parameter("seed", 0)
@@ -51,6 +78,9 @@ class PlantNode(Node):
         self.watchdog = int(params["watchdog_periods"])
         self.wait_for = [int(v) for v in params["wait_for_subscribers"]]
         self.wait_for_faults = bool(params["wait_for_faults"])
+        self.q_min = np.asarray(params["limits.q_min"], dtype=float)
+        self.q_max = np.asarray(params["limits.q_max"], dtype=float)
+        self.torque_range = DriveParams.from_params(params).torque_limit
         self.plant = Plant(params, seed=int(self.get_parameter("seed").value))
         self.plant.reset()
 
@@ -60,13 +90,26 @@ class PlantNode(Node):
         self.diag_pub = publisher(self, "diagnostics")
         self.cmd_sub = subscription(self, "torque_command", self.on_command)
         subscription(self, "fault_state", self.on_fault)
+        self.create_service(SetBool, SERVICES["enable"].name, self.on_enable)
+        self.add_on_set_parameters_callback(self.on_set_parameters)
 
         self.schedule: dict[float, FaultState] = {}
         self.faults_seen = False
         self.applied_fault_stamp: float | None = None
         self.last_cmd: np.ndarray | None = None
+        self.fresh = False  # a valid command arrived since the last period began
         self.missed = 0  # consecutive periods without a valid command
-        self.counts = {"ticks": 0, "rejected": 0, "watchdog_off": 0, "refused_publishers": 0, "late_commands": 0}
+        self.guard = SourceGuard(grace=20 * self.period, hold=1.0)
+        self.counts = {"ticks": 0, "rejected": 0, "watchdog_off": 0, "watchdog_trips": 0, "refused_source": 0,
+                       "source_conflicts": 0, "late_commands": 0, "saturated_ticks": 0, "soft_limit_trips": 0,
+                       "soft_limit_cuts": 0, "simulation_faults": 0, "estops": 0}
+        self.saturated_s = np.zeros(len(JOINT_NAMES))
+        # Real time starts disabled (servo brakes hold the platform) until /par4/enable.
+        self.enabled = self.mode == "lockstep"
+        self.disable_reason = "" if self.enabled else NOT_ENABLED
+        self.plant.set_brake(not self.enabled)
+        self.outside = self._outside(self.plant.state().q)
+        self.extreme = self.plant.state().q
         # Rolling windows for /diagnostics (2000 ticks = 10 s): short enough that computing their
         # percentiles once a second does not itself delay a tick.
         self.step_us: deque[float] = deque(maxlen=STATS_WINDOW)
@@ -76,16 +119,14 @@ class PlantNode(Node):
         self.last_tick_wall: float | None = None
         self.started = False
         self.awaiting = False
-        self.refusing = False
+        self.stopped = False
 
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        if self.mode == "lockstep":
-            self.create_timer(0.01, self.try_start, clock=steady)
-        else:
-            self.create_timer(self.period, self.on_realtime_tick, clock=steady)
+        self.start_timer = self.create_timer(0.01, self.try_start, clock=steady)
         self.create_timer(1.0, self.publish_diagnostics, clock=steady)
         self.get_logger().info(f"plant ({self.mode}) at {1 / self.period:.0f} Hz, "
-                               f"{params['internal_steps']} internal steps per period")
+                               f"{params['internal_steps']} internal steps per period; "
+                               f"{'enabled' if self.enabled else NOT_ENABLED}")
 
     # ---- time -----------------------------------------------------------------------------------
     def now(self) -> float:
@@ -96,6 +137,62 @@ class PlantNode(Node):
 
     def stamp(self):
         return Time(nanoseconds=int(round(self.now() * 1e9))).to_msg()
+
+    # ---- safety state ---------------------------------------------------------------------------
+    def disable(self, reason: str) -> None:
+        """Torque off and brakes on from now, latched until /par4/enable true."""
+        was = self.enabled
+        self.enabled = False
+        self.disable_reason = reason
+        self.plant.backend.torque_off()
+        self.plant.set_brake(True)
+        if was:
+            self.get_logger().error(f"torque off, brakes on: {reason}")
+            self.publish_diagnostics()
+
+    def on_enable(self, request, response):
+        if not request.data:
+            self.counts["estops"] += 1
+            self.disable("e-stop (/par4/enable false); latched until enable true")
+            response.success, response.message = True, "torque off, brakes on"
+            return response
+        if self.enabled:
+            response.success, response.message = True, "already enabled"
+            return response
+        why = self.command_stream_problem()
+        if why:
+            response.success, response.message = False, f"not enabled: {why}"
+            return response
+        self.enabled, self.disable_reason = True, ""
+        self.extreme = self.plant.state().q  # beyond a soft limit, how far out it was re-enabled
+        self.plant.set_brake(False)
+        self.get_logger().info("enabled: brakes released, commands applied")
+        self.publish_diagnostics()
+        response.success, response.message = True, "enabled"
+        return response
+
+    def command_stream_problem(self) -> str:
+        if self.guard.in_conflict(time.monotonic()):
+            return "commands come from more than one publisher"
+        if self.last_cmd is None or self.missed >= self.watchdog:
+            return f"no valid command in the last {self.watchdog} periods (start the controller first)"
+        return ""
+
+    def _outside(self, q: np.ndarray) -> np.ndarray:
+        return (q < self.q_min) | (q > self.q_max)
+
+    def on_set_parameters(self, changes) -> SetParametersResult:
+        for prm in changes:
+            if prm.name == "watchdog_periods":
+                value = prm.value
+                if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= 20:
+                    return SetParametersResult(successful=False,
+                                               reason="watchdog_periods must be an integer in [1, 20] periods")
+        for prm in changes:
+            if prm.name == "watchdog_periods":
+                self.watchdog = int(prm.value)  # honoured from the next period
+                self.get_logger().info(f"watchdog: {self.watchdog} periods")
+        return SetParametersResult(successful=True)
 
     # ---- inputs -----------------------------------------------------------------------------------
     def on_fault(self, msg) -> None:
@@ -108,12 +205,14 @@ class PlantNode(Node):
         self.schedule[float(vec[0])] = state
         self.faults_seen = True
 
-    def valid_command(self, msg) -> np.ndarray | None:
-        self.refusing = self.cmd_sub.get_publisher_count() > 1
-        if self.refusing:
-            self.counts["refused_publishers"] += 1
+    def valid_command(self, msg, info) -> np.ndarray | None:
+        if not self.guard.admit(info.get("publication_sequence_number"), time.monotonic()):
+            self.counts["refused_source"] += 1
+            if self.counts["source_conflicts"] != self.guard.conflicts:
+                self.counts["source_conflicts"] = self.guard.conflicts
+                self.publish_diagnostics()
             self.get_logger().error(
-                f"{self.cmd_sub.get_publisher_count()} publishers on the command topic: refusing all commands "
+                f"commands from more than one publisher ({self.command_publishers()}): refusing all "
                 "(torque off) until one remains", throttle_duration_sec=1.0)
             return None
         try:
@@ -123,10 +222,14 @@ class PlantNode(Node):
             self.get_logger().warning(f"command rejected: {exc}", throttle_duration_sec=1.0)
             return None
 
-    def on_command(self, msg) -> None:
-        tau = self.valid_command(msg)
+    def command_publishers(self) -> str:
+        infos = self.get_publishers_info_by_topic(TOPICS["torque_command"].name)
+        return ", ".join(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos) or "none"
+
+    def on_command(self, msg, info) -> None:
+        tau = self.valid_command(msg, info)
         if tau is not None:
-            self.last_cmd, self.missed = tau, 0
+            self.last_cmd, self.missed, self.fresh = tau, 0, True
         if self.sent_at is not None:
             self.wait_us.append((time.perf_counter() - self.sent_at) * 1e6)
             self.sent_at = None
@@ -148,11 +251,12 @@ class PlantNode(Node):
                 self.get_logger().info(f"faults in force from t = {stamp:.3f} s: {self.schedule[stamp]}")
 
     def command_for_period(self) -> np.ndarray | None:
-        if self.refusing:
+        if self.guard.in_conflict(time.monotonic()):
             return None  # several commanding sources: torque off until one remains
         if self.last_cmd is None or self.missed >= self.watchdog:
-            if self.last_cmd is not None and self.missed == self.watchdog:
-                self.get_logger().error(f"watchdog: no valid command for {self.watchdog} periods, torque off")
+            if self.last_cmd is not None and self.started and self.enabled:
+                self.counts["watchdog_trips"] += 1
+                self.disable(f"watchdog: no valid command for {self.missed} periods (limit {self.watchdog})")
             if self.started:
                 self.counts["watchdog_off"] += 1
             return None
@@ -160,10 +264,48 @@ class PlantNode(Node):
 
     def advance(self) -> None:
         tau = self.command_for_period()
+        fresh, self.fresh = self.fresh, False
+        if tau is not None:
+            limit = np.abs(self.torque_range[0]), self.torque_range[1]
+            sat = (tau < -limit[0]) | (tau > limit[1])
+            if np.any(sat):
+                self.counts["saturated_ticks"] += 1
+                self.saturated_s += sat * self.period
+            if np.any(self.outside):  # beyond a soft limit: nothing may push further out
+                out = (self.outside & (self.last_q > self.q_max) & (tau > 0)) | \
+                      (self.outside & (self.last_q < self.q_min) & (tau < 0))
+                if np.any(out):
+                    self.counts["soft_limit_cuts"] += 1
+                    tau = np.where(out, 0.0, tau)
+                    fresh = True
+        if not self.enabled:
+            tau = None
         t0 = time.perf_counter()
-        self.plant.step(tau)
+        try:
+            s = self.plant.step(tau, fresh=fresh or tau is None)
+        except (SimulationError, ValueError) as exc:  # nothing moved: disable and keep serving
+            self.counts["simulation_faults"] += 1
+            self.disable(f"simulation fault: {exc}")
+            s = self.plant.step(None)
         self.step_us.append((time.perf_counter() - t0) * 1e6)
         self.counts["ticks"] += 1
+        self.check_soft_limits(s.q)
+
+    @property
+    def last_q(self) -> np.ndarray:
+        return self.plant.state().q
+
+    def check_soft_limits(self, q: np.ndarray) -> None:
+        outside = self._outside(q)
+        crossed = outside & ~self.outside
+        further = outside & ((q > np.maximum(self.extreme, self.q_max) + SOFT_LIMIT_TOLERANCE)
+                             | (q < np.minimum(self.extreme, self.q_min) - SOFT_LIMIT_TOLERANCE))
+        crossed |= further
+        self.outside = outside
+        if np.any(crossed) and self.enabled:
+            self.counts["soft_limit_trips"] += 1
+            names = [JOINT_NAMES[i] for i in np.flatnonzero(crossed)]
+            self.disable(f"soft limit crossed by {', '.join(names)} at q = {np.round(q, 3).tolist()} rad")
 
     def publish_tick(self) -> None:
         """State for the current tick; in lockstep, the clock first, and then wait for its command."""
@@ -186,21 +328,20 @@ class PlantNode(Node):
             return
         ready = (self.js_pub.get_subscription_count() >= self.wait_for[0]
                  and self.pose_pub.get_subscription_count() >= self.wait_for[1]
-                 and (self.faults_seen or not self.wait_for_faults))
-        if ready:
-            self.started = True
-            self.get_logger().info("subscribers and fault state present: tick 0")
-            self.publish_tick()
+                 and (self.mode == "realtime" or self.faults_seen or not self.wait_for_faults))
+        if not ready:
+            return
+        self.started = True
+        self.start_timer.cancel()
+        self.get_logger().info("subscribers and fault state present: tick 0")
+        if self.mode == "realtime":
+            self.create_timer(self.period, self.on_realtime_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.publish_tick()
 
     def on_realtime_tick(self) -> None:
-        if not self.started:
-            self.started = True
-            self.publish_tick()
-            return
         self.missed += 1  # reset by every valid command that arrives before the next tick
         if self.missed > 1 and self.last_cmd is not None:
             self.counts["late_commands"] += 1  # no fresh command for the period just ended
-        self.refusing = self.cmd_sub.get_publisher_count() > 1
         wall = time.perf_counter()
         if self.last_tick_wall is not None:
             self.period_ms.append((wall - self.last_tick_wall) * 1e3)
@@ -208,26 +349,44 @@ class PlantNode(Node):
         self.advance()
         self.publish_tick()
 
-    # ---- diagnostics ------------------------------------------------------------------------------
+    # ---- ending -------------------------------------------------------------------------------------
+    def safe_stop(self, why: str) -> None:
+        """Called by runtime.run_node on every way out, before the node is destroyed."""
+        if self.stopped:
+            return
+        self.stopped = True
+        self.disable(f"node stopping ({why})")
+        self.get_logger().info(f"torque off, brakes on: node stopping ({why})")
+
     def destroy_node(self) -> None:
+        self.safe_stop("destroyed")
         self.get_logger().info(
             f"stopping at t = {self.now():.3f} s after {self.counts['ticks']} ticks; step cost p50 "
             f"{np.percentile(self.step_us or [0.0], 50):.0f} us, command wait p50 "
             f"{np.percentile(self.wait_us or [0.0], 50):.0f} us")
         super().destroy_node()
 
+    # ---- diagnostics ------------------------------------------------------------------------------
     def publish_diagnostics(self) -> None:
-        st = DiagnosticStatus(name="par4/plant", hardware_id="par4_sim")
-        torque_off = self.last_cmd is None or self.missed >= self.watchdog
-        refused = self.cmd_sub.get_publisher_count() > 1
-        st.level = DiagnosticStatus.ERROR if refused else (DiagnosticStatus.WARN if torque_off else DiagnosticStatus.OK)
-        st.message = ("refusing commands: several publishers" if refused
-                      else "watchdog: torque off" if torque_off else "commanded")
+        st = DiagnosticStatus(name=DIAGNOSTIC_NAMES["plant"], hardware_id="par4_sim")
+        now = time.monotonic()
+        conflict = self.guard.in_conflict(now)
+        stale = self.last_cmd is None or self.missed >= self.watchdog
+        torque_off = conflict or stale or not self.enabled
+        st.level = (DiagnosticStatus.ERROR if conflict or (self.disable_reason and self.disable_reason != NOT_ENABLED)
+                    else DiagnosticStatus.WARN if torque_off else DiagnosticStatus.OK)
+        st.message = ("refusing commands: several publishers" if conflict
+                      else f"disabled: {self.disable_reason}" if not self.enabled
+                      else "watchdog: torque off" if stale else "commanded")
         cost = np.array(self.step_us) if self.step_us else np.zeros(1)
         values = {
             "mode": self.mode,
             "t": f"{self.now():.3f}",
-            "watchdog": "torque off" if torque_off else "ok",
+            "enabled": str(self.enabled).lower(),
+            "disable_reason": self.disable_reason,
+            "brakes": "engaged" if self.plant.brake_engaged else "released",
+            "watchdog": "torque off" if stale else "ok",
+            "watchdog_periods": str(self.watchdog),
             "missed_periods": str(self.missed),
             "faults_applied": str(self.plant.faults),
             "step_cost_us_p50": f"{np.percentile(cost, 50):.1f}",
@@ -236,7 +395,10 @@ class PlantNode(Node):
             "state_to_command_us_p99": f"{np.percentile(self.wait_us or [0.0], 99):.1f}",
             "period_ms_p50": f"{np.percentile(self.period_ms or [0.0], 50):.3f}",
             "period_ms_p99": f"{np.percentile(self.period_ms or [0.0], 99):.3f}",
-            "command_publishers": str(self.cmd_sub.get_publisher_count()),
+            "command_publishers": self.command_publishers(),
+            "command_senders": str(self.guard.active_senders(now)),
+            "saturation_s": ", ".join(f"{n}={v:.3f}" for n, v in zip(JOINT_NAMES, self.saturated_s, strict=True)),
+            "outside_soft_limits": ", ".join(n for n, o in zip(JOINT_NAMES, self.outside, strict=True) if o),
             **{k: str(v) for k, v in self.counts.items()},
         }
         st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
