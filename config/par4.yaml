@@ -85,7 +85,9 @@ controller:
     state_timeout: 0.05         # s: joint state older than this at a tick -> zero torque
     reference_timeout: 0.0      # s after the plan's end until the reference counts as stale; 0 = hold the end
     blend_time: 0.1             # s over which a gain or law change blends from the old output (bumpless)
+    reentry_time: 1.0           # s over which the reference blends from the held pose back into the plan after the drives were off
     wait_for_subscribers: 1     # lockstep: command subscribers (plant, recorder) before the first command
+    realtime_priority: 50       # real time: SCHED_FIFO priority of every thread (0 = off; falls back to nice -10)
     auto_enable: true           # ask the drive bridge to enable (/par4/enable) once, when first active with a plan
 
 fault_injector:
@@ -102,6 +104,7 @@ plant:
     initial_pose: [0.1, 0.0, -0.5, 0.0]   # x, y, z, theta: start at rest on the circle's start
     watchdog_periods: 3         # periods without a valid command -> torque off, brakes on, latched (live, 1..20)
     wait_for_subscribers: [0, 0]  # tick 0 waits for this many joint_states, platform_pose subscribers (launchers set it)
+    realtime_priority: 60       # real time: SCHED_FIFO priority of every thread (0 = off; falls back to nice -10)
     wait_for_faults: true       # lockstep: tick 0 waits for the fault injector's first state
     drive:
       torque_per_volt: 11.875   # N·m at the joint per volt of analog command

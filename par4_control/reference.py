@@ -39,3 +39,31 @@ class JointReference:
             return self.q[k + 1].copy(), self.qd[k + 1].copy(), self.qdd[k + 1].copy()
         mix = lambda a: (1 - w) * a[k] + w * a[k + 1]  # noqa: E731
         return mix(self.q), mix(self.qd), mix(self.qdd)
+
+
+@dataclass
+class Reentry:
+    """After the drives were off (e-stop, watchdog, a limit), the platform is where the brakes held
+    it while the plan went on. Re-entering the plan at once would ask for the whole gap as a step;
+    instead the reference blends from the held position into the plan over `duration` s with a
+    quintic weight s(t) (zero rate and acceleration at both ends):
+        q_d = q_hold + s (q_plan - q_hold),  qd_d = s qd_plan + s' (q_plan - q_hold),
+        qdd_d = s qdd_plan + 2 s' qd_plan + s'' (q_plan - q_hold)."""
+
+    start: float  # s, node time of the re-enable
+    q_hold: np.ndarray
+    duration: float
+
+    def done(self, now: float) -> bool:
+        return now - self.start >= self.duration
+
+    def blend(self, now: float, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.duration <= 0 or self.done(now):
+            return q, qd, qdd
+        x = max(0.0, now - self.start) / self.duration
+        s = x**3 * (10 - 15 * x + 6 * x**2)
+        ds = 30 * x**2 * (1 - x) ** 2 / self.duration
+        dds = 60 * x * (1 - x) * (1 - 2 * x) / self.duration**2
+        gap = q - self.q_hold
+        return self.q_hold + s * gap, s * qd + ds * gap, s * qdd + 2 * ds * qd + dds * gap

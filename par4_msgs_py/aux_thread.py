@@ -12,6 +12,7 @@ handing over whole values (an attribute assignment, or a lock) — see the contr
 
 from __future__ import annotations
 
+import os
 import threading
 import weakref
 
@@ -45,6 +46,10 @@ class AuxThread:
         self._thread.start()
 
     def _spin(self) -> None:
+        try:  # slow work never competes with the loop at real-time priority
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except (OSError, AttributeError):
+            pass
         while not self._stop.is_set() and self.node.context.ok():
             try:
                 self._executor.spin_once(timeout_sec=0.05)

@@ -58,6 +58,26 @@ def subscription(node: Node, key: str, callback: Callable, raw: bool = False):
     return node.create_subscription(msg_class(t), t.name, callback, qos_profile(t.qos), raw=raw)
 
 
+def realtime_scheduling(priority: int) -> str:
+    """Put every thread of this process (the executor's and the middleware's) on SCHED_FIFO at
+    `priority`, so a 200 Hz loop is not starved by ordinary work on a small machine; fall back to
+    a raised nice value, then to nothing. Returns what is in force, for /diagnostics and the log.
+    The kernel's RT throttling (sched_rt_runtime_us) keeps a runaway from locking the machine."""
+    if priority <= 0:
+        return "default (realtime_priority 0)"
+    tids = [int(t) for t in os.listdir("/proc/self/task")] if os.path.isdir("/proc/self/task") else [0]
+    try:
+        for tid in tids:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(min(priority, 99)))
+        return f"SCHED_FIFO {min(priority, 99)}"
+    except (OSError, AttributeError) as exc:
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, -10)
+            return f"nice -10 (SCHED_FIFO refused: {exc})"
+        except OSError as exc2:
+            return f"default (SCHED_FIFO refused: {exc}; nice refused: {exc2})"
+
+
 def make_executor(message_info: bool = False):
     """rclpy's EventsExecutor (rclpy.experimental in Jazzy's 7.1): it reacts to a message without
     rebuilding a wait set per callback, which halves the lockstep round trip here (1.07 -> 0.45 ms

@@ -173,6 +173,11 @@ TOPICS: dict[str, Topic] = {
         "stamp = effective sim time (s); see FAULT_FIELDS", "fault_injector", ("plant", "recorder"),
         FAULT_LAYOUT,
     ),
+    "drive_enabled": Topic(
+        f"{NAMESPACE}/drive_enabled", "std_msgs/msg/Bool", LATCHED, "on change",
+        "true = enabled (brakes released, commands applied); false = torque off, brakes on",
+        "plant", ("controller", "recorder"),
+    ),
     "diagnostics": Topic(
         "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", STREAM, "1 Hz + on every safety change", "-",
         "plant, controller", ("recorder",),

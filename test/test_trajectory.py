@@ -70,3 +70,22 @@ def test_rate_limits():
     assert check_rates(np.ones((3, 4)), np.ones((3, 4)), 2.0, 10.0) is None
     assert "too fast" in check_rates(np.full((3, 4), 3.0), np.ones((3, 4)), 2.0, 10.0)
     assert "qdd" in check_rates(np.ones((3, 4)), np.full((3, 4), 30.0), 2.0, 10.0)
+
+
+def test_reentry_blends_from_the_held_position_into_the_plan_without_a_step():
+    from par4_control.reference import Reentry
+
+    hold, plan_q, plan_qd = np.zeros(4), np.full(4, 0.1), np.full(4, 0.2)
+    r = Reentry(start=1.0, q_hold=hold, duration=1.0)
+    q, qd, qdd = r.blend(1.0, plan_q, plan_qd, np.zeros(4))
+    assert np.allclose(q, hold) and np.allclose(qd, 0.0) and np.allclose(qdd, 0.0)  # starts at rest, held
+    q, _, _ = r.blend(1.5, plan_q, plan_qd, np.zeros(4))
+    assert np.allclose(q, 0.05)  # half way at half time (symmetric weight)
+    q, qd, _ = r.blend(2.0, plan_q, plan_qd, np.zeros(4))
+    assert np.allclose(q, plan_q) and np.allclose(qd, plan_qd) and r.done(2.0)  # on the plan
+    # The blended velocity is the derivative of the blended position.
+    h = 1e-6
+    a, b = r.blend(1.3 - h, plan_q + plan_qd * (0.3 - h), plan_qd, np.zeros(4)), \
+        r.blend(1.3 + h, plan_q + plan_qd * (0.3 + h), plan_qd, np.zeros(4))
+    mid = r.blend(1.3, plan_q + plan_qd * 0.3, plan_qd, np.zeros(4))
+    assert np.allclose((b[0] - a[0]) / (2 * h), mid[1], atol=1e-5)

@@ -40,10 +40,10 @@ from std_srvs.srv import SetBool
 from par4_control.config import ConfigError
 from par4_control.controllers import GAIN_NAMES, Controller, Gains
 from par4_control.gain_check import validate
-from par4_control.reference import JointReference
+from par4_control.reference import JointReference, Reentry
 from par4_msgs_py.aux_thread import AuxThread
 from par4_msgs_py.convert import LayoutError, joint_arrays, pack, qos_profile
-from par4_msgs_py.runtime import declare_from_config, publisher, run_node, subscription
+from par4_msgs_py.runtime import declare_from_config, publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
 from par4_msgs_py.wiring import (
     COMMAND_LAYOUT,
@@ -57,9 +57,12 @@ from par4_msgs_py.wiring import (
 )
 
 LIVE = set(GAIN_NAMES) | {"controller_type", "delay_steps", "accel_filter_hz"}
-TIMEOUTS = {"state_timeout", "reference_timeout", "blend_time"}
+TIMEOUTS = {"state_timeout", "reference_timeout", "blend_time", "reentry_time"}
 # The loop answers the newest state only: a reliable reader that keeps one sample.
 LATEST_STATE = QoS(reliable=True, transient_local=False, depth=1)
+# auto_enable asks only once the loop has run this many ticks in a row with a plan and a fresh state,
+# so the bridge is not enabled in the middle of the plan's arrival (a burst of CPU on every node).
+ENABLE_AFTER_TICKS = 40
 # A parameter check or a plan hands the GIL back to the loop within this (s; Python's default 5 ms).
 SWITCH_INTERVAL = 0.0005
 
@@ -95,6 +98,7 @@ class ControllerNode(Node):
         from sensor_msgs.msg import JointState
 
         self.state_sub = self.create_subscription(JointState, t.name, self.on_state, qos_profile(LATEST_STATE))
+        subscription(self, "drive_enabled", self.on_drive_enabled)
         self.add_on_set_parameters_callback(self.on_set_parameters)
 
         self.reference: JointReference | None = None
@@ -105,7 +109,7 @@ class ControllerNode(Node):
         self.guard = SourceGuard(grace=20 * self.sample_time, hold=1.0)
         self.counts = {"ticks": 0, "stale_state": 0, "stale_reference": 0, "bad_state": 0, "deadline_miss": 0,
                        "dropped_old_states": 0, "refused_source": 0, "reference_clamped": 0,
-                       "source_conflicts": 0}
+                       "source_conflicts": 0, "drive_disabled": 0, "reentries": 0}
         self.compute_us: deque[float] = deque(maxlen=2000)
         self.periods: deque[float] = deque(maxlen=2000)
         self.last_wall: float | None = None
@@ -115,6 +119,10 @@ class ControllerNode(Node):
         self.enable_state = "not requested"
         self._enable_future = None
         self._retry_enable = False
+        self.active_ticks = 0  # consecutive ticks with a plan and a fresh state
+        self.drive_enabled: bool | None = None  # None: no bridge has said (taken as enabled)
+        self.reentry: Reentry | None = None
+        self._reenter = False
 
         # Parameter services, the reference and the enable client live on the auxiliary thread.
         self.aux = AuxThread(self)
@@ -127,10 +135,13 @@ class ControllerNode(Node):
         else:
             self.create_timer(self.sample_time, self.on_timer)
         self.create_timer(1.0, self.publish_diagnostics, clock=steady)
-        self.aux.start()
+        self.scheduling = ("default (lockstep)" if self.lockstep
+                           else realtime_scheduling(int(params["realtime_priority"])))
+        self.aux.start()  # after: its thread leaves real-time scheduling to the loop (AuxThread._spin)
         self.get_logger().info(
             f"{self.gains.controller_type} at {1 / self.sample_time:.0f} Hz "
-            f"({'lockstep on sim time' if self.lockstep else 'real time'}); gain check: {verdict.tde_norm:.3f} "
+            f"({'lockstep on sim time' if self.lockstep else 'real time, ' + self.scheduling}); "
+            f"gain check: {verdict.tde_norm:.3f} "
             f"(eq. 25), spectral radius {verdict.spectral_radius:.4f}"
         )
 
@@ -195,6 +206,13 @@ class ControllerNode(Node):
         elif stamp > self.last_tick:
             self.tick(stamp)
 
+    def on_drive_enabled(self, msg) -> None:
+        """The bridge's enable state. Off: command zero and forget the estimator's past (the drives
+        apply nothing). Back on: re-enter the plan from where the brakes held the platform."""
+        if msg.data and self.drive_enabled is False:
+            self._reenter = True  # the next tick starts the blend from its measured position
+        self.drive_enabled = bool(msg.data)
+
     def state_publishers(self) -> str:
         infos = self.get_publishers_info_by_topic(TOPICS["joint_states"].name)
         return ", ".join(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos) or "none"
@@ -251,17 +269,29 @@ class ControllerNode(Node):
         reference = self.reference
         if self.state is None or now - self.state[0] > float(p["state_timeout"]):
             stale, key = "no joint state for this tick", "stale_state"
+        elif self.drive_enabled is False:
+            stale, key = "drives disabled (torque off, brakes on)", "drive_disabled"
         elif reference is None or (
             float(p["reference_timeout"]) > 0 and now > reference.end + float(p["reference_timeout"])
         ):
             stale, key = "no reference for this tick", "stale_reference"
         if stale is not None:
+            self.active_ticks = 0
             self.counts[key] += 1
             self.ctrl.hold()
-            self.get_logger().warning(f"{stale}: commanding zero torque", throttle_duration_sec=1.0)
+            if key != "drive_disabled":
+                self.get_logger().warning(f"{stale}: commanding zero torque", throttle_duration_sec=1.0)
             self.publish(now, np.zeros(4), None)
             return
         q_d, qd_d, qdd_d = reference.sample(now)
+        if self._reenter:
+            self._reenter = False
+            self.reentry = Reentry(now, self.state[1].copy(), float(p["reentry_time"]))
+            self.counts["reentries"] += 1
+        if self.reentry is not None:
+            q_d, qd_d, qdd_d = self.reentry.blend(now, q_d, qd_d, qdd_d)
+            if self.reentry.done(now):
+                self.reentry = None
         outside = (q_d < self.q_min) | (q_d > self.q_max)
         if np.any(outside):  # a reference beyond the joint limits is held at them
             self.counts["reference_clamped"] += 1
@@ -274,11 +304,14 @@ class ControllerNode(Node):
         self.compute_us.append(spent * 1e6)
         if spent > self.sample_time:
             self.counts["deadline_miss"] += 1
-        if self._enable_future is None and bool(p["auto_enable"]):
+            self.get_logger().warning(f"tick took {spent * 1e3:.1f} ms (> one period)", throttle_duration_sec=1.0)
+        self.active_ticks += 1
+        if self._enable_future is None and bool(p["auto_enable"]) and self.active_ticks >= ENABLE_AFTER_TICKS:
             self.request_enable()
 
     def request_enable(self) -> None:
-        """Once, when first active: ask the bridge to enable (retried at 1 Hz while it refuses)."""
+        """Once, when first steadily active: ask the bridge to enable (retried at 1 Hz while it
+        refuses)."""
         if not self.enable_client.service_is_ready():
             self.enable_state = "waiting for the enable service"
             return
@@ -361,6 +394,7 @@ class ControllerNode(Node):
         values = {
             "controller_type": self.ctrl.gains.controller_type,
             "mode": "lockstep" if self.lockstep else "realtime",
+            "scheduling": self.scheduling,
             "compute_us_p50": f"{np.percentile(comp, 50):.1f}",
             "compute_us_p99": f"{np.percentile(comp, 99):.1f}",
             "period_ms_p50": f"{np.percentile(per, 50):.3f}",

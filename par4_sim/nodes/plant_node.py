@@ -42,11 +42,12 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
 
 from par4_control.config import ConfigError
 from par4_msgs_py.convert import LayoutError, joint_state, unpack
-from par4_msgs_py.runtime import declare_from_config, publisher, run_node, subscription
+from par4_msgs_py.runtime import declare_from_config, publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
 from par4_msgs_py.wiring import COMMAND_LAYOUT, DIAGNOSTIC_NAMES, FAULT_LAYOUT, JOINT_NAMES, SERVICES, TOPICS
 from par4_sim.drives import DriveParams
@@ -88,6 +89,7 @@ class PlantNode(Node):
         self.js_pub = publisher(self, "joint_states")
         self.pose_pub = publisher(self, "platform_pose")
         self.diag_pub = publisher(self, "diagnostics")
+        self.enabled_pub = publisher(self, "drive_enabled")
         self.cmd_sub = subscription(self, "torque_command", self.on_command)
         subscription(self, "fault_state", self.on_fault)
         self.create_service(SetBool, SERVICES["enable"].name, self.on_enable)
@@ -108,6 +110,7 @@ class PlantNode(Node):
         self.enabled = self.mode == "lockstep"
         self.disable_reason = "" if self.enabled else NOT_ENABLED
         self.plant.set_brake(not self.enabled)
+        self.enabled_pub.publish(Bool(data=self.enabled))
         self.outside = self._outside(self.plant.state().q)
         self.extreme = self.plant.state().q
         # Rolling windows for /diagnostics (2000 ticks = 10 s): short enough that computing their
@@ -120,6 +123,7 @@ class PlantNode(Node):
         self.started = False
         self.awaiting = False
         self.stopped = False
+        self.scheduling = "default (lockstep)"
 
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.start_timer = self.create_timer(0.01, self.try_start, clock=steady)
@@ -147,6 +151,7 @@ class PlantNode(Node):
         self.plant.backend.torque_off()
         self.plant.set_brake(True)
         if was:
+            self.enabled_pub.publish(Bool(data=False))
             self.get_logger().error(f"torque off, brakes on: {reason}")
             self.publish_diagnostics()
 
@@ -166,6 +171,7 @@ class PlantNode(Node):
         self.enabled, self.disable_reason = True, ""
         self.extreme = self.plant.state().q  # beyond a soft limit, how far out it was re-enabled
         self.plant.set_brake(False)
+        self.enabled_pub.publish(Bool(data=True))
         self.get_logger().info("enabled: brakes released, commands applied")
         self.publish_diagnostics()
         response.success, response.message = True, "enabled"
@@ -174,8 +180,8 @@ class PlantNode(Node):
     def command_stream_problem(self) -> str:
         if self.guard.in_conflict(time.monotonic()):
             return "commands come from more than one publisher"
-        if self.last_cmd is None or self.missed >= self.watchdog:
-            return f"no valid command in the last {self.watchdog} periods (start the controller first)"
+        if self.last_cmd is None or self.missed > 1:
+            return "no valid command in the last period (start the controller first)"
         return ""
 
     def _outside(self, q: np.ndarray) -> np.ndarray:
@@ -335,6 +341,8 @@ class PlantNode(Node):
         self.start_timer.cancel()
         self.get_logger().info("subscribers and fault state present: tick 0")
         if self.mode == "realtime":
+            self.scheduling = realtime_scheduling(int(self.get_parameter("realtime_priority").value))
+            self.get_logger().info(f"scheduling: {self.scheduling}")
             self.create_timer(self.period, self.on_realtime_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.publish_tick()
 
@@ -355,8 +363,10 @@ class PlantNode(Node):
         if self.stopped:
             return
         self.stopped = True
-        self.disable(f"node stopping ({why})")
-        self.get_logger().info(f"torque off, brakes on: node stopping ({why})")
+        was = self.enabled
+        self.disable(f"node stopping ({why})")  # logs it when torque was on
+        if not was:
+            self.get_logger().info(f"torque off, brakes on: node stopping ({why})")
 
     def destroy_node(self) -> None:
         self.safe_stop("destroyed")
@@ -381,6 +391,7 @@ class PlantNode(Node):
         cost = np.array(self.step_us) if self.step_us else np.zeros(1)
         values = {
             "mode": self.mode,
+            "scheduling": self.scheduling,
             "t": f"{self.now():.3f}",
             "enabled": str(self.enabled).lower(),
             "disable_reason": self.disable_reason,
