@@ -1,13 +1,15 @@
 """What every par4 node shares: its main() shape, parameters declared from config/, topic endpoints.
 
 Parameters are declared with their defaults from config/par4.yaml (the `/**` section and the
-node's own), so the YAML is the single source of truth and `--params-file` / `-p` override it as
-in any ROS 2 node.
+node's own), so the YAML is the single source of truth for values and `--params-file` / `-p`
+override it as in any ROS 2 node; what each parameter is (type, unit, range, read-only or live)
+comes from config/parameter_schema.yaml (par4_control.param_schema).
 """
 
 from __future__ import annotations
 
 import gc
+import math
 import os
 import signal
 import sys
@@ -16,28 +18,82 @@ from contextlib import contextmanager
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from par4_control import param_schema
 from par4_control.config import ConfigError, load_node_params
 
 from .convert import msg_class, qos_profile
 from .wiring import TOPICS
 
+INT64 = (-(2**63), 2**63 - 1)
 
-def declare_from_config(node: Node, config_name: str, read_only: Iterable[str] = ()) -> dict[str, Any]:
-    """Declare every parameter of `config_name` (defaults from YAML); return the effective values.
 
-    The shared facts of the `/**` section (geometry, limits, model) are read-only: a robot does not
-    change shape while it runs, and every node must keep agreeing on it."""
+def declare_from_config(node: Node, config_name: str) -> dict[str, Any]:
+    """Declare every parameter of `config_name` (defaults from par4.yaml, descriptors from the
+    schema) behind the schema's on-set check; return the effective values.
+
+    An override (`-p`, `--params-file`) that fails its spec is refused at start (ConfigError).
+    Read-only and live come from the schema only: the shared `/**` facts are read-only there."""
     defaults = load_node_params(config_name)
-    frozen = set(read_only) | set(load_node_params(""))
+    specs = param_schema.load().for_node(config_name)
+    missing = sorted(set(defaults) - set(specs))
+    if missing:
+        raise ConfigError(f"{config_name}: no entry in config/parameter_schema.yaml for {', '.join(missing)}")
+    add_schema_check(node, specs)
     for name, value in defaults.items():
         if not node.has_parameter(name):
-            node.declare_parameter(name, value, ParameterDescriptor(name=name, read_only=name in frozen))
+            try:
+                node.declare_parameter(name, value, descriptor(specs[name]))
+            except ParameterException as exc:
+                raise ConfigError(f"{config_name}: {exc}") from exc
     return current_params(node, defaults)
+
+
+def descriptor(spec: param_schema.Spec) -> ParameterDescriptor:
+    """What `ros2 param describe` shows: description with unit, read-only, the range of a scalar
+    number (rclpy enforces it), and the whole spec in words (open ends, arrays, choices)."""
+    d = ParameterDescriptor(name=spec.name, description=spec.summary(), read_only=spec.read_only,
+                            additional_constraints=spec.constraints())
+    r = spec.range
+    if r is not None and spec.type == "double" and not (math.isinf(r.lo) and math.isinf(r.hi)):
+        d.floating_point_range = [FloatingPointRange(from_value=r.lo, to_value=r.hi, step=0.0)]
+    elif r is not None and spec.type == "integer":
+        lo, hi = r.integer_ends()
+        d.integer_range = [IntegerRange(from_value=INT64[0] if math.isinf(lo) else int(lo),
+                                        to_value=INT64[1] if math.isinf(hi) else int(hi), step=1)]
+    return d
+
+
+def add_schema_check(node: Node, specs: dict[str, param_schema.Spec]) -> None:
+    """Refuse any value failing its spec (type, length, finiteness, range, choice), old value kept.
+
+    It must run before the node's own callbacks, which may act on what they accept (the
+    controller takes new gains in its callback): rclpy runs the newest callback first, so every
+    later registration puts this check back in front."""
+
+    def check(params) -> SetParametersResult:
+        for prm in params:
+            spec = specs.get(prm.name)
+            reason = spec.check(prm.value) if spec is not None else None
+            if reason:
+                node.get_logger().warning(f"parameter change refused: {reason}")
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    add = node.add_on_set_parameters_callback
+    add(check)
+
+    def add_behind_check(callback) -> None:
+        add(callback)
+        node.remove_on_set_parameters_callback(check)
+        add(check)
+
+    node.add_on_set_parameters_callback = add_behind_check
 
 
 def current_params(node: Node, names: Iterable[str]) -> dict[str, Any]:

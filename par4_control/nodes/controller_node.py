@@ -39,7 +39,7 @@ def stamp_seconds(stamp) -> float:
 class ControllerNode(Node):
     def __init__(self) -> None:
         super().__init__("controller")
-        params = declare_from_config(self, "controller", read_only=("sample_time", "wait_for_subscribers"))
+        params = declare_from_config(self, "controller")
         self.params = params
         self.gains = Gains.from_params(params)
         self.masses, self.damping = workspace_model(params)

@@ -26,7 +26,7 @@ def fault_vector(stamp: float, state: dict[str, float]) -> np.ndarray:
 class FaultInjector(Node):
     def __init__(self) -> None:
         super().__init__("fault_injector")
-        params = declare_from_config(self, "fault_injector", read_only=("scenario",))
+        params = declare_from_config(self, "fault_injector")
         path = str(params["scenario"])
         self.scenario = scen.load(path) if path else Scenario()  # ScenarioError -> refused at start
         self.pub = publisher(self, "fault_state")

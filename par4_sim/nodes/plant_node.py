@@ -34,14 +34,13 @@ from par4_sim.faults import FaultState
 from par4_sim.plant import Plant
 
 STATS_WINDOW = 2000
-READ_ONLY = ("clock_mode", "backend", "sample_time", "internal_steps", "wait_for_subscribers")
 
 
 class PlantNode(Node):
     def __init__(self) -> None:
         super().__init__("plant")
         self.declare_parameter("seed", 0)
-        params = declare_from_config(self, "plant", read_only=READ_ONLY)
+        params = declare_from_config(self, "plant")
         self.mode = str(params["clock_mode"])
         if self.mode not in ("lockstep", "realtime"):
             raise ConfigError(f"clock_mode must be lockstep or realtime, got {self.mode!r}")
