@@ -20,6 +20,11 @@ import numpy as np
 from .controllers import TYPES, Gains
 
 N = 4
+_GAIN = "(the paper's gain matrices are positive definite)"
+# Why each vector must be positive: only the gains are gains.
+SIGN_REASONS = {"kp": _GAIN, "kd": _GAIN, "kp_star": _GAIN, "kd_star": _GAIN,
+                "m_bar": "kg·m² (M_bar, the constant inertia estimate of eq. 23, is positive definite)",
+                "torque_limit": "N·m (the saturation of each joint command; 0 would command nothing)"}
 
 
 @dataclass
@@ -125,14 +130,14 @@ def validate(g: Gains, masses: list[np.ndarray], damping: np.ndarray, min_margin
             reasons.append(f"{name} must be finite")
         elif name == "beta" and np.any(v < 0):
             reasons.append("beta must be >= 0 (positive semi-definite coupling)")
-        elif name != "beta" and np.any(v <= 0):
-            reasons.append(f"{name} must be > 0 (the paper's gain matrices are positive definite)")
+        elif np.any(v <= 0) and name in SIGN_REASONS:
+            reasons.append(f"{name} must be > 0 {SIGN_REASONS[name]}")
     if g.delay_steps < 1:
-        reasons.append("delay_steps must be >= 1 (L is at least one sample)")
+        reasons.append("delay_steps must be >= 1 period (L is at least one sample)")
     if not (g.sample_time > 0 and np.isfinite(g.sample_time)):
-        reasons.append("sample_time must be > 0")
+        reasons.append("sample_time must be > 0 s")
     if not (np.isfinite(g.accel_filter_hz) and g.accel_filter_hz >= 0):
-        reasons.append("accel_filter_hz must be >= 0 (0 = off)")
+        reasons.append("accel_filter_hz must be >= 0 Hz (0 = off)")
     if reasons:
         return Verdict(False, reasons)
     c = g.coupling()
