@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Regenerate the README's generated sections, so no number or table in it is typed by hand.
 
-    tools/update_readme.py                         the interface table (from par4_msgs_py.wiring)
+    tools/update_readme.py                         the interface table (from par4_msgs_py.wiring) and
+                                                   the parameter tables (par4_control.param_schema)
     tools/update_readme.py --results out/experiment  also the results table and figures of a
                                                    `make run`, copied to docs/results/
     tools/update_readme.py --bench bench.txt       also the benchmark figures: `make bench > bench.txt`
@@ -22,6 +23,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from par4_control.metrics import comparable, paper_case, paper_reference  # noqa: E402
+from par4_control.param_schema import markdown_table  # noqa: E402
 from par4_msgs_py.wiring import interface_table  # noqa: E402
 
 README = REPO / "README.md"
@@ -33,6 +35,15 @@ def replace(text: str, name: str, body: str) -> str:
     if not pattern.search(text):
         raise SystemExit(f"README has no {name} markers")
     return pattern.sub(lambda m: m.group(1) + body.rstrip() + "\n" + m.group(2), text)
+
+
+def parameters_section() -> str:
+    """The schema's tables with par4.yaml's defaults (test/test_param_schema.py holds the copy fresh)."""
+    return ("Generated from `config/parameter_schema.yaml` with the defaults of `config/par4.yaml` "
+            "(`tools/update_readme.py`; a test fails when this copy is stale). **live**: a change is honoured "
+            "at once; read-only: taken at start, a change is refused. Every value is checked against its row "
+            "(type, length, finite, range, choice) before a node sees it; the controller then checks its gains "
+            "as a set. `ros2 param describe` shows the same.\n\n" + markdown_table())
 
 
 def results_section(out: Path) -> str:
@@ -87,6 +98,7 @@ def main() -> int:
     args = ap.parse_args()
     text = README.read_text()
     text = replace(text, "interfaces", interface_table())
+    text = replace(text, "parameters", parameters_section())
     if args.results:
         text = replace(text, "results", results_section(args.results))
     if args.bench:
