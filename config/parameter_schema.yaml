@@ -151,6 +151,8 @@ controller:
                description: "a gain or law change blends from the old output over this time (bumpless)"}
   wait_for_subscribers: {type: integer, unit: subscribers, range: "[0, 16]", read_only: true,
                          description: "lockstep: command subscribers (plant, recorder) before the first command"}
+  auto_enable: {type: bool, unit: "-", read_only: false,
+                description: "ask the drive bridge to enable (/par4/enable) once, when first active with a plan"}
 
 fault_injector:
   # The scenario is loaded once at start: every parameter is read-only.

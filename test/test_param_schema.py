@@ -72,14 +72,15 @@ def test_live_and_read_only_are_as_the_nodes_honour_them():
         "fault_injector": set(),  # the scenario is loaded once
         "plant": {"watchdog_periods"},
         "controller": {"controller_type", "kp", "kd", "beta", "kp_star", "kd_star", "m_bar", "torque_limit",
-                       "delay_steps", "accel_filter_hz", "state_timeout", "reference_timeout", "blend_time"},
+                       "delay_steps", "accel_filter_hz", "state_timeout", "reference_timeout", "blend_time",
+                       "auto_enable"},  # read from the parameters at every tick
     }
 
 
 def test_every_live_number_has_a_range():
     for section, specs in SCHEMA.sections.items():
         for name, s in specs.items():
-            if not s.read_only and s.type != "string":
+            if not s.read_only and s.type not in ("string", "bool"):
                 assert s.range is not None, f"{section}: {name} is live without a range"
 
 
