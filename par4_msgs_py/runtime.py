@@ -8,6 +8,7 @@ comes from config/parameter_schema.yaml (par4_control.param_schema).
 
 from __future__ import annotations
 
+import array
 import gc
 import math
 import os
@@ -22,6 +23,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
 from par4_control import param_schema
@@ -45,6 +47,7 @@ def declare_from_config(node: Node, config_name: str) -> dict[str, Any]:
     if missing:
         raise ConfigError(f"{config_name}: no entry in config/parameter_schema.yaml for {', '.join(missing)}")
     add_schema_check(node, specs)
+    accept_unchanged_read_only(node)
     for name, value in defaults.items():
         if not node.has_parameter(name):
             try:
@@ -94,6 +97,29 @@ def add_schema_check(node: Node, specs: dict[str, param_schema.Spec]) -> None:
         add(check)
 
     node.add_on_set_parameters_callback = add_behind_check
+
+
+def accept_unchanged_read_only(node: Node) -> None:
+    """Setting a read-only parameter to the value it has is a successful no-op, so the operator's
+    `ros2 param dump` -> `ros2 param load` round trip restores a tuning without a failure per
+    read-only parameter (rclpy refuses any set of one). A different value is still refused."""
+    set_atomically = node.set_parameters_atomically  # what the SetParameters services call
+
+    def unchanged(prm: Parameter) -> bool:
+        if not node.has_parameter(prm.name) or not node.describe_parameter(prm.name).read_only:
+            return False
+        now = node.get_parameter(prm.name)
+        if now.type_ != prm.type_:
+            return False
+        if isinstance(prm.value, list | tuple | array.array):
+            return list(now.value) == list(prm.value)
+        return now.value == prm.value
+
+    def set_parameters_atomically(parameter_list: list[Parameter]) -> SetParametersResult:
+        rest = [prm for prm in parameter_list if not unchanged(prm)]
+        return set_atomically(rest) if rest else SetParametersResult(successful=True)
+
+    node.set_parameters_atomically = set_parameters_atomically
 
 
 def current_params(node: Node, names: Iterable[str]) -> dict[str, Any]:

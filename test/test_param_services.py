@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 import rclpy
-from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
+from rcl_interfaces.srv import DescribeParameters, GetParameters, ListParameters, SetParameters
 from rclpy.parameter import Parameter, parameter_value_to_python
 
 REPO = Path(__file__).resolve().parent.parent
@@ -45,13 +45,13 @@ def _stop(proc: subprocess.Popen) -> str:
 
 
 class Client:
-    """SetParameters / GetParameters / DescribeParameters of one node, called directly."""
+    """The standard parameter services of one node, called directly."""
 
     def __init__(self, node, target: str) -> None:
         self.node = node
         self.clients = {srv: node.create_client(srv, f"/{target}/{name}") for srv, name in (
             (SetParameters, "set_parameters"), (GetParameters, "get_parameters"),
-            (DescribeParameters, "describe_parameters"))}
+            (DescribeParameters, "describe_parameters"), (ListParameters, "list_parameters"))}
 
     def call(self, srv, request):
         client = self.clients[srv]
@@ -206,3 +206,20 @@ def test_schema_check_runs_before_the_nodes_own_callback():
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+
+
+def test_dump_then_load_restores_a_node_without_a_failure(graph):
+    """Issue 11 item 4: `ros2 param dump` -> `ros2 param load` sets every parameter, read-only ones
+    included; setting one to the value it has is a no-op, a different value is still refused."""
+    for client in graph:
+        names = client.call(ListParameters, ListParameters.Request()).result.names
+        values = client.call(GetParameters, GetParameters.Request(names=names)).values
+        dump = [Parameter(n, value=parameter_value_to_python(v)) for n, v in zip(names, values, strict=True)]
+        request = SetParameters.Request(parameters=[p.to_parameter_msg() for p in dump])
+        results = client.call(SetParameters, request).results
+        failed = [(n, r.reason) for n, r in zip(names, results, strict=True) if not r.successful]
+        assert failed == [] and len(results) == len(names) > 40
+    plant, ctrl = graph
+    assert plant.set("geometry.l1", plant.get("geometry.l1")).successful
+    assert refused(plant.set("geometry.l1", plant.get("geometry.l1") + 0.01), "read-only")
+    assert refused(ctrl.set("sample_time", 0.005 * 2), "read-only")
