@@ -57,7 +57,7 @@ class Interval:
 
     @staticmethod
     def parse(text: str, names: dict[str, float] | None = None) -> Interval:
-        """"[1, 20]", "(0, inf)", "[-pi, pi]", "(0, drive_peak_torque]" (a derived name)."""
+        """Parse "[1, 20]", "(0, inf)", "[-pi, pi]" or "(0, drive_peak_torque]" (a derived name)."""
         m = Interval._PATTERN.match(str(text))
         if not m:
             raise SchemaError(f"range {text!r} is not an interval such as [1, 20] or (0, inf)")
