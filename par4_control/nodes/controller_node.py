@@ -77,7 +77,7 @@ class ControllerNode(Node):
     def __init__(self) -> None:
         super().__init__("controller", start_parameter_services=False)
         sys.setswitchinterval(SWITCH_INTERVAL)
-        params = declare_from_config(self, "controller", read_only=("sample_time", "wait_for_subscribers"))
+        params = declare_from_config(self, "controller")
         self.params = params
         self.gains = Gains.from_params(params)
         self.masses, self.damping = workspace_model(params)
