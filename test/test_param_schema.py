@@ -73,7 +73,7 @@ def test_live_and_read_only_are_as_the_nodes_honour_them():
         "plant": {"watchdog_periods"},
         "controller": {"controller_type", "kp", "kd", "beta", "kp_star", "kd_star", "m_bar", "torque_limit",
                        "delay_steps", "accel_filter_hz", "state_timeout", "reference_timeout", "blend_time",
-                       "auto_enable"},  # read from the parameters at every tick
+                       "auto_enable", "reentry_time"},  # read from the parameters at every tick
     }
 
 

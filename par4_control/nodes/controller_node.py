@@ -18,6 +18,8 @@ Safety of the loop:
   check or a plan arrival never delays a tick; an accepted change is handed over whole and taken at
   the next tick, blended over blend_time;
 - the sampled reference is clamped to the joint limits (counted on /diagnostics);
+- when the drives were off (/par4/drive_enabled false: e-stop, watchdog, a limit) the plan waits:
+  it resumes where the brakes stopped the platform, blended in from rest over reentry_time;
 - with `auto_enable`, once it first has a plan and a fresh state it asks the drive bridge to
   enable (/par4/enable); after an e-stop only an explicit enable re-enables.
 """
@@ -123,6 +125,8 @@ class ControllerNode(Node):
         self.drive_enabled: bool | None = None  # None: no bridge has said (taken as enabled)
         self.reentry: Reentry | None = None
         self._reenter = False
+        self.disabled_at: float | None = None
+        self.ref_offset = 0.0  # s the plan was paused by disabled drives (0 in a run that never stops)
 
         # Parameter services, the reference and the enable client live on the auxiliary thread.
         self.aux = AuxThread(self)
@@ -209,8 +213,16 @@ class ControllerNode(Node):
     def on_drive_enabled(self, msg) -> None:
         """The bridge's enable state. Off: command zero and forget the estimator's past (the drives
         apply nothing). Back on: re-enter the plan from where the brakes held the platform."""
+        now = self.now()
         if msg.data and self.drive_enabled is False:
             self._reenter = True  # the next tick starts the blend from its measured position
+            ref = self.reference
+            if ref is not None and self.disabled_at is not None:
+                # The plan waits for the robot: the time the drives were off after the path had
+                # started is not skipped, the path resumes where the brakes stopped it.
+                self.ref_offset += max(0.0, now - max(self.disabled_at, ref.t0 + self.ref_offset))
+        elif not msg.data and self.drive_enabled is not False:
+            self.disabled_at = now
         self.drive_enabled = bool(msg.data)
 
     def state_publishers(self) -> str:
@@ -269,21 +281,27 @@ class ControllerNode(Node):
         reference = self.reference
         if self.state is None or now - self.state[0] > float(p["state_timeout"]):
             stale, key = "no joint state for this tick", "stale_state"
-        elif self.drive_enabled is False:
-            stale, key = "drives disabled (torque off, brakes on)", "drive_disabled"
         elif reference is None or (
-            float(p["reference_timeout"]) > 0 and now > reference.end + float(p["reference_timeout"])
+            float(p["reference_timeout"]) > 0
+            and now > reference.end + self.ref_offset + float(p["reference_timeout"])
         ):
             stale, key = "no reference for this tick", "stale_reference"
-        if stale is not None:
+        if stale is None:  # ready: a plan and a fresh state; ask for enable once it is steady
+            self.active_ticks += 1
+            if self._enable_future is None and bool(p["auto_enable"]) and self.active_ticks >= ENABLE_AFTER_TICKS:
+                self.request_enable()
+            if self.drive_enabled is False:
+                stale, key = "drives disabled (torque off, brakes on)", "drive_disabled"
+        else:
             self.active_ticks = 0
+        if stale is not None:
             self.counts[key] += 1
             self.ctrl.hold()
             if key != "drive_disabled":
                 self.get_logger().warning(f"{stale}: commanding zero torque", throttle_duration_sec=1.0)
             self.publish(now, np.zeros(4), None)
             return
-        q_d, qd_d, qdd_d = reference.sample(now)
+        q_d, qd_d, qdd_d = reference.sample(now - self.ref_offset)
         if self._reenter:
             self._reenter = False
             self.reentry = Reentry(now, self.state[1].copy(), float(p["reentry_time"]))
@@ -305,9 +323,6 @@ class ControllerNode(Node):
         if spent > self.sample_time:
             self.counts["deadline_miss"] += 1
             self.get_logger().warning(f"tick took {spent * 1e3:.1f} ms (> one period)", throttle_duration_sec=1.0)
-        self.active_ticks += 1
-        if self._enable_future is None and bool(p["auto_enable"]) and self.active_ticks >= ENABLE_AFTER_TICKS:
-            self.request_enable()
 
     def request_enable(self) -> None:
         """Once, when first steadily active: ask the bridge to enable (retried at 1 Hz while it
@@ -403,6 +418,8 @@ class ControllerNode(Node):
             "joint_state_publishers": self.state_publishers(),
             "joint_state_senders": str(self.guard.active_senders(time.monotonic())),
             "enable": self.enable_state,
+            "drive_enabled": str(self.drive_enabled).lower(),
+            "plan_paused_s": f"{self.ref_offset:.3f}",
             **{k: str(v) for k, v in self.counts.items()},
         }
         st.values = [KeyValue(key=k, value=v) for k, v in values.items()]

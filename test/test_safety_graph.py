@@ -1,0 +1,144 @@
+"""The whole graph in real time, attacked: a real-time start, a 0.5 s controller stall (SIGSTOP),
+an operator's re-enable, and a killed controller. Judged from the run's own bag.
+
+What must hold (issue 8): the start has no kick and no fall (the brakes hold until the controller
+is active with a plan); a stall turns torque off within 3 periods (watchdog) and, once re-enabled,
+the controller answers the present without a burst (largest applied |tau| within 1.2x the run's
+steady-state peak); a killed controller leaves torque off within 3 periods, and the plant lives.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from rosbags.highlevel import AnyReader
+from std_srvs.srv import SetBool
+
+from par4_msgs_py.wiring import SERVICES, TOPICS
+from par4_sim import offline
+from par4_tools.graph import REALTIME_START_DELAY, GraphConfig, build
+from par4_tools.launch import start, stop
+
+DURATION = 6.0  # s of the circle
+WAIT = 60.0
+
+
+def stamp(m) -> float:
+    return m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+
+
+def read_bag(bag: Path) -> dict[str, list]:
+    out: dict[str, list] = {}
+    with AnyReader([bag]) as reader:
+        for conn, _, raw in reader.messages():
+            out.setdefault(conn.topic, []).append(reader.deserialize(raw, conn.msgtype))
+    return out
+
+
+def enable() -> bool:
+    node = rclpy.create_node("safety_operator")
+    try:
+        client = node.create_client(SetBool, SERVICES["enable"].name)
+        assert client.wait_for_service(timeout_sec=WAIT)
+        future = client.call_async(SetBool.Request(data=True))
+        rclpy.spin_until_future_complete(node, future, timeout_sec=WAIT)
+        return bool(future.result() and future.result().success)
+    finally:
+        node.destroy_node()
+
+
+@pytest.fixture(scope="module")
+def attacked_run(tmp_path_factory):
+    base = tmp_path_factory.mktemp("safety")
+    cfg = GraphConfig(controller="spd_tde", mode="realtime", bag=str(base / "bag"), duration=DURATION)
+    procs = [start(spec, base, dict(os.environ, PYTHONUNBUFFERED="1")) for spec in build(cfg)]
+    by_name = {p.spec.executable: p for p in procs}
+    rclpy.init()
+    try:
+        ctrl = by_name["controller"].popen
+        log = base / "trajectory_generator.log"
+        deadline = time.monotonic() + WAIT
+        while "reference published" not in log.read_text() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(REALTIME_START_DELAY + 2.0)  # 2 s into the path
+        ctrl.send_signal(signal.SIGSTOP)
+        time.sleep(0.5)
+        ctrl.send_signal(signal.SIGCONT)
+        time.sleep(0.3)
+        assert enable(), "the operator's re-enable was refused"
+        time.sleep(1.5)
+        ctrl.kill()  # SIGKILL: no goodbye from the controller
+        time.sleep(0.5)
+        plant_alive = by_name["plant"].popen.poll() is None
+    finally:
+        rclpy.try_shutdown()
+        for p in sorted(procs, key=lambda p: p.spec.executable == "recorder"):
+            stop(p)
+    return read_bag(base / "bag"), plant_alive, (base / "plant.log").read_text()
+
+
+def effort_trace(bag) -> tuple[np.ndarray, np.ndarray]:
+    js = bag[TOPICS["joint_states"].name]
+    return np.array([stamp(m) for m in js]), np.array([m.effort for m in js])
+
+
+def test_realtime_start_holds_then_ramps_in_without_a_kick(attacked_run):
+    bag, _, _ = attacked_run
+    t, effort = effort_trace(bag)
+    q = np.array([m.position for m in bag[TOPICS["joint_states"].name]])
+    first_torque = int(np.flatnonzero(np.abs(effort).max(axis=1) > 0)[0])
+    # Held by the brakes until enabled: not a count of motion before the release (the last few
+    # periods before the first torque may be the release itself, with the estimator's first zero).
+    assert first_torque > 50
+    assert np.ptp(q[:first_torque - 3], axis=0).max() < 1e-9
+    assert np.ptp(q[:first_torque + 1], axis=0).max() < 1e-3  # no fall at the release: < 0.06 deg
+    # The start, enable to half a second into the path, asks no more than the path itself does in
+    # lockstep (the circle of eq. 38 starts with a velocity step); before, a wound-up TDE gave 66-95 N·m.
+    ref = bag[TOPICS["reference"].name][0]
+    path_start = stamp(ref)
+    window = (t >= t[first_torque]) & (t <= path_start + 0.5)
+    sim = offline.run("spd_tde", None, duration=2.0)
+    lockstep_start = np.abs(sim.tau[sim.t <= 0.5]).max()
+    assert np.abs(effort[window]).max() <= 1.2 * lockstep_start
+
+
+def test_stall_trips_the_watchdog_and_reenable_answers_the_present_without_a_burst(attacked_run):
+    bag, _, log = attacked_run
+    t, effort = effort_trace(bag)
+    enabled = [m.data for m in bag[TOPICS["drive_enabled"].name]]
+    # start, auto_enable, watchdog in the stall, the operator's re-enable, watchdog after the kill
+    assert enabled[:5] == [False, True, False, True, False], enabled
+    assert "watchdog" in log
+    on = np.abs(effort).max(axis=1) > 0
+    # The stall: the last command before the gap is applied for at most 3 periods after it.
+    states = bag[TOPICS["controller_state"].name]
+    ticks = np.array([m.data[0] for m in states])
+    gap = int(np.argmax(np.diff(ticks) > 0.1))  # the controller's last tick before the stall
+    last_answered = ticks[gap]
+    after = on[t > last_answered + 1e-6]
+    held = int(np.argmin(after))
+    assert held <= 3 and not after[held:held + 50].any()
+    # The steady-state peak of this path and law: the same run in lockstep, from a second into the
+    # path on (this run's own undisturbed stretch is too short to be a fair sample of it).
+    sim = offline.run("spd_tde", None, duration=DURATION)
+    steady = np.abs(sim.tau[sim.t > 1.0]).max()
+    # After the operator's re-enable: no burst through a backlog, no wound-up estimator.
+    resumed = ticks[gap + 1]
+    assert np.abs(effort[t > resumed]).max() <= 1.2 * steady
+
+
+def test_a_killed_controller_leaves_torque_off_and_the_plant_alive(attacked_run):
+    bag, plant_alive, log = attacked_run
+    assert plant_alive
+    t, effort = effort_trace(bag)
+    states = bag[TOPICS["controller_state"].name]
+    last_tick = states[-1].data[0]
+    after = np.abs(effort[t > last_tick + 1e-6]).max(axis=1) > 0
+    assert after.size > 20 and int(np.argmin(after)) <= 3 and not after[3:].any()
+    assert log.count("watchdog") >= 2
