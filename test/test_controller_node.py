@@ -24,8 +24,10 @@ def controller(tmp_path_factory):
     import os
 
     env = dict(os.environ, PYTHONUNBUFFERED="1")
+    log = (tmp_path_factory.mktemp("controller") / "controller.log").open("w")
+    # A file, not a pipe nobody reads: a full pipe would block the node's logging, and with it the loop.
     proc = subprocess.Popen([sys.executable, "-m", "par4_control.nodes.controller_node"], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            stdout=log, stderr=subprocess.STDOUT, text=True)
     yield proc
     proc.send_signal(2)
     try:
@@ -84,6 +86,70 @@ def test_stale_state_gives_zero_torque(controller):
         assert len(got) >= 20  # no plant: the controller still answers every period...
         assert all(np.allclose(m.data, 0.0) for m in got)  # ...with zero torque
         assert [d.label for d in got[0].layout.dim] == ["joint"]
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def test_a_second_joint_state_source_is_refused_with_zero_torque(controller):
+    """Two publishers of joint states (the genuine one and a spoofer 0.05 rad off): the controller
+    cannot know which is true, so it commands zero and says so; one source again: it controls."""
+    from builtin_interfaces.msg import Duration
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from par4_msgs_py.convert import msg_class
+    from par4_msgs_py.wiring import JOINT_NAMES
+
+    wait_for_node()
+    rclpy.init()
+    node = rclpy.create_node("spoof_probe")
+    got: list[Float64MultiArray] = []
+    diags: list = []
+    t = TOPICS
+    node.create_subscription(Float64MultiArray, t["torque_command"].name, got.append,
+                             qos_profile(t["torque_command"].qos))
+    node.create_subscription(msg_class(t["diagnostics"]), t["diagnostics"].name, diags.append, 10)
+    ref_pub = node.create_publisher(JointTrajectory, t["reference"].name, qos_profile(t["reference"].qos))
+    genuine = node.create_publisher(JointState, t["joint_states"].name, qos_profile(t["joint_states"].qos))
+    spoofer = node.create_publisher(JointState, t["joint_states"].name, qos_profile(t["joint_states"].qos))
+    ref = JointTrajectory(joint_names=list(JOINT_NAMES))
+    ref.header.stamp = node.get_clock().now().to_msg()
+    ref.points = [JointTrajectoryPoint(positions=[0.45] * 4, velocities=[0.0] * 4, accelerations=[0.0] * 4,
+                                       time_from_start=Duration(sec=s)) for s in (0, 600)]
+    ref_pub.publish(ref)
+
+    def state(q: float) -> JointState:
+        msg = JointState(name=list(JOINT_NAMES), position=[q] * 4, velocity=[0.0] * 4, effort=[0.0] * 4)
+        msg.header.stamp = node.get_clock().now().to_msg()
+        return msg
+
+    def run(seconds: float, spoof: bool) -> list[Float64MultiArray]:
+        got.clear()
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            genuine.publish(state(0.44))
+            if spoof:
+                spoofer.publish(state(0.49))
+            rclpy.spin_once(node, timeout_sec=0.005)
+        return list(got)
+
+    def controller_diag() -> dict[str, str]:
+        for arr in reversed(diags):
+            for st in arr.status:
+                if st.name == "par4/controller":
+                    return {kv.key: kv.value for kv in st.values} | {"message": st.message}
+        return {}
+
+    try:
+        alone = run(2.0, spoof=False)
+        assert sum(not np.allclose(m.data, 0.0) for m in alone) > 20  # controlling the one source
+        both = run(2.0, spoof=True)
+        assert len(both) > 20 and all(np.allclose(m.data, 0.0) for m in both[2:])
+        deadline = time.monotonic() + WAIT
+        while int(controller_diag().get("refused_source", 0)) == 0 and time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        assert int(controller_diag()["source_conflicts"]) >= 1
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
