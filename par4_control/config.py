@@ -67,3 +67,14 @@ def subtree(params: dict[str, Any], prefix: str) -> dict[str, Any]:
     """The parameters below `prefix.` with the prefix stripped."""
     cut = prefix + "."
     return {k[len(cut):]: v for k, v in params.items() if k.startswith(cut)}
+
+
+def drive_resolution(params_file: str | Path | None = None) -> float:
+    """N·m per DAC code of the drives (the plant section of the parameter file): what a reported
+    effort can differ from the command it applied. Read from the file, not a copy of the number."""
+    d = load_node_params("plant", params_file)
+    try:
+        return 2.0 * float(d["drive.command_full_scale"]) / 2 ** int(d["drive.command_bits"]) * \
+            float(d["drive.torque_per_volt"])
+    except KeyError as exc:
+        raise ConfigError(f"plant drive parameter missing: {exc}") from exc

@@ -8,11 +8,15 @@ E_dot = (I + beta T) e_dot (eq. 15). Laws:
     SPD-TDE  tau = M_bar (qdd_d + Kd* E_dot + Kp* E) + tau_{t-L} - M_bar qdd_{t-L}   (eq. 23)
 
 TDE details the paper leaves open, decided here: L is `delay_steps` control periods; tau_{t-L} is
-what the drives actually applied L periods ago, as they report it (the joint state's effort: at tick
-k it is the drive output over period k-1). Using the controller's own past commands instead lets the
-estimate wind up whenever the drives did not apply them (watchdog, e-stop, brakes, a stalled
-controller): it then remembers torque that never acted. Without a reported effort (offline unit
-use) the controller's own saturated commands stand in. qdd_{t-L} is the second backward
+what the drives actually applied L periods ago. The drives report it (the joint state's effort: at
+tick k, the drive output over period k-1), but only to their command resolution (a DAC step), and
+that quantisation fed back through the estimator doubles the nominal tracking error. So per joint:
+where the reported effort agrees with this controller's own previous command to within
+`applied_tolerance` (the drive's resolution), the command itself is taken (as in the paper);
+where it does not (torque off, e-stop, brakes, watchdog, a stalled controller, a delayed drive),
+the reported effort is. The controller's own past alone would let the estimate wind up whenever
+the drives did not apply it, remembering torque that never acted. Without a reported effort
+(offline unit use) the own commands stand in. qdd_{t-L} is the second backward
 difference of the measured positions centred on t-L, (q_{k-L+1} - 2 q_{k-L} + q_{k-L-1}) / T^2,
 optionally low-passed (off by default, as in the paper).
 The histories are kept whatever law runs, so a switch to SPD-TDE finds valid past data; every
@@ -106,9 +110,10 @@ class Output:
 class Controller:
     """Stateful controller; `update` is called once per control period with measured q, qd."""
 
-    def __init__(self, gains: Gains, blend_ticks: int = 20) -> None:
+    def __init__(self, gains: Gains, blend_ticks: int = 20, applied_tolerance: float = 0.0) -> None:
         self.gains = gains
         self.blend_ticks = blend_ticks
+        self.applied_tolerance = applied_tolerance  # N·m: the drive's command resolution
         self._previous: Gains | None = None
         self._blend_left = 0
         self.reset()
@@ -168,7 +173,11 @@ class Controller:
         result (which finite inputs cannot produce) is replaced by zero, never sent."""
         self._q_hist.append(np.array(q, dtype=float))
         if applied is not None:
-            self._tau_hist.append(np.array(applied, dtype=float))
+            applied = np.array(applied, dtype=float)
+            own = self._pending_tau
+            if own is not None:  # the drive applied our command, to its resolution: take the command
+                applied = np.where(np.abs(applied - own) <= self.applied_tolerance, own, applied)
+            self._tau_hist.append(applied)
         elif self._pending_tau is not None:
             self._tau_hist.append(self._pending_tau)
         out = self._law(self.gains, q_d, qd_d, qdd_d, q, qd)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from par4_control.config import ConfigError, load_node_params
+from par4_control.config import ConfigError, drive_resolution, load_node_params
 from par4_control.controllers import Controller, Gains
 from par4_control.kinematics import Robot, solve_ik
 from par4_control.reference import JointReference
@@ -85,7 +85,8 @@ def run(controller_type: str | None = None, scenario_path: str | Path | None = N
     ref = JointReference(t0, t_rel, ik.q, ik.qd, ik.qdd)
     schedule = fault_schedule(scen.load(scenario_path) if scenario_path else scen.Scenario(), t0)
     gains = Gains.from_params(ctrl_p)
-    ctrl = Controller(gains, blend_ticks=max(0, int(round(float(ctrl_p["blend_time"]) / gains.sample_time))))
+    ctrl = Controller(gains, blend_ticks=max(0, int(round(float(ctrl_p["blend_time"]) / gains.sample_time))),
+                      applied_tolerance=drive_resolution(params_file))
     n_ticks = int(np.floor((ref.end + 1e-9) / T)) + 1
     rec = {k: np.zeros((n_ticks, 4)) for k in ("q_d", "q", "e", "e_s", "tau", "pose")}
     times = np.zeros(n_ticks)

@@ -39,7 +39,7 @@ from rclpy.node import Node
 from rclpy.time import Time
 from std_srvs.srv import SetBool
 
-from par4_control.config import ConfigError
+from par4_control.config import ConfigError, drive_resolution
 from par4_control.controllers import GAIN_NAMES, Controller, Gains
 from par4_control.gain_check import validate
 from par4_control.reference import JointReference, Reentry
@@ -86,7 +86,8 @@ class ControllerNode(Node):
         verdict = validate(self.gains, self.masses, self.damping)
         if not verdict.ok:
             raise ConfigError(f"configured gains refused: {verdict}")
-        self.ctrl = Controller(self.gains, blend_ticks=self._blend_ticks(params))
+        self.ctrl = Controller(self.gains, blend_ticks=self._blend_ticks(params),
+                               applied_tolerance=drive_resolution())
         self.lockstep = bool(self.get_parameter("use_sim_time").value)
         self.sample_time = float(params["sample_time"])
         self.wait_for = int(params["wait_for_subscribers"])
