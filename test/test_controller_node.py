@@ -153,3 +153,27 @@ def test_a_second_joint_state_source_is_refused_with_zero_torque(controller):
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+def test_parameter_checks_run_off_the_control_loop(controller):
+    """The parameter services (and so every gain check) are served by the hidden auxiliary node on
+    its own thread; the node that ticks hosts none of them, so no check can delay a tick."""
+    wait_for_node()
+    rclpy.init()
+    node = rclpy.create_node("graph_probe")
+    try:
+        deadline = time.monotonic() + WAIT
+        aux: list[str] = []
+        while time.monotonic() < deadline and "/controller/set_parameters" not in aux:
+            rclpy.spin_once(node, timeout_sec=0.1)
+            try:
+                aux = [n for n, _ in node.get_service_names_and_types_by_node("_controller_aux", "/")]
+            except Exception:  # not discovered yet
+                aux = []
+        assert "/controller/set_parameters" in aux and "/controller/describe_parameters" in aux
+        own = [n for n, _ in node.get_service_names_and_types_by_node("controller", "/")]
+        assert not any(n.endswith("parameters") or n.endswith("parameter_types") for n in own), own
+        assert "_controller_aux" not in node.get_node_names()  # hidden from `ros2 node list`
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
