@@ -142,6 +142,11 @@ def test_a_second_joint_state_source_is_refused_with_zero_torque(controller):
         return {}
 
     try:
+        deadline = time.monotonic() + WAIT  # discovery first: the controller must hear both publishers
+        while (genuine.get_subscription_count() < 1 or spoofer.get_subscription_count() < 1
+               or ref_pub.get_subscription_count() < 1) and time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        time.sleep(0.5)  # a writer can see a reader before the reader knows the writer
         alone = run(2.0, spoof=False)
         assert sum(not np.allclose(m.data, 0.0) for m in alone) > 20  # controlling the one source
         both = run(2.0, spoof=True)
@@ -173,7 +178,7 @@ def test_parameter_checks_run_off_the_control_loop(controller):
         assert "/controller/set_parameters" in aux and "/controller/describe_parameters" in aux
         own = [n for n, _ in node.get_service_names_and_types_by_node("controller", "/")]
         assert not any(n.endswith("parameters") or n.endswith("parameter_types") for n in own), own
-        assert "_controller_aux" not in node.get_node_names()  # hidden from `ros2 node list`
+        assert all(n.startswith("_") for n in node.get_node_names() if n.endswith("_aux"))  # hidden: ros2 node list
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
