@@ -69,11 +69,18 @@ class Probe:
             self.cmd.publish(pack(COMMAND_LAYOUT, self.answer))
             self.answered += 1
 
-    def enable(self, on: bool = True) -> SetBool.Response:
+    def enable(self, on: bool = True, tries: int = 10) -> SetBool.Response:
+        """Like an operator: ask again when the bridge refused for want of a fresh command (this
+        probe answers from plain Python on a shared machine and may miss a period)."""
         assert self.enable_client.wait_for_service(timeout_sec=WAIT)
-        future = self.enable_client.call_async(SetBool.Request(data=on))
-        assert self.spin_until(future.done)
-        return future.result()
+        for _ in range(tries):
+            future = self.enable_client.call_async(SetBool.Request(data=on))
+            assert self.spin_until(future.done)
+            res = future.result()
+            if res.success or "last period" not in res.message:
+                return res
+            self.spin_until(lambda: False, limit=0.1)
+        return res
 
     def spin_until(self, cond, limit: float = WAIT) -> bool:
         deadline = time.monotonic() + limit
@@ -157,25 +164,40 @@ def test_lockstep_advances_only_on_commands_and_refuses_a_second_publisher(probe
         stop(proc)
 
 
+def set_watchdog(probe: Probe, periods: int) -> None:
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    client = probe.node.create_client(SetParameters, "/plant/set_parameters")
+    assert client.wait_for_service(timeout_sec=WAIT)
+    value = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=periods)
+    future = client.call_async(SetParameters.Request(parameters=[Parameter(name="watchdog_periods", value=value)]))
+    assert probe.spin_until(future.done) and future.result().results[0].successful
+    probe.node.destroy_client(client)
+
+
 def diag_int(probe: Probe, key: str) -> int:
     return int(probe.plant_diag().get(key, 0))
 
 
 def test_realtime_bridge_holds_until_enabled_then_watchdog_trips_within_three_periods(probe, ros_env):
-    proc = start_plant(ros_env, "clock_mode:=realtime")
+    # This probe answers states from plain Python on a shared machine: a patient watchdog while it
+    # works, the default 3 periods for the moment it dies.
+    proc = start_plant(ros_env, "clock_mode:=realtime", "watchdog_periods:=20")
     try:
         assert probe.spin_until(lambda: len(probe.states) >= 100)
         # Not enabled: the brakes hold the platform where it started (no fall), torque off.
         first = np.array(probe.states[0].position)
         assert all(np.allclose(m.position, first, atol=1e-4) for m in probe.states)
         assert all(np.allclose(m.effort, 0.0) for m in probe.states)
-        refused = probe.enable()
+        refused = probe.enable(tries=1)
         assert not refused.success and "no valid command" in refused.message  # no command stream yet
         probe.answer = [0.3, 0.3, 0.3, 0.3]
         assert probe.spin_until(lambda: probe.answered >= 20)
         assert probe.enable().success
         assert probe.spin_until(lambda: np.allclose(probe.states[-1].effort, 0.3, atol=0.05))
         assert probe.spin_until(lambda: probe.plant_diag().get("brakes") == "released")
+        set_watchdog(probe, 3)
         # The commanding side dies: torque off within 3 periods of the last command's period.
         probe.answer = None
         n = len(probe.states)
@@ -199,7 +221,7 @@ def test_realtime_bridge_holds_until_enabled_then_watchdog_trips_within_three_pe
 
 
 def test_estop_bad_layouts_saturation_and_soft_limits(probe, ros_env):
-    proc = start_plant(ros_env, "clock_mode:=realtime")
+    proc = start_plant(ros_env, "clock_mode:=realtime", "watchdog_periods:=20")  # see above
     try:
         probe.answer = [0.2, 0.2, 0.2, 0.2]
         assert probe.spin_until(lambda: probe.answered >= 20)
@@ -224,21 +246,41 @@ def test_estop_bad_layouts_saturation_and_soft_limits(probe, ros_env):
         probe.answer = [1e6, 0.0, 0.0, 0.0]
         assert probe.spin_until(lambda: diag_int(probe, "saturated_ticks") >= 5)
         assert float(probe.plant_diag()["saturation_s"].split(",")[0].split("=")[1]) > 0
-        # ... and drives joint 1 to its soft limit: disabled there, the brakes hold it, the node lives.
-        assert probe.spin_until(lambda: "soft limit" in probe.plant_diag().get("disable_reason", ""))
+        # ... and drives joint 1 towards its soft limit: disabled before it crosses (the brakes hold
+        # it short of the limit, well short of the end stop), and the node lives.
+        assert probe.spin_until(lambda: "soft limit" in probe.plant_diag().get("disable_reason", "")), \
+            probe.plant_diag()
         n = len(probe.states)
         assert probe.spin_until(lambda: len(probe.states) >= n + 40)
         q1 = [m.position[0] for m in probe.states[n:]]
-        assert max(q1) < 0.95 and np.ptp(q1) < 1e-4  # held, short of the end stop
+        assert max(q1) <= 0.7854 and np.ptp(q1) < 1e-4  # held inside the soft limit
         assert proc.poll() is None
-        # Re-enabled beyond the limit: the outward torque is cut, the arm does not go further.
+        # Re-enabled with the same command: stopped again before the limit, every time.
+        trips = diag_int(probe, "soft_limit_trips")
         assert probe.enable().success
-        n = len(probe.states)
-        assert probe.spin_until(lambda: len(probe.states) >= n + 40)
-        assert max(m.position[0] for m in probe.states[n:]) <= max(q1) + 0.011  # SOFT_LIMIT_TOLERANCE
-        assert diag_int(probe, "soft_limit_cuts") > 0 or probe.spin_until(
-            lambda: diag_int(probe, "soft_limit_cuts") > 0)
+        assert probe.spin_until(lambda: diag_int(probe, "soft_limit_trips") > trips)
+        assert max(m.position[0] for m in probe.states[n:]) <= 0.7854 + 0.011
     finally:
         proc.send_signal(15)
         out, _ = proc.communicate(timeout=30)
     assert "torque off, brakes on: node stopping (signal SIGTERM)" in out
+
+
+def test_a_changed_watchdog_is_honoured(probe, ros_env):
+    proc = start_plant(ros_env, "clock_mode:=realtime")
+    try:
+        set_watchdog(probe, 8)
+        probe.answer = [0.3, 0.3, 0.3, 0.3]
+        assert probe.spin_until(lambda: probe.answered >= 20)
+        assert probe.enable().success
+        assert probe.spin_until(lambda: np.allclose(probe.states[-1].effort, 0.3, atol=0.05))
+        probe.answer = None
+        n = len(probe.states)
+        assert probe.spin_until(lambda: len(probe.states) >= n + 30)
+        tail = [np.any(np.abs(m.effort) > 0) for m in probe.states[n:]]
+        held = int(np.argmin(tail))
+        assert 6 <= held <= 8 and not any(tail[held:]), tail  # 8 periods now, not the default 3
+        assert probe.plant_diag().get("watchdog_periods") == "8" or probe.spin_until(
+            lambda: probe.plant_diag().get("watchdog_periods") == "8")
+    finally:
+        stop(proc)

@@ -112,6 +112,7 @@ class PlantNode(Node):
         self.enabled_pub.publish(Bool(data=self.enabled))
         self.outside = self._outside(self.plant.state().q)
         self.extreme = self.plant.state().q
+        self.last_qd = np.zeros(len(JOINT_NAMES))
         # Rolling windows for /diagnostics (2000 ticks = 10 s): short enough that computing their
         # percentiles once a second does not itself delay a tick.
         self.step_us: deque[float] = deque(maxlen=STATS_WINDOW)
@@ -294,15 +295,20 @@ class PlantNode(Node):
             s = self.plant.step(None)
         self.step_us.append((time.perf_counter() - t0) * 1e6)
         self.counts["ticks"] += 1
-        self.check_soft_limits(s.q)
+        self.check_soft_limits(s.q, s.qd)
 
     @property
     def last_q(self) -> np.ndarray:
         return self.plant.state().q
 
-    def check_soft_limits(self, q: np.ndarray) -> None:
+    def check_soft_limits(self, q: np.ndarray, qd: np.ndarray) -> None:
+        """A limit crossed, or about to be: where the speed, extrapolated one period on, carries a
+        joint across within the next period, stop now (the brakes act at once; the next look would
+        be a period late)."""
         outside = self._outside(q)
-        crossed = outside & ~self.outside
+        ahead = q + (2.0 * qd - self.last_qd) * self.period
+        self.last_qd = qd
+        crossed = (outside | self._outside(ahead)) & ~self.outside
         further = outside & ((q > np.maximum(self.extreme, self.q_max) + SOFT_LIMIT_TOLERANCE)
                              | (q < np.minimum(self.extreme, self.q_min) - SOFT_LIMIT_TOLERANCE))
         crossed |= further
