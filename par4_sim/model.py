@@ -33,7 +33,16 @@ plus one cheaper evaluation (same configuration, no closure work) at the start o
 period because the torque changes there. Global error O(h^2) (energy drift shrinks 4x when h
 halves, see the tests); explicit, so stable while h x (friction slope / M) < 2 - the tanh Coulomb
 slope c / v_c is the stiffest term (~800 s^-1 nominal, so h = 1 ms is fine up to friction_scale ~2).
-No joint stops are modelled: a robot driven into a parallel singularity raises SimulationError.
+
+End stops (model.end_stop_*, model.theta_stop_*): a unilateral spring-damper per shoulder beyond
+[end_stop_min, end_stop_max], and one on the platform rotation theta (a torque between the lower bar
+and the parallelogram bar), acting only while penetrating and never pulling. The theta stop is what
+keeps the chain closable: the parallel singularity sits at |theta| -> pi/2 and is reachable inside
+any joint box (even |q| <= pi/4); within the stops plus their penetration every closed pose is well
+conditioned. The stops are far stiffer than h = 1 ms resolves (theta's effective inertia is ~1 g·m²),
+so a sub-step that is on a stop, or that would end on one, is integrated again as end_stop_substeps
+shorter steps (the rejected step is re-closed from its start, so it cannot switch assembly mode).
+Away from the stops every operation is the one without stops: those runs are bit-identical.
 """
 
 from __future__ import annotations
@@ -74,6 +83,15 @@ class PhysicalParams:
     viscous_friction: tuple[float, ...]
     coulomb_friction: tuple[float, ...]
     coulomb_velocity: float
+    end_stop_min: tuple[float, ...]  # rad per joint: mechanical stops (see ClosedChainModel.stop_torque)
+    end_stop_max: tuple[float, ...]
+    end_stop_stiffness: float  # N·m/rad
+    end_stop_damping: float  # N·m·s/rad
+    theta_stop_min: float  # rad: the parallelogram's stops on the platform rotation
+    theta_stop_max: float
+    theta_stop_stiffness: float  # N·m/rad
+    theta_stop_damping: float  # N·m·s/rad
+    end_stop_substeps: int  # Integrator sub-step split while a stop is engaged
     mass_scale: float = 1.0  # true link masses / nominal (not the rotor, not the payload)
     friction_scale: float = 1.0
 
@@ -98,6 +116,14 @@ class PhysicalParams:
                 viscous_friction=_four(m["viscous_friction"], "model.viscous_friction"),
                 coulomb_friction=_four(m["coulomb_friction"], "model.coulomb_friction"),
                 coulomb_velocity=float(m["coulomb_velocity"]),
+                end_stop_min=_four(m["end_stop_min"], "model.end_stop_min"),
+                end_stop_max=_four(m["end_stop_max"], "model.end_stop_max"),
+                end_stop_stiffness=float(m["end_stop_stiffness"]),
+                end_stop_damping=float(m["end_stop_damping"]),
+                theta_stop_min=float(m["theta_stop_min"]), theta_stop_max=float(m["theta_stop_max"]),
+                theta_stop_stiffness=float(m["theta_stop_stiffness"]),
+                theta_stop_damping=float(m["theta_stop_damping"]),
+                end_stop_substeps=int(m["end_stop_substeps"]),
             )
         except KeyError as exc:
             raise ConfigError(f"missing parameter model.{exc.args[0]}") from exc
@@ -105,10 +131,16 @@ class PhysicalParams:
         return out
 
     def validate(self) -> None:
-        values = [v for v in vars(self).values() if not isinstance(v, tuple)]
+        positions = ("theta_stop_min", "theta_stop_max")  # signed angles; every other scalar is >= 0
+        values = [v for k, v in vars(self).items() if not isinstance(v, tuple) and k not in positions]
         values += list(self.viscous_friction) + list(self.coulomb_friction)
         if not all(math.isfinite(v) and v >= 0 for v in values):
             raise ConfigError("model parameters must be finite and >= 0")
+        stops = [*zip(self.end_stop_min, self.end_stop_max, strict=True), (self.theta_stop_min, self.theta_stop_max)]
+        if not all(math.isfinite(lo) and math.isfinite(hi) and lo < hi for lo, hi in stops):
+            raise ConfigError("end stops must be finite, each minimum below its maximum")
+        if not (isinstance(self.end_stop_substeps, int) and self.end_stop_substeps >= 1):
+            raise ConfigError("model.end_stop_substeps must be an integer >= 1")
         # The prismatic chains carry these bodies alone: zero mass would make M singular.
         if min(self.platform_base_mass, self.platform_top_mass, self.mass_scale, self.coulomb_velocity) <= 0:
             raise ConfigError("platform masses, mass_scale and coulomb_velocity must be > 0")
@@ -158,6 +190,17 @@ def _solve4(a: list[list[float]], b: list[float]) -> list[float] | None:
             acc -= row[k] * x[k]
         x[r] = acc / row[r]
     return x
+
+
+def _contact(x: float, v: float, lo: float, hi: float, k: float, c: float) -> float:
+    """Generalized force of a unilateral spring-damper stop at x outside [lo, hi]: k x penetration
+    + c x penetration rate, pushing back into the range and never pulling (clipped at zero while
+    the joint leaves the stop faster than the spring relaxes)."""
+    if x > hi:
+        return -max(0.0, k * (x - hi) + c * v)
+    if x < lo:
+        return max(0.0, k * (lo - x) - c * v)
+    return 0.0
 
 
 class ClosedChainModel:
@@ -288,6 +331,20 @@ class ClosedChainModel:
         self._visc = [p.friction_scale * b for b in p.viscous_friction]
         self._coul = [p.friction_scale * c for c in p.coulomb_friction]
         self._vc = p.coulomb_velocity
+        lim = self.robot.limits
+        inside = all(lo < a and b < hi for lo, a, b, hi in
+                     zip(p.end_stop_min, lim.q_min, lim.q_max, p.end_stop_max, strict=True))
+        if not (inside and p.theta_stop_min < lim.theta_min and lim.theta_max < p.theta_stop_max):
+            raise ConfigError("model end stops must lie beyond limits.q_min/q_max and theta_min/theta_max")
+        def stop(lo: float, hi: float, k: float, c: float) -> tuple[float, float, float, float]:
+            return (lo, hi, k, c) if k or c else (-math.inf, math.inf, 0.0, 0.0)  # k = c = 0: no stop
+
+        self._stops = [stop(lo, hi, p.end_stop_stiffness, p.end_stop_damping)
+                       for lo, hi in zip(p.end_stop_min, p.end_stop_max, strict=True)]
+        self._theta_stop = stop(p.theta_stop_min, p.theta_stop_max, p.theta_stop_stiffness, p.theta_stop_damping)
+        # Every joint is inside its stops when they all lie in [_free_lo, _free_hi]: one cheap test.
+        self._free_lo = max(lo for lo, _, _, _ in self._stops)
+        self._free_hi = min(hi for _, hi, _, _ in self._stops)
 
     def update(self, **changes: Any) -> None:
         """set_params with some fields replaced, e.g. update(payload_mass=2.0)."""
@@ -492,9 +549,45 @@ class ClosedChainModel:
             tau[3 * i] = tau_joint[i] - fr[i]
         if wrench is not None:
             tau[12:16] = wrench
-        ddq = pin.constraintDynamics(self.model, self.data, self._q, self._velocity(qd), np.array(tau),
+        v = self._velocity(qd)
+        # Inside the stops nothing is added (not even 0.0), so those runs stay bit for bit as before.
+        key = self._key
+        if min(key) < self._free_lo or max(key) > self._free_hi:
+            for i, (x, w, (lo, hi, k, c)) in enumerate(zip(key, qd, self._stops, strict=True)):
+                if x > hi or x < lo:
+                    tau[3 * i] += _contact(x, w, lo, hi, k, c)
+        th = self._pose[3]
+        lo, hi, k, c = self._theta_stop
+        if th > hi or th < lo:  # a torque between the lower bar and the parallelogram bar
+            tau[15] += _contact(th, float(v[15]), lo, hi, k, c)
+        ddq = pin.constraintDynamics(self.model, self.data, self._q, v, np.array(tau),
                                      self.cmodels, self.cdatas, self.prox)
         return ddq[self.act].tolist()  # Python floats: numpy scalars would slow every later step
+
+    def _penetrating(self) -> bool:
+        """Whether the cached configuration lies beyond any end stop (joints or theta)."""
+        th, key = self._pose[3], self._key
+        if th > self._theta_stop[1] or th < self._theta_stop[0]:
+            return True
+        if self._free_lo <= min(key) and max(key) <= self._free_hi:
+            return False
+        return any(x > hi or x < lo for x, (lo, hi, _, _) in zip(key, self._stops, strict=True))
+
+    def stop_torque(self, q_a: np.ndarray, qd_a: np.ndarray) -> np.ndarray:
+        """The end stops' torque at the joints (4,), N·m, as the dynamics applies it: each joint's
+        own stop plus the theta stop's torque mapped through the theta row of J (S row 15).
+        Exactly zero while every joint and theta lie inside their stops."""
+        self.configure(q_a)
+        qd = np.asarray(qd_a, dtype=float).reshape(N_ACT).tolist()
+        out = np.zeros(N_ACT)
+        for i, (x, w, (lo, hi, k, c)) in enumerate(zip(self._key, qd, self._stops, strict=True)):
+            if x > hi or x < lo:
+                out[i] = _contact(x, w, lo, hi, k, c)
+        th = self._pose[3]
+        lo, hi, k, c = self._theta_stop
+        if th > hi or th < lo:
+            out += self._full_s()[15] * _contact(th, float(self._velocity(qd)[15]), lo, hi, k, c)
+        return out
 
     # --------------------------------------------------------------------- independent checks
 
@@ -553,8 +646,9 @@ class Integrator:
         """n_steps sub-steps with tau_joint (joint torque, N·m) and wrench held.
 
         All or nothing: if the mechanism reaches a configuration that cannot be closed (a parallel
-        singularity: no joint stops are modelled), SimulationError is raised and the state is the
-        one before the call.
+        singularity, which the end stops keep it away from for any drive torque; a platform torque
+        fault of ~1000 N·m can still get there), SimulationError is raised and the state is the one
+        before the call.
         """
         m, h = self.model, self.h
         tau = np.asarray(tau_joint, dtype=float).reshape(N_ACT).tolist()
@@ -568,13 +662,38 @@ class Integrator:
             acc = m._dynamics(qd, tau, w)
             hh = 0.5 * h * h
             q_prev = q
+            contact = m._penetrating()
+            fine = m.params.end_stop_substeps
+            hf = h / fine
+            hhf = 0.5 * hf * hf
             for _ in range(n_steps):
                 q_prev = q
-                q = [x + h * v + hh * a for x, v, a in zip(q, qd, acc, strict=True)]
-                m._configure_list(q)
-                acc_new = m._dynamics([v + h * a for v, a in zip(qd, acc, strict=True)], tau, w)
-                qd = [v + 0.5 * h * (a + b) for v, a, b in zip(qd, acc, acc_new, strict=True)]
-                acc = acc_new
+                if not contact:
+                    start = m._pose
+                    q_new = [x + h * v + hh * a for x, v, a in zip(q, qd, acc, strict=True)]
+                    try:
+                        m._configure_list(q_new)
+                        free = not m._penetrating()
+                    except ValueError:  # too violent a step to close: try it again in shorter ones
+                        free = False
+                    if free:  # the ordinary step, the same arithmetic as without stops
+                        acc_new = m._dynamics([v + h * a for v, a in zip(qd, acc, strict=True)], tau, w)
+                        qd = [v + 0.5 * h * (a + b) for v, a, b in zip(qd, acc, acc_new, strict=True)]
+                        q, acc = q_new, acc_new
+                        continue
+                    # Back to the step's start on its own assembly branch (the rejected q_new may
+                    # have closed on another), then the step again below.
+                    if not m._close(q, list(start)):
+                        raise ValueError(f"cannot re-close at q = {q}")
+                # On a stop, or reaching one during this step: the step again as `fine` shorter ones,
+                # so that the stiff contact stays resolved (see the module docstring).
+                for _ in range(fine):
+                    q = [x + hf * v + hhf * a for x, v, a in zip(q, qd, acc, strict=True)]
+                    m._configure_list(q)
+                    acc_new = m._dynamics([v + hf * a for v, a in zip(qd, acc, strict=True)], tau, w)
+                    qd = [v + 0.5 * hf * (a + b) for v, a, b in zip(qd, acc, acc_new, strict=True)]
+                    acc = acc_new
+                contact = m._penetrating()
             if not all(math.isfinite(x) for x in qd):
                 raise ValueError("non-finite velocity")
         except (ValueError, ArithmeticError) as exc:  # no closure, or a universal joint locked up

@@ -49,8 +49,13 @@ def test_saturation_and_quantisation(plant: Plant) -> None:
     assert np.array_equal(condition_command(np.zeros(4), DRIVE), np.zeros(4))
 
 
-def test_a_wrecked_robot_stops_cleanly(plant: Plant) -> None:
-    """Full torque for long enough reaches a singularity: SimulationError, state unchanged."""
+def test_a_wrecked_robot_stops_cleanly() -> None:
+    """Without end stops (k = c = 0), full torque for long enough reaches a singularity:
+    SimulationError, state unchanged. (With them it never does: test_end_stops.)"""
+    params = dict(PARAMS, **{f"model.{k}": 0.0 for k in (
+        "end_stop_stiffness", "end_stop_damping", "theta_stop_stiffness", "theta_stop_damping")})
+    plant = Plant(params, seed=0)
+    plant.reset()
     cmd = np.array([95.0, -95.0, 95.0, -95.0])
     last = plant.state()
     with pytest.raises(SimulationError):

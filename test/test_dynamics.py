@@ -80,10 +80,12 @@ def test_closure_over_a_40_s_circle() -> None:
 
 def _energy_error(step: float) -> tuple[float, float]:
     """Free motion, no friction, no torque, gravity on, 10 s: max |E - E0| and max kinetic energy."""
-    m = _model(friction_scale=0.0)
+    # No stops (k = c = 0): they would hold the arms at 0.95 rad, far above the hanging equilibrium.
+    m = _model(friction_scale=0.0, end_stop_stiffness=0.0, end_stop_damping=0.0, theta_stop_stiffness=0.0,
+               theta_stop_damping=0.0)
     it = Integrator(m, step)
     # Near the stable equilibrium (arms hanging, q ~ 1.61 rad): from the working poses the unpowered
-    # robot falls through the workspace into a parallel singularity within a second.
+    # robot without stops falls through the workspace into a parallel singularity within a second.
     it.reset(np.array([1.76, 1.51, 1.66, 1.49]))
     e0 = sum(m.energy(it.q, it.qd))
     err = kmax = 0.0
