@@ -130,3 +130,7 @@ plant:
       command_bits: 12          # DAC resolution over +-full scale
       encoder_counts: 131072    # counts per motor revolution (17 bit, HG-KN43), x25 at the joint
       transport_delay_steps: 0  # periods between command and torque
+      # The drive's own command watchdog: a latched command drives at most this many periods without a
+      # fresh one, then torque is off until the next (so a killed bridge still leaves the robot unpowered).
+      # Keep it above watchdog_periods, the plant node's own (primary) guard.
+      command_timeout_periods: 4

@@ -4,10 +4,22 @@ The plant node talks only to a DriveBackend; the simulator (SimBackend) is the d
 
 SimBackend reproduces the testbench's signal chain, per control period T:
     command tau (N·m) -> volts = tau / torque_per_volt -> saturate at +-full scale -> DAC code
-    (step 2 FS / 2^bits, bipolar: the top code is +FS - step) -> back to N·m -> transport delay
-    (drive.transport_delay_steps + fault command_delay_steps periods) -> x alpha_i (efficiency
-    fault) = the joint torque held over the period, integrated by model.Integrator and reported as
-    effort. Encoder: joint angle (+ fault noise) quantised to 2 pi / (counts x gear); a dropout repeats
+    (step 2 FS / 2^bits, bipolar: the top code is +FS - step; `saturated` flags a joint whose
+    command lay outside the codes' range, DriveParams.torque_limit) -> back to N·m -> transport
+    delay (drive.transport_delay_steps + fault command_delay_steps periods) = the drive's output
+    torque, reported as effort (what an amplifier reports: its command / current x nominal Kt; it
+    cannot see the motor's efficiency), or zero while torque is off, the command has timed out or
+    the brakes are on -> x alpha_i (efficiency fault) = the joint torque held over the period,
+    integrated by model.Integrator. So effort is exactly the tau(t - L) a TDE controller must
+    subtract, and alpha stays an unknown of the plant.
+    Command timeout: the latched command drives at most drive.command_timeout_periods periods (the
+    one after apply() and the ones after it without a fresh apply()); then the output is zero until
+    the next apply() and `timed_out` says so - as a board's own watchdog, so even a dead bridge leaves
+    torque off. Brakes (set_brake): the joints are locked where they are (at rest, not integrated),
+    the servo is off (effort zero, nothing in flight), time and the encoders run on as usual; on
+    release the robot starts from rest at the held angles. reset() keeps the brake state (a software
+    restart does not release a cell's brakes); a new SimBackend starts released.
+    Encoder: joint angle (+ fault noise) quantised to 2 pi / (counts x gear); a dropout repeats
     a joint's last reading; velocity is the amplifier's speed estimate, the encoder counts
     differenced over the last internal step (T / internal_steps), so it lags by half a millisecond,
     not by half a control period. Randomness comes from one seeded numpy Generator that draws the same numbers
@@ -17,13 +29,17 @@ A real drive bridge implements the same interface, so no other node changes. On 
 it would be a CAN client of the STM32 boards that drive the MR-JE-40A amplifiers in torque mode:
     reset(pose)   servo-on check, read the encoders once, refuse (ValueError) if the robot is not at
                   rest near `pose`; it cannot move the robot there by itself
-    apply(tau)    validate_command, then condition_command's DAC code (the same arithmetic, so the
-                  reported effort matches) goes out in the period's CAN frame; alpha and the delay
+    apply(tau)    validate_command, then condition_command's DAC code (the same arithmetic, so
+                  `saturated` matches) goes out in the period's CAN frame; alpha and the delay
                   are physics there, not emulated
     torque_off()  send the servo-off / zero-command frame (the amplifier's own safe state)
+    set_brake(b)  the boards' brake outputs (with servo-off while engaged); brake_engaged reads
+                  them back
+    timed_out     the boards' command watchdog (drive.command_timeout_periods) has cut the torque
     advance()     block until the board's next sample frame (the board clock paces the loop; the
                   plant node runs in clock_mode realtime) and decode encoder counts and velocity
-    read()        the decoded counts in rad, the board's velocity, the effort it commanded
+    read()        the decoded counts in rad, the board's velocity, the amplifier's torque monitor
+                  (effort) and the DAC clipping flags of the command behind it
     pose          kinematics.solve_fk of the measured angles (no ground truth on hardware)
     set_faults()  refuse anything but the nominal state: faults are injected only in simulation
     time, tick    from the board's sample counter
@@ -34,7 +50,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections import deque
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -48,14 +64,15 @@ from .model import N_ACT, ClosedChainModel, Integrator
 
 @dataclass(frozen=True)
 class DriveParams:
-    """The `plant` section's drive.* keys (and model.gear_ratio)."""
+    """The `plant` section's drive.* keys (and model.gear_ratio); no defaults: config/par4.yaml."""
 
-    torque_per_volt: float = 11.875  # N·m at the joint per volt of analog command
-    command_full_scale: float = 8.0  # V
-    command_bits: int = 12  # DAC resolution over +-full scale
-    encoder_counts: int = 131072  # per motor revolution
-    gear_ratio: float = 25.0
-    transport_delay_steps: int = 0  # periods
+    torque_per_volt: float  # N·m at the joint per volt of analog command
+    command_full_scale: float  # V
+    command_bits: int  # DAC resolution over +-full scale
+    encoder_counts: int  # per motor revolution
+    gear_ratio: float
+    transport_delay_steps: int  # periods
+    command_timeout_periods: int  # periods a latched command may drive without a fresh one
 
     @staticmethod
     def from_params(params: dict[str, Any]) -> DriveParams:
@@ -67,6 +84,7 @@ class DriveParams:
                 command_bits=int(d["command_bits"]), encoder_counts=int(d["encoder_counts"]),
                 gear_ratio=float(params["model.gear_ratio"]),
                 transport_delay_steps=int(d.get("transport_delay_steps", 0)),
+                command_timeout_periods=int(d["command_timeout_periods"]),
             )
         except KeyError as exc:
             raise ConfigError(f"missing parameter {exc}") from exc
@@ -76,6 +94,8 @@ class DriveParams:
             raise ConfigError("drive parameters must be positive (command_bits <= 32)")
         if not 0 <= out.transport_delay_steps <= MAX_DELAY_STEPS:
             raise ConfigError(f"drive.transport_delay_steps must lie in [0, {MAX_DELAY_STEPS}]")
+        if out.command_timeout_periods < 1:
+            raise ConfigError("drive.command_timeout_periods must be >= 1")
         return out
 
     @property
@@ -109,24 +129,41 @@ def validate_command(tau_cmd: Any) -> np.ndarray:
 
 
 def condition_command(tau: np.ndarray, drive: DriveParams) -> np.ndarray:
-    """N·m -> volts -> saturate -> DAC code -> N·m: the torque the amplifier is asked for.
+    """N·m -> volts -> saturate -> DAC code -> N·m: the torque the amplifier is asked for."""
+    return _condition(tau, drive)[0]
+
+
+def _condition(tau: np.ndarray, drive: DriveParams) -> tuple[np.ndarray, np.ndarray]:
+    """condition_command's torque and, per joint, whether it was clipped: the command lies outside
+    DriveParams.torque_limit, the range of the DAC's codes (+FS itself is one step past the top).
 
     Plain floats for four values (numpy's per-call cost is larger than the work); round() is
     round-half-even like np.round.
     """
     half, fs, step, tpv = 2 ** (drive.command_bits - 1), drive.command_full_scale, drive.dac_step, \
         drive.torque_per_volt
-    codes = [min(max(round(min(max(t / tpv, -fs), fs) / step), -half), half - 1) for t in tau.tolist()]
-    return np.array([c * step * tpv for c in codes])
+    values = tau.tolist()
+    codes = [min(max(round(min(max(t / tpv, -fs), fs) / step), -half), half - 1) for t in values]
+    lo, hi = -half * step * tpv, (half - 1) * step * tpv
+    return np.array([c * step * tpv for c in codes]), np.array([t < lo or t > hi for t in values])
+
+
+_ZERO = np.zeros(N_ACT)  # shared, never written: SimBackend hands out copies
+_NO_CLIP = np.zeros(N_ACT, dtype=bool)
+_ZERO.flags.writeable = _NO_CLIP.flags.writeable = False
 
 
 @dataclass(frozen=True)
 class JointReading:
-    """What the drives report for one period: rad, rad/s, N·m (the applied joint torque)."""
+    """What the drives report for one period: rad, rad/s, and effort = the drive's output torque
+    over the period, N·m (the conditioned, delayed command; zero while torque is off, timed out or
+    braked), before the motor and its efficiency alpha. saturated: the command behind effort was
+    clipped to the DAC's range."""
 
     q: np.ndarray
     qd: np.ndarray
     effort: np.ndarray
+    saturated: np.ndarray = field(default_factory=lambda: np.zeros(N_ACT, dtype=bool))
 
 
 class DriveBackend(ABC):
@@ -136,7 +173,7 @@ class DriveBackend(ABC):
 
     @abstractmethod
     def reset(self, pose: np.ndarray | None = None) -> None:
-        """Start (again) at rest at pose (x, y, z, theta), torque off, t = 0."""
+        """Start (again) at rest at pose (x, y, z, theta), torque off, t = 0; brakes as they were."""
 
     @abstractmethod
     def apply(self, tau_cmd: np.ndarray) -> None:
@@ -149,6 +186,20 @@ class DriveBackend(ABC):
     @abstractmethod
     def advance(self) -> None:
         """Run one control period with the latched command."""
+
+    @abstractmethod
+    def set_brake(self, engaged: bool) -> None:
+        """Engage (lock the joints, servo off) or release the brakes, from the next period on."""
+
+    @property
+    @abstractmethod
+    def brake_engaged(self) -> bool:
+        """Whether the brakes hold the joints."""
+
+    @property
+    @abstractmethod
+    def timed_out(self) -> bool:
+        """The latched command has expired (no apply() for too long): output zero until the next."""
 
     @abstractmethod
     def read(self) -> JointReading:
@@ -198,6 +249,7 @@ class SimBackend(DriveBackend):
         self._nominal = model.params
         self._faults = FaultState()
         self.integrator = Integrator(model, self.sample_time / self.internal_steps)
+        self._brake = False
         self.reset()
 
     def reset(self, pose: np.ndarray | None = None) -> None:
@@ -208,37 +260,64 @@ class SimBackend(DriveBackend):
         self.integrator.reset(ik.q[0], pose_hint=pose)
         self._rng = np.random.default_rng(self.seed)
         self._cmd: np.ndarray | None = None  # conditioned command, None = torque off
-        self._history: deque[np.ndarray] = deque(maxlen=MAX_DELAY_STEPS + self.drive.transport_delay_steps)
+        self._clipped = np.zeros(N_ACT, dtype=bool)  # of _cmd
+        self._stale = 0  # advance() calls since the last apply()
+        # (output torque, clipped) of the previous periods, newest last
+        self._history: deque[tuple[np.ndarray, np.ndarray]] = deque(
+            maxlen=MAX_DELAY_STEPS + self.drive.transport_delay_steps)
         self._effort = np.zeros(N_ACT)
+        self._saturated = np.zeros(N_ACT, dtype=bool)
         self._t, self._tick = 0.0, 0
         self._q_read = self._quantise(ik.q[0])
         self._qd_read = np.zeros(N_ACT)
         self._pose = self.model.configure(ik.q[0])
 
     def apply(self, tau_cmd: np.ndarray) -> None:
-        self._cmd = condition_command(validate_command(tau_cmd), self.drive)
+        self._cmd, self._clipped = _condition(validate_command(tau_cmd), self.drive)
+        self._stale = 0
 
     def torque_off(self) -> None:
         self._cmd = None
         self._history.clear()
 
+    def set_brake(self, engaged: bool) -> None:
+        if engaged and not self._brake:  # locked where it is: at rest from now on
+            self.integrator.reset(self.integrator.q, pose_hint=self._pose)
+            self._history.clear()
+        self._brake = bool(engaged)
+
+    @property
+    def brake_engaged(self) -> bool:
+        return self._brake
+
+    @property
+    def timed_out(self) -> bool:
+        return self._cmd is not None and self._stale > self.drive.command_timeout_periods
+
     def advance(self) -> None:
-        zero = np.zeros(N_ACT)
-        cmd = zero if self._cmd is None else self._cmd
+        zero, unclipped = _ZERO, _NO_CLIP
+        stale = self._stale + 1
+        # Servo off, timed out or braked: zero output at once, and nothing left in flight.
+        live = self._cmd is not None and stale <= self.drive.command_timeout_periods and not self._brake
+        cmd, clipped = (self._cmd, self._clipped) if live else (zero, unclipped)
         delay = self.drive.transport_delay_steps + self._faults.command_delay_steps
-        if delay == 0:
-            delayed = cmd
-        else:  # _history holds the commands of the previous periods, newest last
-            delayed = self._history[-delay] if len(self._history) >= delay else zero
-        applied = zero if self._cmd is None else np.asarray(self._faults.alpha) * delayed
-        f = self._faults.force
-        wrench = None if not any(f) else np.asarray(f)
-        self.integrator.advance(applied, self.internal_steps, wrench)  # SimulationError: nothing changed
-        self._history.append(cmd)
+        if delay == 0 or not live:
+            out, sat = cmd, clipped
+        else:  # _history holds (output, clipped) of the previous periods, newest last
+            out, sat = self._history[-delay] if len(self._history) >= delay else (zero, unclipped)
+        if not self._brake:  # braked: the joints stay locked at rest, the integrator is not advanced
+            applied = np.asarray(self._faults.alpha) * out if live else zero
+            f = self._faults.force
+            wrench = None if not any(f) else np.asarray(f)
+            self.integrator.advance(applied, self.internal_steps, wrench)  # SimulationError: nothing changed
+            self._pose = self.model.pose  # advance leaves the model closed at the new q
+        self._stale = stale
+        if not live:
+            self._history.clear()
+        self._history.append((cmd, clipped))
         self._tick += 1
         self._t = self._tick * self.sample_time  # no accumulated round-off
-        self._effort = applied
-        self._pose = self.model.pose  # advance leaves the model closed at the new q
+        self._effort, self._saturated = out, sat
         self._sense()
 
     def _quantise(self, q: np.ndarray) -> np.ndarray:
@@ -262,7 +341,7 @@ class SimBackend(DriveBackend):
         self._q_read = np.array(q)
 
     def read(self) -> JointReading:
-        return JointReading(self._q_read.copy(), self._qd_read.copy(), self._effort.copy())
+        return JointReading(self._q_read.copy(), self._qd_read.copy(), self._effort.copy(), self._saturated.copy())
 
     @property
     def pose(self) -> np.ndarray:

@@ -3,6 +3,8 @@
     plant = Plant.from_config(seed=1)          # or Plant(load_node_params("plant"), seed=1)
     s = plant.reset()                          # at rest at plant.initial_pose, torque off
     s = plant.step(tau)                        # one control period T = sample_time; None = torque off
+    s = plant.step(tau, fresh=False)           # no new command this period: the drive runs on its own
+    plant.set_brake(True)                      # joints locked, servo off; time and encoders run on
 
 step() holds the command over the period and integrates `internal_steps` sub-steps; everything is
 deterministic, so the same seed and commands give bit-identical states.
@@ -10,7 +12,7 @@ deterministic, so the same seed and commands give bit-identical states.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -32,10 +34,11 @@ class PlantState:
     tick: int
     q: np.ndarray  # measured, rad
     qd: np.ndarray  # measured (backward difference), rad/s
-    effort: np.ndarray  # applied joint torque over the last period, N·m
+    effort: np.ndarray  # the drive's output torque over the last period, N·m (before alpha; JointReading)
     q_true: np.ndarray
     qd_true: np.ndarray
     pose: np.ndarray  # platform (x, y, z, theta), m and rad
+    saturated: np.ndarray = field(default_factory=lambda: np.zeros(4, dtype=bool))  # DAC clipped effort
 
 
 class Plant:
@@ -69,17 +72,33 @@ class Plant:
         self.backend.reset(self.initial_pose if pose is None else pose)
         return self.state()
 
-    def step(self, tau_cmd: np.ndarray | None) -> PlantState:
+    def step(self, tau_cmd: np.ndarray | None, fresh: bool = True) -> PlantState:
         """One period with tau_cmd (N·m at the joints, (4,)) held, or torque off for None.
 
-        A non-finite or wrong-length command raises ValueError before anything moves.
+        fresh=False: no new command reaches the drive this period (tau_cmd is not applied); it runs
+        on the command it latched, subject to its own timeout (drive.command_timeout_periods). None
+        turns torque off either way. A non-finite or wrong-length command raises ValueError before
+        anything moves.
         """
         if tau_cmd is None:
             self.backend.torque_off()
-        else:
+        elif fresh:
             self.backend.apply(tau_cmd)
         self.backend.advance()
         return self.state()
+
+    def set_brake(self, engaged: bool) -> None:
+        """Brakes on (joints locked at rest, servo off) or off (from rest at the held angles)."""
+        self.backend.set_brake(engaged)
+
+    @property
+    def brake_engaged(self) -> bool:
+        return self.backend.brake_engaged
+
+    @property
+    def timed_out(self) -> bool:
+        """The drive's command timeout has cut the torque (see SimBackend)."""
+        return self.backend.timed_out
 
     def set_faults(self, faults: FaultState) -> None:
         self.backend.set_faults(faults)
@@ -100,7 +119,7 @@ class Plant:
     def state(self) -> PlantState:
         r = self.backend.read()
         q_true, qd_true = self.backend.truth()
-        return PlantState(self.t, self.tick, r.q, r.qd, r.effort, q_true, qd_true, self.backend.pose)
+        return PlantState(self.t, self.tick, r.q, r.qd, r.effort, q_true, qd_true, self.backend.pose, r.saturated)
 
     def closure_error(self) -> float:
         """Loop-closure gap of the simulated mechanism (m), from Pinocchio's frames."""

@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 
 from par4_control.config import load_node_params
+from par4_control.kinematics import Robot
 from par4_msgs_py.wiring import FAULT_FIELDS
 from par4_sim.drives import DriveBackend, DriveParams, SimBackend, condition_command
 from par4_sim.faults import MAX_DELAY_STEPS, FaultState
-from par4_sim.model import SimulationError
+from par4_sim.model import ClosedChainModel, Integrator, PhysicalParams, SimulationError
 from par4_sim.plant import Plant
 
 PARAMS = load_node_params("plant")
@@ -66,12 +67,72 @@ def test_a_wrecked_robot_stops_cleanly() -> None:
     assert plant.reset().tick == 0
 
 
-def test_alpha_scales_the_applied_torque(plant: Plant) -> None:
+def test_effort_is_the_drive_output_and_alpha_scales_the_joint_torque(plant: Plant) -> None:
+    """effort = the conditioned command the drive put out, not alpha x it (the amplifier cannot see
+    the motor's efficiency); the mechanism moves under alpha x effort."""
     alpha = np.array([0.85, 0.75, 0.8, 0.7])
     cmd = np.array([1.0, -2.0, 3.0, 0.5])
     plant.set_faults(FaultState(alpha=alpha))
-    eff = plant.step(cmd).effort
-    assert np.allclose(eff, alpha * condition_command(cmd, DRIVE), rtol=0, atol=1e-15)
+    q0 = plant.state().q_true
+    s = plant.step(cmd)
+    assert np.array_equal(s.effort, condition_command(cmd, DRIVE))
+    it = Integrator(ClosedChainModel(Robot.from_params(PARAMS), PhysicalParams.from_params(PARAMS)),
+                    plant.sample_time / plant.internal_steps)
+    it.reset(q0, pose_hint=plant.initial_pose)
+    it.advance(alpha * condition_command(cmd, DRIVE), plant.internal_steps)
+    assert np.array_equal(s.q_true, it.q) and np.array_equal(s.qd_true, it.qd)
+
+
+def test_saturation_flags_follow_the_effort() -> None:
+    lo, hi = DRIVE.torque_limit
+    params = dict(PARAMS, **{"drive.transport_delay_steps": 1})
+    plant = Plant(params, seed=0)
+    plant.reset()
+    cmds = [np.array([1e4, -1e4, 95.0, -95.0]), np.array([hi, lo, hi + 1e-9, 0.0]), np.zeros(4)]
+    flags = [plant.step(c).saturated for c in cmds]
+    # One period late, like the effort they describe; -95 N·m is the bottom code, +95 one past the top.
+    assert np.array_equal(flags[0], np.zeros(4, bool))
+    assert np.array_equal(flags[1], [True, True, True, False])
+    assert np.array_equal(flags[2], [False, False, True, False])
+    assert plant.state().saturated.dtype == bool
+    assert not plant.step(None).saturated.any()  # torque off: nothing clipped
+
+
+def test_command_timeout_cuts_torque_until_a_fresh_command(plant: Plant) -> None:
+    n = DRIVE.command_timeout_periods
+    assert n == PARAMS["drive.command_timeout_periods"] >= 1
+    cmd, other = np.full(4, 2.0), np.full(4, -3.0)
+    want = condition_command(cmd, DRIVE)
+    s = plant.step(cmd)
+    assert np.array_equal(s.effort, want) and not plant.timed_out
+    for _ in range(n - 1):  # n periods in all on one command: the latched command still drives
+        s = plant.step(other, fresh=False)  # not fresh: `other` never reaches the drive
+        assert np.array_equal(s.effort, want) and not plant.timed_out
+    for _ in range(3):
+        s = plant.step(other, fresh=False)
+        assert np.array_equal(s.effort, np.zeros(4)) and plant.timed_out
+    s = plant.step(other)  # a fresh command: torque again at once
+    assert np.array_equal(s.effort, condition_command(other, DRIVE)) and not plant.timed_out
+    for _ in range(3 * n):  # a command every period never times out
+        assert not plant.step(cmd).effort.tolist() == [0.0] * 4 and not plant.timed_out
+    plant.step(None, fresh=False)  # None is torque off, fresh or not
+    assert np.array_equal(plant.step(cmd, fresh=False).effort, np.zeros(4)) and not plant.timed_out
+
+
+def test_timeout_drops_commands_in_flight() -> None:
+    """Timed out, the drive forgets what was in flight: a fresh command after it waits the delay
+    out behind zeros, never behind the expired command."""
+    params = dict(PARAMS, **{"drive.transport_delay_steps": 2})
+    plant = Plant(params, seed=0)
+    plant.reset()
+    n = DRIVE.command_timeout_periods
+    old = condition_command(np.full(4, 1.0), DRIVE)
+    efforts = [plant.step(np.full(4, 1.0)).effort]
+    efforts += [plant.step(np.zeros(4), fresh=False).effort for _ in range(n)]
+    assert [e[0] for e in efforts] == [0.0, 0.0] + [old[0]] * (n - 2) + [0.0]  # 2 late; timed out at n + 1
+    assert plant.timed_out
+    later = [plant.step(np.full(4, 2.0)).effort for _ in range(3)]
+    assert [e[0] for e in later] == [0.0, 0.0, condition_command(np.full(4, 2.0), DRIVE)[0]]
 
 
 def test_transport_and_fault_delay() -> None:
@@ -192,3 +253,77 @@ def test_sim_backend_is_the_default() -> None:
     assert isinstance(plant.backend, SimBackend)
     with pytest.raises(ValueError):
         Plant(dict(PARAMS, backend="can"))
+
+
+def test_brakes_lock_the_joints_cut_the_torque_and_keep_the_clock(plant: Plant) -> None:
+    plant.set_faults(FaultState(sensor_noise_std=1e-4))
+    for _ in range(5):
+        s = plant.step(np.full(4, 3.0))
+    assert np.abs(s.qd_true).max() > 0.1  # moving when the brakes catch it
+    plant.set_brake(True)
+    assert plant.brake_engaged and plant.backend.brake_engaged
+    readings = []
+    for k in range(1, 7):
+        b = plant.step(np.full(4, 200.0))  # latched, but the servo is off
+        assert np.array_equal(b.q_true, s.q_true) and np.array_equal(b.qd_true, np.zeros(4))
+        assert np.array_equal(b.pose, s.pose)
+        assert np.array_equal(b.effort, np.zeros(4)) and not b.saturated.any()
+        assert b.tick == s.tick + k and b.t == pytest.approx(b.tick * plant.sample_time)
+        assert np.array_equal(b.qd, np.zeros(4))  # the encoders still count, and see no motion
+        readings.append(b.q)
+    assert not all(np.array_equal(r, readings[0]) for r in readings)  # noise as usual
+    assert all(np.abs(r - s.q_true).max() < 1e-3 for r in readings)
+    # Released: from the next period on, the integrator starts from rest at the held angles.
+    plant.set_brake(False)
+    assert not plant.brake_engaged
+    held, pose = plant.state().q_true, plant.state().pose
+    r = plant.step(np.full(4, 3.0))
+    it = Integrator(ClosedChainModel(Robot.from_params(PARAMS), PhysicalParams.from_params(PARAMS)),
+                    plant.sample_time / plant.internal_steps)
+    it.reset(held, pose_hint=pose)
+    it.advance(condition_command(np.full(4, 3.0), DRIVE), plant.internal_steps)
+    assert np.array_equal(r.q_true, it.q) and np.array_equal(r.qd_true, it.qd)
+
+
+def test_release_within_the_timeout_resumes_the_latched_command(plant: Plant) -> None:
+    cmd = np.full(4, 1.5)
+    plant.step(cmd)
+    plant.set_brake(True)
+    assert np.array_equal(plant.step(cmd, fresh=False).effort, np.zeros(4))
+    plant.set_brake(False)
+    assert np.array_equal(plant.step(cmd, fresh=False).effort, condition_command(cmd, DRIVE))
+    plant.set_brake(True)
+    plant.set_brake(True)  # idempotent
+    assert plant.brake_engaged
+
+
+def _braked_run(brake: bool) -> tuple[list[np.ndarray], dict]:
+    plant = Plant(PARAMS, seed=4)
+    plant.set_faults(FaultState(sensor_noise_std=1e-4, encoder_dropout=0.3))
+    plant.reset()
+    out = []
+    for k in range(12):
+        plant.set_brake(brake and 3 <= k < 8)
+        s = plant.step(np.full(4, 1.0))
+        out.append(np.concatenate([s.q, s.qd, s.q_true]))
+    return out, plant.backend._rng.bit_generator.state  # test only: where the noise stream stands
+
+
+def test_braked_periods_draw_the_same_noise() -> None:
+    a, rng_a = _braked_run(True)
+    b, rng_b = _braked_run(True)
+    _, rng_free = _braked_run(False)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))  # deterministic
+    assert rng_a == rng_free  # a braked period consumes the same draws as a free one
+
+
+def test_reset_keeps_the_brakes(plant: Plant) -> None:
+    plant.set_brake(True)
+    pose = np.array([0.02, -0.03, -0.48, 0.1])
+    s = plant.reset(pose)
+    assert plant.brake_engaged and np.allclose(s.pose, pose, atol=1e-12)
+    for _ in range(3):
+        b = plant.step(np.full(4, 5.0))
+        assert np.array_equal(b.q_true, s.q_true) and np.array_equal(b.effort, np.zeros(4))
+    plant.set_brake(False)
+    assert not np.array_equal(plant.step(np.full(4, 5.0)).q_true, s.q_true)
