@@ -43,11 +43,11 @@
       # Mechanical end stops (the plant; par4_sim.model): unilateral spring-dampers acting only beyond these
       # angles. The chain's parallel singularity (|theta| -> pi/2) lies inside any joint box, even
       # |q| <= pi/4, so theta has a stop too. 0.95 rad is 0.165 rad (9.4 deg) past the soft limits; with
-      # joints and theta within 0.1 rad past the stops every closed pose has cond(J) < 500 (test_end_stops).
+      # joints and theta within 0.15 rad past the stops every closed pose has cond(J) < 500 (test_end_stops).
       end_stop_min: [-0.95, -0.95, -0.95, -0.95]   # rad
       end_stop_max: [0.95, 0.95, 0.95, 0.95]
       # N·m/rad: the full 95 N·m plus gravity (< 10 N·m with 2 kg) rest 1 mrad deep; impacts at up to
-      # ~45 rad/s go <= 0.03 rad deep. Too stiff for h = 1 ms (omega = sqrt(k / lambda_min(M)), lambda_min
+      # ~45 rad/s go <= 0.035 rad deep. Too stiff for h = 1 ms (omega = sqrt(k / lambda_min(M)), lambda_min
       # >= 0.0315 kg·m²: omega h = 1.8), hence end_stop_substeps below.
       end_stop_stiffness: 100000.0
       end_stop_damping: 30.0    # N·m·s/rad: damping ratio 0.27 on the lightest mode, restitution ~0.4
@@ -55,7 +55,7 @@
       theta_stop_max: 0.95
       # theta is light (1.2e-3 kg·m² effective at the stop, the upper bar and bars with the arms free;
       # 7.7e-3 with 2 kg), and the drives can twist it with up to 95 x sum|dq_i/dtheta| = 87 N·m: 6 mrad
-      # deep at rest, up to 0.062 rad in the adversarial tests (test_end_stops).
+      # deep at rest, up to 0.053 rad in the adversarial tests (0.12 without friction; test_end_stops).
       theta_stop_stiffness: 15000.0  # N·m/rad
       theta_stop_damping: 4.0   # N·m·s/rad: damping ratio 0.47 unloaded, 0.19 with 2 kg
       # A sub-step that is on a stop, or would end on one, runs as this many shorter ones (1 ms -> 0.25

@@ -25,10 +25,12 @@ PHYS = PhysicalParams.from_params(PARAMS)
 Q_STOP = np.array(PHYS.end_stop_max)
 TH_STOP = PHYS.theta_stop_max
 HI = DriveParams.from_params(PARAMS).torque_limit[1]  # +95 N·m after the DAC (one code below)
-# Penetration allowed past the stops in the adversarial runs below. Measured at every sub-step: at
-# most 0.029 rad on the joints with friction (0.062 without), 0.062 rad on theta (force faults up to
-# 5 kN / 100 N·m included); test_the_stops_enclose_a_well_conditioned_region covers 0.1 rad.
-JOINT_PEN, THETA_PEN = 0.08, 0.08
+# Penetration allowed past the stops in the adversarial runs below, at every sub-step (joints, theta):
+# measured at most 0.033 and 0.053 rad with the nominal friction, 0.073 and 0.123 without any;
+# test_the_stops_enclose_a_well_conditioned_region covers 0.15 rad.
+PEN = (0.05, 0.08)
+PEN_FRICTIONLESS = (0.1, 0.15)
+MARGIN = 0.15
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +49,7 @@ def test_stops_lie_beyond_the_soft_limits_and_bad_ones_are_refused() -> None:
 
 
 def test_the_stops_enclose_a_well_conditioned_region() -> None:
-    """Every closed pose (elbow out) with its joints and theta within the stops plus 0.1 rad is far
+    """Every closed pose (elbow out) with its joints and theta within the stops plus MARGIN is far
     from a singularity (one sign of det A, cond(J) ~ the soft limits' cond_max), while the same
     joint box without the theta stop reaches the parallel singularity near |theta| = pi/2."""
     rng = np.random.default_rng(0)
@@ -55,12 +57,12 @@ def test_the_stops_enclose_a_well_conditioned_region() -> None:
     poses = np.column_stack([rng.uniform(-0.45, 0.45, n), rng.uniform(-0.45, 0.45, n),
                              rng.uniform(-0.78, -0.05, n), rng.uniform(-np.pi, np.pi, n)])
     q, disc = K.ik_raw(GEO, poses)
-    box = (disc >= 0).all(axis=1) & (np.abs(q) <= Q_STOP + 0.1).all(axis=1)
-    inside = box & (np.abs(poses[:, 3]) <= TH_STOP + 0.1)
+    box = (disc >= 0).all(axis=1) & (np.abs(q) <= Q_STOP + MARGIN).all(axis=1)
+    inside = box & (np.abs(poses[:, 3]) <= TH_STOP + MARGIN)
     assert inside.sum() > 3000
     a_mat, _ = K.constraint_jacobians(GEO, poses[inside], q[inside])
     assert np.linalg.det(a_mat).min() > 0.0  # home's sign: no parallel singularity in between
-    assert np.linalg.cond(K.jacobian(GEO, poses[inside], q[inside])).max() < 500.0  # 240-320 measured
+    assert np.linalg.cond(K.jacobian(GEO, poses[inside], q[inside])).max() < 500.0  # 250-360 measured
     beyond = box & ~inside
     assert np.linalg.cond(K.jacobian(GEO, poses[beyond], q[beyond])).max() > 1e5
 
@@ -184,19 +186,27 @@ ADVERSARIAL = {
 
 
 @pytest.mark.parametrize("name", list(ADVERSARIAL))
-def test_no_drive_input_ends_the_simulation(name: str) -> None:
+def test_no_drive_input_ends_the_simulation(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
     seconds, faults, command = ADVERSARIAL[name]
+    peak = [0.0, 0.0]  # deepest joint and theta penetration over every evaluated sub-step
+    dynamics = ClosedChainModel._dynamics
+
+    def watched(self: ClosedChainModel, *args: object) -> list[float]:
+        peak[0] = max(peak[0], max(abs(x) - s for x, s in zip(self._key, Q_STOP, strict=True)))
+        peak[1] = max(peak[1], abs(self._pose[3]) - TH_STOP)
+        return dynamics(self, *args)
+
+    monkeypatch.setattr(ClosedChainModel, "_dynamics", watched)
     plant = Plant(PARAMS, seed=0)
     plant.set_faults(faults)
     plant.reset()
-    joint = theta = closure = 0.0
+    closure = 0.0
     for k in range(int(round(seconds / plant.sample_time))):
         s = plant.step(command(k))  # SimulationError would fail the test
-        joint = max(joint, float(np.max(np.abs(s.q_true) - Q_STOP)))
-        theta = max(theta, abs(float(s.pose[3])) - TH_STOP)
         closure = max(closure, plant.closure_error())
     assert np.all(np.isfinite(s.q_true)) and np.all(np.isfinite(s.qd_true))
-    assert joint < JOINT_PEN and theta < THETA_PEN
+    joint_pen, theta_pen = PEN_FRICTIONLESS if faults.friction_scale == 0.0 else PEN
+    assert peak[0] < joint_pen and peak[1] < theta_pen
     assert closure < 1e-11
 
 
