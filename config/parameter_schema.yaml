@@ -78,6 +78,24 @@ derived:  # bounds computed from par4.yaml, so no number is written twice
                            description: "Coulomb joint friction per joint"}
   model.coulomb_velocity: {type: double, unit: rad/s, range: "(0, inf)", read_only: true,
                            description: "width of the tanh smoothing of Coulomb friction"}
+  model.end_stop_min: {type: double_array, unit: rad, length: 4, range: "[-pi, 0)", read_only: true,
+                       description: "mechanical end stop of each shoulder, lower side (beyond the soft limits)"}
+  model.end_stop_max: {type: double_array, unit: rad, length: 4, range: "(0, pi]", read_only: true,
+                       description: "mechanical end stop of each shoulder, upper side (beyond the soft limits)"}
+  model.end_stop_stiffness: {type: double, unit: N·m/rad, range: "[0, inf)", read_only: true,
+                             description: "contact stiffness of the shoulder end stops (0 with damping 0 = no stops)"}
+  model.end_stop_damping: {type: double, unit: N·m·s/rad, range: "[0, inf)", read_only: true,
+                           description: "contact damping of the shoulder end stops (pushes out only)"}
+  model.theta_stop_min: {type: double, unit: rad, range: "[-pi, 0)", read_only: true,
+                         description: "end stop of the platform rotation theta, lower side (the singularity is at -pi/2)"}
+  model.theta_stop_max: {type: double, unit: rad, range: "(0, pi]", read_only: true,
+                         description: "end stop of the platform rotation theta, upper side (the singularity is at pi/2)"}
+  model.theta_stop_stiffness: {type: double, unit: N·m/rad, range: "[0, inf)", read_only: true,
+                               description: "contact stiffness of the theta end stops"}
+  model.theta_stop_damping: {type: double, unit: N·m·s/rad, range: "[0, inf)", read_only: true,
+                             description: "contact damping of the theta end stops"}
+  model.end_stop_substeps: {type: integer, unit: steps, range: "[1, 100]", read_only: true,
+                            description: "a sub-step on or reaching a stop runs as this many shorter ones (stiff contact)"}
 
 ik_service:
   # ik_node reads max_poses on every request, so a change holds from the next request on.
@@ -195,3 +213,5 @@ plant:
                          description: "encoder counts per motor revolution (x gear_ratio at the joint)"}
   drive.transport_delay_steps: {type: integer, unit: periods, range: "[0, 100]", read_only: true,
                                 description: "periods between a command and its torque"}
+  drive.command_timeout_periods: {type: integer, unit: periods, range: "[1, 100]", read_only: true,
+                                  description: "the drives' own timeout: a latched command drives at most this many periods without a fresh one (above watchdog_periods)"}

@@ -47,7 +47,7 @@ def _doctored(tmp_path: Path, edit) -> Path:
 def test_disagreements_are_found_and_named(tmp_path):
     def edit(doc):
         plant = doc["plant"]["ros__parameters"]
-        plant["drive"]["command_timeout_periods"] = 3  # a new key without an entry
+        plant["drive"]["brake_release_delay"] = 3  # a new key without an entry
         plant["watchdog_periods"] = 50  # outside [1, 20]
         del doc["controller"]["ros__parameters"]["blend_time"]  # an entry without a key
         doc["trajectory_generator"]["ros__parameters"]["circle"]["duration"] = 40  # int: rcl declares an integer
@@ -55,7 +55,7 @@ def test_disagreements_are_found_and_named(tmp_path):
 
     path = _doctored(tmp_path, edit)
     problems = "\n".join(ps.config_problems(ps.load(params_file=path), params_file=path))
-    assert "plant: drive.command_timeout_periods is in par4.yaml but has no schema entry" in problems
+    assert "plant: drive.brake_release_delay is in par4.yaml but has no schema entry" in problems
     assert "plant: default watchdog_periods = 50 refused" in problems and "[1, 20] periods" in problems
     assert "controller: blend_time has a schema entry but is not in par4.yaml" in problems
     assert "circle.duration = 40 refused: is of the wrong type (int, expected double)" in problems

@@ -46,9 +46,13 @@ def enable() -> bool:
     try:
         client = node.create_client(SetBool, SERVICES["enable"].name)
         assert client.wait_for_service(timeout_sec=WAIT)
-        future = client.call_async(SetBool.Request(data=True))
-        rclpy.spin_until_future_complete(node, future, timeout_sec=WAIT)
-        return bool(future.result() and future.result().success)
+        for _ in range(20):  # like an operator: again, if the bridge saw no command in the last period
+            future = client.call_async(SetBool.Request(data=True))
+            rclpy.spin_until_future_complete(node, future, timeout_sec=WAIT)
+            if future.result() is not None and future.result().success:
+                return True
+            time.sleep(0.1)
+        return False
     finally:
         node.destroy_node()
 

@@ -50,7 +50,6 @@ from par4_msgs_py.convert import LayoutError, joint_state, unpack
 from par4_msgs_py.runtime import declare_from_config, publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
 from par4_msgs_py.wiring import COMMAND_LAYOUT, DIAGNOSTIC_NAMES, FAULT_LAYOUT, JOINT_NAMES, SERVICES, TOPICS
-from par4_sim.drives import DriveParams
 from par4_sim.faults import FaultState
 from par4_sim.model import SimulationError
 from par4_sim.plant import Plant
@@ -80,7 +79,6 @@ class PlantNode(Node):
         self.wait_for_faults = bool(params["wait_for_faults"])
         self.q_min = np.asarray(params["limits.q_min"], dtype=float)
         self.q_max = np.asarray(params["limits.q_max"], dtype=float)
-        self.torque_range = DriveParams.from_params(params).torque_limit
         self.plant = Plant(params, seed=int(self.get_parameter("seed").value))
         self.plant.reset()
 
@@ -272,11 +270,6 @@ class PlantNode(Node):
         tau = self.command_for_period()
         fresh, self.fresh = self.fresh, False
         if tau is not None:
-            limit = np.abs(self.torque_range[0]), self.torque_range[1]
-            sat = (tau < -limit[0]) | (tau > limit[1])
-            if np.any(sat):
-                self.counts["saturated_ticks"] += 1
-                self.saturated_s += sat * self.period
             if np.any(self.outside):  # beyond a soft limit: nothing may push further out
                 out = (self.outside & (self.last_q > self.q_max) & (tau > 0)) | \
                       (self.outside & (self.last_q < self.q_min) & (tau < 0))
@@ -295,6 +288,9 @@ class PlantNode(Node):
             s = self.plant.step(None)
         self.step_us.append((time.perf_counter() - t0) * 1e6)
         self.counts["ticks"] += 1
+        if np.any(s.saturated):  # the drive clipped the command at its range over this period
+            self.counts["saturated_ticks"] += 1
+            self.saturated_s += s.saturated * self.period
         self.check_soft_limits(s.q, s.qd)
 
     @property
