@@ -200,7 +200,6 @@ def last_line(path: Path) -> str:
     return lines[-1][:160] if lines else "no output"
 
 
-
 def wait_ready(proc: subprocess.Popen) -> bool:
     line = [""]
     reader = threading.Thread(target=lambda: line.__setitem__(0, proc.stdout.readline()), daemon=True)
@@ -221,8 +220,8 @@ def one_hold(states: list[tuple[float, np.ndarray]], last_cmd: np.ndarray, drive
     while start > 0 and on[start - 1] and np.array_equal(states[start - 1][1], states[end][1]):
         start -= 1
     if not np.allclose(states[end][1], condition_command(last_cmd, drive), atol=1e-9):
-        return None, ("the watchdog tripped while the commander lived (its last commands came after torque "
-                      "off: it was late 3 periods)")
+        return None, ("the final torque is not the probe's last command: the watchdog tripped while the "
+                      "commander lived (3 periods late), or its last command reached the probe only")
     if end == len(states) - 1:
         return None, "torque still on at the end of the wait"
     return end - start, ""
