@@ -124,6 +124,7 @@ class Controller:
         self._tau_hist: deque[np.ndarray] = deque(maxlen=depth)  # tau_{k-1}, tau_{k-2}, ... newest last
         self._qdd_filtered = np.zeros(N)
         self._pending_tau: np.ndarray | None = None  # last command, tau_{k-1} when no effort is given
+        self._seeded = False  # tau_{k-1} was seeded (see seed): the next reported effort is not it
         self._previous, self._blend_left = None, 0
 
     def set_gains(self, gains: Gains) -> None:
@@ -172,7 +173,9 @@ class Controller:
         Inputs must be finite (the node checks); the output torque is saturated and a non-finite
         result (which finite inputs cannot produce) is replaced by zero, never sent."""
         self._q_hist.append(np.array(q, dtype=float))
-        if applied is not None:
+        if self._seeded:
+            self._seeded = False
+        elif applied is not None:
             applied = np.array(applied, dtype=float)
             own = self._pending_tau
             if own is not None:  # the drive applied our command, to its resolution: take the command
@@ -191,10 +194,19 @@ class Controller:
         self._pending_tau = out.tau.copy()
         return out
 
+    def seed(self, tau: np.ndarray) -> None:
+        """Re-enter with tau_{k-1} = `tau`: the torque that last held the platform, where the brakes
+        have kept it since. The estimate then starts from the load it carried, not from zero (which
+        lets the platform sag until the estimator has learnt the load again)."""
+        self.hold()
+        self._tau_hist.append(np.array(tau, dtype=float))
+        self._seeded = True
+
     def hold(self) -> None:
         """A tick with zero torque (stale input): the TDE's past is no longer contiguous, drop it.
         It re-enters from what the drives report, never from torque it remembers commanding."""
         self._q_hist.clear()
         self._tau_hist.clear()
         self._pending_tau = None
+        self._seeded = False
         self._qdd_filtered = np.zeros(N)

@@ -150,3 +150,18 @@ def test_tde_uses_the_applied_torque_and_cannot_wind_up_while_the_drives_are_off
         t_applied = applied.update(q_d, z, z, z, z, applied=z).tau
     assert np.all(np.abs(t_own) > 40 * np.abs(t_applied))  # one M_bar u more every tick
     assert np.allclose(t_applied, g.m_bar * g.kp_star * (g.coupling() @ q_d))  # M_bar u, nothing remembered
+
+
+def test_a_seeded_reentry_starts_from_the_holding_torque():
+    """Back from torque off with the platform held by the brakes: seeded with the torque that held
+    it, the first command carries that load (no sag while the estimator learns it again)."""
+    g = Gains.configured()
+    z = np.zeros(4)
+    hold = np.array([1.2, -0.8, 0.5, 0.3])
+    c = Controller(g)
+    c.update(z, z, z, z, z, applied=hold)
+    c.seed(hold)
+    first = c.update(z, z, z, z, z, applied=z).tau  # the state's effort is still the off period's 0
+    assert np.allclose(first, hold)
+    cold = Controller(g)
+    assert np.allclose(cold.update(z, z, z, z, z, applied=z).tau, 0.0)  # unseeded: nothing carried

@@ -127,6 +127,7 @@ class ControllerNode(Node):
         self.reentry: Reentry | None = None
         self._reenter = False
         self.disabled_at: float | None = None
+        self.holding_tau: np.ndarray | None = None  # the drives' last non-zero output, per joint
         self.ref_offset = 0.0  # s the plan was paused by disabled drives (0 in a run that never stops)
 
         # Parameter services, the reference and the enable client live on the auxiliary thread.
@@ -307,6 +308,8 @@ class ControllerNode(Node):
             self._reenter = False
             self.reentry = Reentry(now, self.state[1].copy(), float(p["reentry_time"]))
             self.counts["reentries"] += 1
+            if self.holding_tau is not None:
+                self.ctrl.seed(self.holding_tau)
         if self.reentry is not None:
             q_d, qd_d, qdd_d = self.reentry.blend(now, q_d, qd_d, qdd_d)
             if self.reentry.done(now):
@@ -317,6 +320,9 @@ class ControllerNode(Node):
             q_d = np.clip(q_d, self.q_min, self.q_max)
             qd_d, qdd_d = np.where(outside, 0.0, qd_d), np.where(outside, 0.0, qdd_d)
         _, q, qd, effort = self.state
+        if self.drive_enabled is not False:  # what last held the platform, per joint (0 = not known)
+            known = self.holding_tau if self.holding_tau is not None else np.zeros(4)
+            self.holding_tau = np.where(effort != 0.0, effort, known)
         out = self.ctrl.update(q_d, qd_d, qdd_d, q, qd, effort)
         self.publish(now, out.tau, (q_d, q, out))
         spent = time.perf_counter() - wall
