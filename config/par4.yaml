@@ -107,7 +107,7 @@ controller:
     state_timeout: 0.05         # s: joint state older than this at a tick -> zero torque
     reference_timeout: 0.0      # s after the plan's end until the reference counts as stale; 0 = hold the end
     blend_time: 0.1             # s over which a gain or law change blends from the old output (bumpless)
-    reentry_time: 2.0           # s over which the reference blends from the held pose back into the plan after the drives were off
+    reentry_time: 1.0           # s over which the reference blends from the held pose back into the plan after the drives were off
     wait_for_subscribers: 1     # lockstep: command subscribers (plant, recorder) before the first command
     realtime_priority: 50       # real time: SCHED_FIFO priority of every thread (0 = off; falls back to nice -10)
     auto_enable: true           # ask the drive bridge to enable (/par4/enable) once, when first active with a plan

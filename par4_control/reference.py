@@ -43,27 +43,41 @@ class JointReference:
 
 @dataclass
 class Reentry:
-    """After the drives were off (e-stop, watchdog, a limit), the platform is where the brakes held
-    it while the plan went on. Re-entering the plan at once would ask for the whole gap as a step;
-    instead the reference blends from the held position into the plan over `duration` s with a
-    quintic weight s(t) (zero rate and acceleration at both ends):
-        q_d = q_hold + s (q_plan - q_hold),  qd_d = s qd_plan + s' (q_plan - q_hold),
-        qdd_d = s qdd_plan + 2 s' qd_plan + s'' (q_plan - q_hold)."""
+    """After the drives were off (e-stop, watchdog, a limit) the platform is where the brakes held
+    it, at rest, and the plan waits at `path_start` (the controller pauses its clock). Resuming at
+    full path speed would be a velocity step; blending the position towards the moving plan would
+    have to catch up with it. Instead the path's own time resumes at a rate r that ramps from 0 to 1
+    over `duration` with a quintic r(x) = 10x³ - 15x⁴ + 6x⁵ (zero slope at both ends), so the
+    platform accelerates along the path, never faster than the plan itself moves:
+        p(t) = path_start + duration (5/2 x⁴ - 3 x⁵ + x⁶),   x = (t - start) / duration <= 1
+        qd_d = r qd_plan(p),   qdd_d = r² qdd_plan(p) + r' qd_plan(p).
+    The path ends up duration/2 later than it would have. The small gap between where the brakes
+    held the platform and the plan's paused point is blended out with the weight 1 - r."""
 
     start: float  # s, node time of the re-enable
+    path_start: float  # s, reference time at which the plan waits
     q_hold: np.ndarray
     duration: float
 
-    def done(self, now: float) -> bool:
-        return now - self.start >= self.duration
+    def _x(self, now: float) -> float:
+        return min(1.0, max(0.0, (now - self.start) / self.duration)) if self.duration > 0 else 1.0
 
-    def blend(self, now: float, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        if self.duration <= 0 or self.done(now):
+    def done(self, now: float) -> bool:
+        return self._x(now) >= 1.0
+
+    def path_time(self, now: float) -> float:
+        x = self._x(now)
+        lag = max(0.0, now - self.start - self.duration)
+        return self.path_start + self.duration * (2.5 * x**4 - 3 * x**5 + x**6) + lag
+
+    def sample(self, now: float, ref: JointReference) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        q, qd, qdd = ref.sample(self.path_time(now))
+        if self.done(now):
             return q, qd, qdd
-        x = max(0.0, now - self.start) / self.duration
-        s = x**3 * (10 - 15 * x + 6 * x**2)
-        ds = 30 * x**2 * (1 - x) ** 2 / self.duration
-        dds = 60 * x * (1 - x) * (1 - 2 * x) / self.duration**2
-        gap = q - self.q_hold
-        return self.q_hold + s * gap, s * qd + ds * gap, s * qdd + 2 * ds * qd + dds * gap
+        x, d = self._x(now), self.duration
+        r = x**3 * (10 - 15 * x + 6 * x**2)
+        dr = 30 * x**2 * (1 - x) ** 2 / d
+        ddr = 60 * x * (1 - x) * (1 - 2 * x) / d**2
+        gap = self.q_hold - ref.sample(self.path_start)[0]  # brakes vs the paused point: small
+        w = 1.0 - r
+        return (q + w * gap, r * qd - dr * gap, r * r * qdd + dr * qd - ddr * gap)

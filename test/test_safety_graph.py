@@ -2,9 +2,10 @@
 an operator's re-enable, and a killed controller. Judged from the run's own bag.
 
 What must hold (issue 8): the start has no kick and no fall (the brakes hold until the controller
-is active with a plan); a stall turns torque off within 3 periods (watchdog) and, once re-enabled,
-the controller answers the present without a burst (largest applied |tau| within 1.2x the run's
-steady-state peak); a killed controller leaves torque off within 3 periods, and the plant lives.
+is active with a plan, then it ramps into the path); a stall turns torque off within 3 periods
+(watchdog) and, once re-enabled, the controller answers the present without a burst (largest
+applied |tau| within 1.2x the steady-state peak); a killed controller leaves torque off within 3
+periods, and the plant lives.
 """
 
 from __future__ import annotations
@@ -102,14 +103,14 @@ def test_realtime_start_holds_then_ramps_in_without_a_kick(attacked_run):
     assert first_torque > 50
     assert np.ptp(q[:first_torque - 3], axis=0).max() < 1e-9
     assert np.ptp(q[:first_torque + 1], axis=0).max() < 1e-3  # no fall at the release: < 0.06 deg
-    # The start, enable to half a second into the path, asks no more than the path itself does in
-    # lockstep (the circle of eq. 38 starts with a velocity step); before, a wound-up TDE gave 66-95 N·m.
-    ref = bag[TOPICS["reference"].name][0]
-    path_start = stamp(ref)
+    # The start, enable to half a second into the path, within 1.2x the steady-state peak of the same
+    # path and law (lockstep, from a second in): the path is ramped into, where lockstep starts with the
+    # velocity step of eq. 38 (1.35x); before, a wound-up TDE gave 66-95 N·m here.
+    path_start = stamp(bag[TOPICS["reference"].name][0])
     window = (t >= t[first_torque]) & (t <= path_start + 0.5)
-    sim = offline.run("spd_tde", None, duration=2.0)
-    lockstep_start = np.abs(sim.tau[sim.t <= 0.5]).max()
-    assert np.abs(effort[window]).max() <= 1.2 * lockstep_start
+    sim = offline.run("spd_tde", None, duration=DURATION)
+    steady = np.abs(sim.tau[sim.t > 1.0]).max()
+    assert np.abs(effort[window]).max() <= 1.2 * steady
 
 
 def test_stall_trips_the_watchdog_and_reenable_answers_the_present_without_a_burst(attacked_run):

@@ -72,20 +72,25 @@ def test_rate_limits():
     assert "qdd" in check_rates(np.ones((3, 4)), np.full((3, 4), 30.0), 2.0, 10.0)
 
 
-def test_reentry_blends_from_the_held_position_into_the_plan_without_a_step():
+def test_reentry_resumes_the_path_from_rest_and_never_faster_than_the_plan():
     from par4_control.reference import Reentry
 
-    hold, plan_q, plan_qd = np.zeros(4), np.full(4, 0.1), np.full(4, 0.2)
-    r = Reentry(start=1.0, q_hold=hold, duration=1.0)
-    q, qd, qdd = r.blend(1.0, plan_q, plan_qd, np.zeros(4))
-    assert np.allclose(q, hold) and np.allclose(qd, 0.0) and np.allclose(qdd, 0.0)  # starts at rest, held
-    q, _, _ = r.blend(1.5, plan_q, plan_qd, np.zeros(4))
-    assert np.allclose(q, 0.05)  # half way at half time (symmetric weight)
-    q, qd, _ = r.blend(2.0, plan_q, plan_qd, np.zeros(4))
-    assert np.allclose(q, plan_q) and np.allclose(qd, plan_qd) and r.done(2.0)  # on the plan
-    # The blended velocity is the derivative of the blended position.
-    h = 1e-6
-    a, b = r.blend(1.3 - h, plan_q + plan_qd * (0.3 - h), plan_qd, np.zeros(4)), \
-        r.blend(1.3 + h, plan_q + plan_qd * (0.3 + h), plan_qd, np.zeros(4))
-    mid = r.blend(1.3, plan_q + plan_qd * 0.3, plan_qd, np.zeros(4))
-    assert np.allclose((b[0] - a[0]) / (2 * h), mid[1], atol=1e-5)
+    t = np.linspace(0.0, 10.0, 2001)
+    q = np.outer(0.1 * np.sin(t), np.ones(4))
+    qd = np.outer(0.1 * np.cos(t), np.ones(4))
+    qdd = np.outer(-0.1 * np.sin(t), np.ones(4))
+    ref = JointReference(0.0, t, q, qd, qdd)
+    hold = ref.sample(3.0)[0] + 0.002  # where the brakes held it: near the paused point
+    r = Reentry(start=20.0, path_start=3.0, q_hold=hold, duration=2.0)
+    a, va, _ = r.sample(20.0, ref)
+    assert np.allclose(a, hold) and np.allclose(va, 0.0)  # at rest where the brakes held it
+    times = np.arange(20.0, 23.0, 0.005)
+    samples = [r.sample(tt, ref) for tt in times]
+    pos = np.array([s_[0] for s_ in samples])
+    vel = np.array([s_[1] for s_ in samples])
+    assert np.all(np.abs(vel) <= 0.1 * 1.0 + 0.002 * 2)  # the plan's own speed bound (+ the small gap)
+    assert np.allclose(np.gradient(pos[:, 0], times), vel[:, 0], atol=2e-3)  # velocity is the rate of q
+    # After the ramp: on the plan, duration / 2 later than without the pause.
+    assert r.done(22.0) and r.path_time(23.0) == pytest.approx(3.0 + 1.0 + 1.0)
+    end = r.sample(23.0, ref)
+    assert np.allclose(end[0], ref.sample(5.0)[0]) and np.allclose(end[1], ref.sample(5.0)[1])

@@ -19,7 +19,10 @@ Safety of the loop:
   the next tick, blended over blend_time;
 - the sampled reference is clamped to the joint limits (counted on /diagnostics);
 - when the drives were off (/par4/drive_enabled false: e-stop, watchdog, a limit) the plan waits:
-  it resumes where the brakes stopped the platform, blended in from rest over reentry_time;
+  it resumes where the brakes stopped the platform, from rest, its own time ramping up to full
+  speed over reentry_time (Reentry), the estimator seeded with the torque that last held the
+  platform; a real-time start (enabled before the path begins) ramps into the path the same way.
+  A lockstep run never has its drives off, so its reference is the plan's to the bit;
 - with `auto_enable`, once it first has a plan and a fresh state it asks the drive bridge to
   enable (/par4/enable); after an e-stop only an explicit enable re-enables.
 """
@@ -126,6 +129,7 @@ class ControllerNode(Node):
         self.drive_enabled: bool | None = None  # None: no bridge has said (taken as enabled)
         self.reentry: Reentry | None = None
         self._reenter = False
+        self._ramp_at_start = False
         self.disabled_at: float | None = None
         self.holding_tau: np.ndarray | None = None  # the drives' last non-zero output, per joint
         self.ref_offset = 0.0  # s the plan was paused by disabled drives (0 in a run that never stops)
@@ -303,17 +307,25 @@ class ControllerNode(Node):
                 self.get_logger().warning(f"{stale}: commanding zero torque", throttle_duration_sec=1.0)
             self.publish(now, np.zeros(4), None)
             return
-        q_d, qd_d, qdd_d = reference.sample(now - self.ref_offset)
         if self._reenter:
             self._reenter = False
-            self.reentry = Reentry(now, self.state[1].copy(), float(p["reentry_time"]))
             self.counts["reentries"] += 1
             if self.holding_tau is not None:
                 self.ctrl.seed(self.holding_tau)
+            if now - self.ref_offset > reference.t0:  # the path had started: resume it from rest
+                self.reentry = Reentry(now, now - self.ref_offset, self.state[1].copy(), float(p["reentry_time"]))
+            else:  # enabled before the path starts (a real-time start): ramp into it at its start
+                self._ramp_at_start = True
+        if self._ramp_at_start and now - self.ref_offset >= reference.t0:
+            self._ramp_at_start = False
+            self.reentry = Reentry(now, reference.t0, self.state[1].copy(), float(p["reentry_time"]))
         if self.reentry is not None:
-            q_d, qd_d, qdd_d = self.reentry.blend(now, q_d, qd_d, qdd_d)
+            q_d, qd_d, qdd_d = self.reentry.sample(now, reference)
             if self.reentry.done(now):
+                self.ref_offset = now - self.reentry.path_time(now)
                 self.reentry = None
+        else:
+            q_d, qd_d, qdd_d = reference.sample(now - self.ref_offset)
         outside = (q_d < self.q_min) | (q_d > self.q_max)
         if np.any(outside):  # a reference beyond the joint limits is held at them
             self.counts["reference_clamped"] += 1
