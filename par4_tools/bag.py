@@ -20,7 +20,12 @@ Facts this module is built on (checked against rosbags 0.11.9, rclpy 7.1 / Fast 
   200 Hz streams, 64 KiB chunks: 28-290 messages, at most 0.36 s). Neither rosbags' reader ("File
   end magic is invalid") nor mcap's seeking reader (it reads garbage as the footer) opens such a
   truncated file; :func:`recover` scans it linearly and stops at the first incomplete record, and
-  :func:`reindex` rewrites it as a complete bag.
+  :func:`reindex` rewrites it as a complete bag (`par4 bag repair` does it in place, see bag_tool).
+* Each MCAP message record has a log time, a publish time and a sequence number. rosbags' writer
+  sets both times to its one timestamp and the sequence to 0; :class:`BagWriter` writes all three
+  (the recorder: log time = receive time, publish time = send time, as rosbag2 in Jazzy). rosbags'
+  reader returns only the log time; :func:`iter_raw` reads with mcap's seeking reader, which
+  returns all three.
 """
 
 from __future__ import annotations
@@ -28,15 +33,18 @@ from __future__ import annotations
 import json
 import struct
 import subprocess
+from binascii import crc32
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
+from io import BytesIO
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
 import yaml
 from mcap.exceptions import McapError
+from mcap.reader import make_reader
 from mcap.records import Channel as McapChannel
 from mcap.records import Chunk, Message, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
@@ -50,8 +58,9 @@ from rosbags.interfaces import (
     QosTime,
 )
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer, WriterError
+from rosbags.rosbag2.enums import CompressionMode
 from rosbags.rosbag2.metadata import parse_qos
-from rosbags.rosbag2.storage_mcap import McapWriter
+from rosbags.rosbag2.storage_mcap import McapWriter, write_record, write_uint16, write_uint32, write_uint64
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
@@ -142,13 +151,31 @@ def git_revision(repo: str | Path | None = None) -> str:
 
 
 class _ChunkedMcapWriter(McapWriter):
-    """rosbags' MCAP storage with a configurable chunk size and an explicit flush."""
+    """rosbags' MCAP storage with a configurable chunk size, an explicit flush, and message records
+    that keep a publish time and a sequence number of their own."""
 
     chunk_bytes = DEFAULT_CHUNK_BYTES
 
-    def write(self, connection: Connection, timestamp: int, data: bytes | memoryview) -> None:
-        super().write(connection, timestamp, data)
-        if self.chunk.bio.tell() >= self.chunk_bytes:
+    def write(self, connection: Connection, timestamp: int, data: bytes | memoryview,
+              publish_time: int | None = None, sequence: int = 0) -> None:
+        # McapWriter.write with the record's publish_time and sequence filled in (rosbags writes
+        # the log time twice and sequence 0); the chunk bookkeeping is the same.
+        publish = timestamp if publish_time is None else publish_time
+        self.message_start_time = min(timestamp, self.message_start_time)
+        self.message_end_time = max(timestamp, self.message_end_time)
+        self.channel_stats[connection.id] += 1
+        chunk = self.chunk
+        chunk.message_start_time = min(timestamp, chunk.message_start_time)
+        chunk.message_end_time = max(timestamp, chunk.message_end_time)
+        chunk.msgs[connection.id].append((timestamp, chunk.bio.tell()))
+        rec = BytesIO()
+        write_uint16(rec, connection.id)
+        write_uint32(rec, sequence & 0xFFFFFFFF)
+        write_uint64(rec, timestamp)
+        write_uint64(rec, publish)
+        rec.write(data)
+        write_record(chunk.bio, 0x05, rec)
+        if chunk.bio.tell() >= self.chunk_bytes:
             self.flush()
 
     def flush(self) -> None:
@@ -161,6 +188,19 @@ class _ChunkedMcapWriter(McapWriter):
 
 class _Writer(Writer):
     STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: _ChunkedMcapWriter}
+
+    def write(self, connection: Connection, timestamp: int, data: bytes | memoryview,
+              publish_time: int | None = None, sequence: int = 0) -> None:
+        """Writer.write (same checks and metadata bookkeeping) passing publish time and sequence."""
+        storage = self.storage
+        if not isinstance(storage, _ChunkedMcapWriter) or self.compression_mode != CompressionMode.NONE:
+            raise WriterError("par4 bags are uncompressed MCAP")
+        if connection not in self.connections:
+            raise WriterError(f"Tried to write to unknown connection {connection!r}.")
+        storage.write(connection, timestamp, data, publish_time, sequence)
+        self.counts[connection.id] += 1
+        self.min_timestamp = min(timestamp, self.min_timestamp)
+        self.max_timestamp = max(timestamp, self.max_timestamp)
 
 
 def _stringify(custom_data: Mapping[str, Any]) -> dict[str, str]:
@@ -220,14 +260,19 @@ class BagWriter:
         self.counts[topic] = 0
         return conn
 
-    def write(self, topic: str, log_time_ns: int, data: bytes | memoryview, *, canon: bool = False) -> None:
-        """Append serialized CDR; `canon` re-encodes it first (deterministic bytes, validated)."""
+    def write(self, topic: str, log_time_ns: int, data: bytes | memoryview, *, canon: bool = False,
+              publish_time_ns: int | None = None, sequence: int = 0) -> None:
+        """Append serialized CDR; `canon` re-encodes it first (deterministic bytes, validated).
+
+        publish_time_ns: the MCAP record's publish time (default: the log time); sequence: its
+        sequence number (the publisher's, mod 2**32; 0 = unknown)."""
         conn = self._connections.get(topic)
         if conn is None:
             raise BagError(f"topic {topic} was not added to {self.path}")
         if canon:
             data = canonical(data, conn.msgtype)
-        self._writer.write(conn, int(log_time_ns), data)
+        publish = None if publish_time_ns is None else int(publish_time_ns)
+        self._writer.write(conn, int(log_time_ns), data, publish, int(sequence))
         self.counts[topic] += 1
 
     def write_message(self, topic: str, log_time_ns: int, msg: object) -> None:
@@ -303,6 +348,8 @@ class RawMessage:
     msgtype: str
     log_time_ns: int
     data: bytes
+    publish_time_ns: int = 0  # MCAP publish time (the recorder: the send time in real time)
+    sequence: int = 0  # MCAP sequence (the recorder: the publisher's sequence number, mod 2**32)
 
 
 def read_metadata(path: str | Path) -> dict[str, Any]:
@@ -311,7 +358,7 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
     try:
         doc = yaml.safe_load(meta.read_text()) or {}
     except (OSError, yaml.YAMLError) as exc:
-        raise BagError(f"{meta}: {exc} (a killed recording has none: use bag.recover/reindex)") from exc
+        raise BagError(f"{meta}: {exc} (a killed recording has none: run `par4 bag repair {path}`)") from exc
     return doc.get("rosbag2_bagfile_information", {})
 
 
@@ -337,13 +384,24 @@ def read_info(path: str | Path) -> BagInfo:
 
 
 def iter_raw(path: str | Path, topics: Sequence[str] | None = None) -> Iterator[RawMessage]:
-    """Messages of a closed bag in log-time order (rosbags' reader), optionally only `topics`."""
-    with Reader(Path(path)) as reader:
-        conns = [c for c in reader.connections if topics is None or c.topic in topics]
-        if not conns:
+    """Messages of a closed bag in log-time order (file order among equal log times), optionally
+    only `topics`, with publish time and sequence (mcap's seeking reader: rosbags' drops both)."""
+    mcap = mcap_file(path)
+    damage = mcap_damage(mcap)
+    if damage:
+        raise BagError(f"{path}: {damage}; run `par4 bag repair {path}` first")
+    wanted = None if topics is None else set(topics)
+    with mcap.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        if summary is None:
+            raise BagError(f"{mcap}: no summary section; run `par4 bag repair {path}` first")
+        chosen = None if wanted is None else [c.topic for c in summary.channels.values() if c.topic in wanted]
+        if chosen is not None and not chosen:
             return
-        for conn, t, data in reader.messages(connections=conns):
-            yield RawMessage(conn.topic, conn.msgtype, t, bytes(data))
+        for schema, channel, msg in reader.iter_messages(topics=chosen, log_time_order=True):
+            yield RawMessage(channel.topic, schema.name if schema else "", msg.log_time, msg.data,
+                             msg.publish_time, msg.sequence)
 
 
 def connection_qos(path: str | Path) -> dict[str, tuple[str, wiring.QoS]]:
@@ -363,6 +421,42 @@ def mcap_file(path: str | Path) -> Path:
     if not files:
         raise BagError(f"no .mcap file in {path}")
     return files[0]
+
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+_FOOTER = 1 + 8 + 20  # opcode, record length, summary_start + summary_offset_start + summary_crc
+
+
+def mcap_damage(path: str | Path) -> str | None:
+    """Why an MCAP file is not complete (no end magic or footer: a killed recording), or None.
+
+    A seeking reader starts from the footer at the very end; without it, it reads garbage."""
+    f = mcap_file(path)
+    size = f.stat().st_size
+    with f.open("rb") as fh:
+        head = fh.read(len(MCAP_MAGIC))
+        if head != MCAP_MAGIC:
+            return "not an MCAP file (bad start magic)"
+        if size < 2 * len(MCAP_MAGIC) + _FOOTER:
+            return "truncated MCAP (no footer)"
+        fh.seek(size - len(MCAP_MAGIC) - _FOOTER)
+        tail = fh.read()
+    if tail[-len(MCAP_MAGIC):] != MCAP_MAGIC:
+        return "truncated MCAP (no end magic: the recording did not close)"
+    if tail[0] != 0x02 or struct.unpack_from("<Q", tail, 1)[0] != 20:
+        return "truncated MCAP (no footer record)"
+    return None
+
+
+def needs_repair(path: str | Path) -> str | None:
+    """Why a bag directory cannot be opened as a complete rosbag2 bag, or None when it can."""
+    path = Path(path)
+    if path.is_dir() and not (path / "metadata.yaml").exists():
+        return "no metadata.yaml (the recording did not close)"
+    try:
+        return mcap_damage(path)
+    except (BagError, OSError) as exc:
+        return str(exc)
 
 
 def recover(path: str | Path) -> Iterator[RawMessage]:
@@ -391,33 +485,72 @@ def recover(path: str | Path) -> Iterator[RawMessage]:
                 elif isinstance(rec, Message) and rec.channel_id in channels:
                     ch = channels[rec.channel_id]
                     schema = schemas.get(ch.schema_id)
-                    yield RawMessage(ch.topic, schema.name if schema else "", rec.log_time, rec.data)
+                    yield RawMessage(ch.topic, schema.name if schema else "", rec.log_time, rec.data,
+                                     rec.publish_time, rec.sequence)
+
+
+def recovered_channels(path: str | Path) -> dict[str, tuple[str, list[Qos]]]:
+    """topic -> (msgtype, offered QoS) of every channel a possibly truncated MCAP announced."""
+    out: dict[str, tuple[str, list[Qos]]] = {}
+    schemas: dict[int, str] = {}
+    with mcap_file(path).open("rb") as f:
+        records = StreamReader(f, emit_chunks=True, record_size_limit=1 << 30).records
+        while True:
+            try:
+                record = next(records)
+                inner = _chunk_records(record) if isinstance(record, Chunk) else [record]
+            except (StopIteration, McapError, struct.error, EOFError, ValueError):
+                return out
+            for rec in inner:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec.name
+                elif isinstance(rec, McapChannel) and rec.topic not in out:
+                    qos = parse_qos(rec.metadata.get("offered_qos_profiles", "")) if rec.metadata else []
+                    out[rec.topic] = (schemas.get(rec.schema_id, ""), qos)
 
 
 def _chunk_records(chunk: Chunk) -> list[Any]:
+    """The records of one complete chunk; ValueError for a chunk cut short or corrupted."""
     if chunk.compression == "" and len(chunk.data) != chunk.uncompressed_size:
         raise ValueError("truncated chunk")
+    if chunk.uncompressed_crc and chunk.compression == "" and crc32(chunk.data) != chunk.uncompressed_crc:
+        raise ValueError("chunk CRC mismatch")
     return breakup_chunk(chunk)
 
 
-def reindex(src: str | Path, dst: str | Path) -> int:
+def reindex(src: str | Path, dst: str | Path, extra_custom: Mapping[str, Any] | None = None) -> int:
     """Rewrite a killed recording `src` as a complete bag `dst`; returns the messages recovered.
 
-    QoS comes from the wiring (the recorder offers the wiring's profiles), custom data from the
-    recorder's sidecar when there is one.
+    Log and publish times and sequence numbers are kept; QoS from the channels' recorded offered
+    profiles; custom data from the recorder's sidecar when there is one, plus `extra_custom`.
     """
     src = Path(src)
-    side = src / SIDECAR if src.is_dir() else src.parent / SIDECAR
-    custom: dict[str, str] = {}
-    if side.exists():
-        custom = dict(json.loads(side.read_text()).get("custom_data", {}))
-    custom["par4.recovered_from"] = str(src)
-    qos = {t.name: t.qos for t in wiring.TOPICS.values()}
+    custom = dict(sidecar(src).get("custom_data", {}))
+    custom.update(_stringify(extra_custom or {}))
+    custom.setdefault("par4.recovered_from", str(src))
+    wired = {t.name: t.qos for t in wiring.TOPICS.values()}
+    announced = recovered_channels(src)
     n = 0
     with BagWriter(dst, custom) as out:
+        # Every channel the file announced, in its order (a topic that never spoke keeps its entry),
+        # with the offered QoS the recording stored (the wiring's when it stored none).
+        for topic, (msgtype, qos) in announced.items():
+            if msgtype:
+                out.add_topic(topic, msgtype, qos or wired.get(topic, wiring.STREAM))
         for m in recover(src):
             if m.topic not in out.counts:
-                out.add_topic(m.topic, m.msgtype, qos.get(m.topic, wiring.STREAM))
-            out.write(m.topic, m.log_time_ns, m.data)
+                out.add_topic(m.topic, m.msgtype, wired.get(m.topic, wiring.STREAM))
+            out.write(m.topic, m.log_time_ns, m.data, publish_time_ns=m.publish_time_ns, sequence=m.sequence)
             n += 1
     return n
+
+
+def sidecar(path: str | Path) -> dict[str, Any]:
+    """The recorder's sidecar (counts at its last flush, custom data) next to `path`, or {}."""
+    path = Path(path)
+    side = path / SIDECAR if path.is_dir() else path.parent / SIDECAR
+    try:
+        doc = json.loads(side.read_text())
+    except (OSError, ValueError):
+        return {}
+    return doc if isinstance(doc, dict) else {}

@@ -3,36 +3,43 @@
 Usage: ``recorder --ros-args -p bag_path:=runs/x [-p metadata:='{"case": "1"}'] [-p use_sim_time:=true]``
 or ``par4 record BAG [--metadata JSON]``.
 
-Log time: the reception time. Without use_sim_time, the node clock (system time). With it, the
-latest /clock sample the recorder has taken (it takes /clock first in every sweep), so the bag's
-time axis is the simulation's and `par4 play --clock` reproduces it; samples that arrive before the
-first /clock are NOT dropped: they get log time 0, the simulation's start (every subscription exists
-from start-up, independent of the clock). Samples are taken every `poll_period` (20 ms wall), so a
-log time can be late by the sim time of one poll period; the report's time axis comes from the
-stamps inside the messages, not from log times.
+Times, from the message info rmw hands back with every take (as rosbag2 records in Jazzy):
+
+- real time: MCAP log time = the received timestamp (when the sample reached this reader, not when
+  it was taken), publish time = the source timestamp (when the publisher sent it), both system
+  time; sequence = the publisher's publication sequence number (mod 2**32), so a gap in it is a
+  sample the recording lacks.
+- lockstep (use_sim_time): log time = the sim time of the latest /clock *received* before the
+  sample (by received timestamp, not by take order: a sample is never stamped with a later tick's
+  clock because both were taken in the same sweep); samples received before the first /clock get
+  0, the simulation's start (they are NOT dropped: every subscription exists from start-up,
+  independent of the clock). Publish time = log time and no wall time is stored, so lockstep bags
+  stay deterministic; the report's time axis comes from the stamps inside the messages.
 
 Determinism: payloads are re-encoded through the typestore (`canonical`, default on), because Fast
 DDS delivers stale bytes in CDR alignment padding; identical lockstep runs then give identical
-payload bytes. Log times are reception times and may differ between runs.
+payload bytes.
 
 Nothing lost: subscriptions are reliable KEEP_ALL (a sample the middleware acknowledged is never
 overwritten before it is taken; only a publisher's own history depth can drop samples, e.g. /clock
-published with depth 10 under load) and are emptied every
-`poll_period` by direct takes (an executor wake-up per sample costs ~300 us of CPU, a take ~20 us).
-SIGINT/SIGTERM end the loop; the recorder drains what the middleware holds, then closes the bag
-(summary + metadata.yaml). Per topic counts go to the log, to custom_data["par4.message_counts"] and
-to the sidecar par4_recorder.json (also rewritten at every flush). Chunks close at `chunk_kib` KiB
-or every `flush_period` s, whichever comes first: after a SIGKILL at most that much is lost (see
-bag.recover / bag.reindex).
+published with depth 10 under load) and are emptied every `poll_period` by direct takes (an
+executor wake-up per sample costs ~300 us of CPU, a take ~20 us); each sweep's samples are written
+in order of reception. SIGINT/SIGTERM end the loop; the recorder drains what the middleware holds,
+then closes the bag (summary + metadata.yaml). Per topic counts go to the log, to
+custom_data["par4.message_counts"] and to the sidecar par4_recorder.json (also rewritten at every
+flush). Chunks close at `chunk_kib` KiB or every `flush_period` s, whichever comes first: after a
+SIGKILL at most that much is lost, and `par4 bag repair` makes the rest readable (bag_tool).
 """
 
 from __future__ import annotations
 
 import argparse
+import bisect
 import json
 import struct
 import sys
 import time
+from collections.abc import Iterable
 from contextlib import ExitStack
 from dataclasses import replace
 from functools import partial
@@ -59,7 +66,28 @@ CLOCK_TOPIC = TOPICS["clock"].name
 # 1300-sample burst lost); with KEEP_ALL nothing acknowledged is dropped. The depth is kept for
 # QoS introspection only.
 RECORDER_DEPTH = 1000
-TAKE_BATCH = 200  # extra samples taken per callback (see Recorder._on_message)
+TAKE_BATCH = 200  # samples taken per subscription per pass (see Recorder.sweep)
+CLOCK_HISTORY = 4096  # /clock samples kept for the sim time at reception (20 s of ticks)
+# What the bag's log time, publish time and sequence mean: custom_data, read by `par4 report`.
+TIME_SEMANTICS = {
+    "realtime": {
+        "par4.log_time": "received_timestamp",
+        "par4.publish_time": "source_timestamp",
+        "par4.sequence": "publication_sequence_number",
+        "par4.clock": "system_time",
+    },
+    "sim": {
+        "par4.log_time": "sim time of the latest /clock received before the message (0 before the first)",
+        "par4.publish_time": "log_time",
+        "par4.sequence": "publication_sequence_number",
+        "par4.clock": "sim_time",
+    },
+}
+Taken = tuple[str, bytes, dict]  # topic, CDR, rmw message info
+
+
+def _received(info: dict) -> int:
+    return int(info.get("received_timestamp") or 0)
 
 
 class Recorder(Node):
@@ -76,35 +104,39 @@ class Recorder(Node):
         custom.setdefault("git_revision", git_revision())
         self.poll_period = float(self.declare_parameter("poll_period", 0.02).value)
         self.sim = bool(self.get_parameter("use_sim_time").value)
-        self._sim_now = 0
-        custom["par4.log_time"] = "latest /clock taken (0 before the first)" if self.sim else "system_time"
+        self._clock_recv: list[int] = []  # receive times of recent /clock samples (sorted)
+        self._clock_sim: list[int] = []  # their sim times
+        self._clock_floor = 0  # sim time before the oldest remembered /clock
+        custom.update(TIME_SEMANTICS["sim" if self.sim else "realtime"])
         self.bag = BagWriter(bag_path, custom, chunk_bytes=chunk_kib * 1024)
         self.total = 0
         self.errors: dict[str, int] = {}
         self._last_flush = time.monotonic()
         self._subs: dict[str, Subscription] = {}
-        for key in sorted(RECORDED, key=lambda k: TOPICS[k].name != CLOCK_TOPIC):
-            t = TOPICS[key]
+        for key in RECORDED:
             # Offered QoS recorded = the wiring's (every publisher uses it): deterministic connection
             # order and a connection even for a topic that never speaks.
-            self.bag.add_topic(t.name, t.type, t.qos)
+            self.bag.add_topic(TOPICS[key].name, TOPICS[key].type, TOPICS[key].qos)
+        for key in sorted(RECORDED, key=lambda k: TOPICS[k].name == CLOCK_TOPIC):  # /clock last: see sweep
+            t = TOPICS[key]
             qos = qos_profile(replace(t.qos, depth=max(RECORDER_DEPTH, t.qos.depth)))
             qos.history = HistoryPolicy.KEEP_ALL  # see RECORDER_DEPTH
             self._subs[t.name] = self.create_subscription(
                 msg_class(t), t.name, partial(self._on_message, t.name), qos, raw=True)
         self.get_logger().info(f"recording {len(RECORDED)} topics to {bag_path}")
 
-    def _on_message(self, topic: str, data: bytes) -> None:
+    def _on_message(self, topic: str, data: bytes, info: dict) -> None:
         """Executor callback (rare: the poll loop usually takes first); then take everything else."""
-        self._record(topic, data)
-        self.sweep()
+        self.sweep(pending=[(topic, data, info)])
 
-    def sweep(self, max_passes: int = 50) -> int:
-        """Take what every subscription holds, directly (no executor round per sample); -> count.
+    def sweep(self, max_passes: int = 50, pending: Iterable[Taken] = ()) -> int:
+        """Take what every subscription holds, directly (no executor round per sample), and write it
+        in order of reception; -> count.
 
-        /clock goes first, so that a sample logged in sim time carries the latest clock.
+        /clock is taken last in each pass: every /clock received before a sample taken earlier in
+        the pass is then in hand when that sample's sim time is looked up.
         """
-        n = 0
+        batch: list[Taken] = list(pending)
         for _ in range(max_passes):
             taken_this_pass = 0
             for name, sub in self._subs.items():
@@ -116,25 +148,50 @@ class Recorder(Node):
                         break
                     if taken is None:
                         break
-                    self._record(name, taken[0])
+                    batch.append((name, taken[0], taken[1]))
                     taken_this_pass += 1
-            n += taken_this_pass
             if not taken_this_pass:
                 break
-        return n
+        batch.sort(key=lambda t: _received(t[2]))  # stable: take order among equal timestamps
+        for name, data, info in batch:
+            self._record(name, data, info)
+        return len(batch)
 
-    def _record(self, topic: str, data: bytes) -> None:
-        if topic == CLOCK_TOPIC and self.sim:
-            self._sim_now = max(self._sim_now, clock_ns(data))
-        stamp = self._sim_now if self.sim else self.get_clock().now().nanoseconds
+    def _record(self, topic: str, data: bytes, info: dict) -> None:
+        received = _received(info)
+        if self.sim:
+            if topic == CLOCK_TOPIC:
+                self._clock_at(received, clock_ns(data))
+            log = publish = self._sim_at(received)
+        else:
+            log = received or self.get_clock().now().nanoseconds  # 0: this rmw gives no receive time
+            publish = int(info.get("source_timestamp") or 0) or log
         try:
-            self.bag.write(topic, stamp, data, canon=self.canonical)
+            self.bag.write(topic, log, data, canon=self.canonical, publish_time_ns=publish,
+                           sequence=int(info.get("publication_sequence_number") or 0))
         except Exception as exc:  # a malformed sample must not stop the recording
             self.errors[topic] = self.errors.get(topic, 0) + 1
             if self.errors[topic] == 1:
                 self.get_logger().error(f"{topic}: sample not recorded: {exc}")
             return
         self.total += 1
+
+    # ---- sim time by reception --------------------------------------------------------------
+    def _clock_at(self, received: int, sim_ns: int) -> None:
+        """Remember that sim time reached `sim_ns` (never backwards) at receive time `received`."""
+        sim_ns = max(sim_ns, self._clock_sim[-1] if self._clock_sim else self._clock_floor)
+        if self._clock_recv and received < self._clock_recv[-1]:
+            received = self._clock_recv[-1]  # keep the history sorted (one reader: never happens)
+        self._clock_recv.append(received)
+        self._clock_sim.append(sim_ns)
+        if len(self._clock_recv) > 2 * CLOCK_HISTORY:  # a sweep never spans this many ticks
+            self._clock_floor = self._clock_sim[-CLOCK_HISTORY - 1]
+            del self._clock_recv[:-CLOCK_HISTORY], self._clock_sim[:-CLOCK_HISTORY]
+
+    def _sim_at(self, received: int) -> int:
+        """Sim time of the latest /clock received at or before `received` (0 before the first)."""
+        i = bisect.bisect_right(self._clock_recv, received)
+        return self._clock_sim[i - 1] if i else self._clock_floor
 
     def maybe_flush(self) -> None:
         now = time.monotonic()

@@ -336,3 +336,110 @@ def test_identical_runs_give_identical_payloads(node, ros_env, tmp_path):
     n = wiring.STREAM.depth + 300
     first, second = one_run(tmp_path / "a"), one_run(tmp_path / "b")
     assert len(first) == n + 1 and first == second
+
+
+# --- times kept per message (issue 14): the recorder in this process, sweeps under the test's control
+
+
+@pytest.fixture
+def ctx_recorder(tmp_path):
+    """(publishing node, make_recorder) in one private context; the recorder sweeps only when told."""
+    from par4_tools.recorder_node import Recorder
+    from rclpy.parameter import Parameter
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    pub_node = rclpy.create_node("times_test_pub", context=ctx)
+    made = []
+
+    def make(path: Path, sim: bool):
+        rec = Recorder(context=ctx, parameter_overrides=[
+            Parameter("bag_path", value=str(path)), Parameter("use_sim_time", value=sim)])
+        made.append(rec)
+        return rec
+
+    yield pub_node, make
+    for rec in made:
+        rec.destroy_node()
+    pub_node.destroy_node()
+    rclpy.try_shutdown(context=ctx)
+
+
+def sweep_until(rec, n: int) -> None:
+    deadline = time.monotonic() + WAIT
+    while rec.total < n:
+        assert time.monotonic() < deadline, f"recorder took {rec.total} of {n}"
+        rec.sweep()
+        time.sleep(0.01)
+
+
+def wait_known(rec, topic: str) -> None:
+    """Until the recorder's reader knows the writer (then nothing published afterwards is missed)."""
+    deadline = time.monotonic() + WAIT
+    while rec._subs[topic].get_publisher_count() == 0:
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+
+
+def test_real_time_log_time_is_reception_and_publish_time_is_sending(ctx_recorder, tmp_path):
+    """Two samples a second apart, taken in one sweep after both were sent: each keeps its own send
+    time (bracketed by the publish call) and a log time from before the second was even sent (the
+    take-time stamping this replaced gave both the same log time, after both)."""
+    pub_node, make = ctx_recorder
+    path = tmp_path / "rt"
+    rec = make(path, sim=False)
+    pub = pub_node.create_publisher(JointState, JS, qos_profile(wiring.STREAM))
+    wait_known(rec, JS)
+    brackets = []
+    for i in range(2):
+        before = time.time_ns()
+        pub.publish(msg_for("joint_states", i))
+        brackets.append((before, time.time_ns()))
+        if i == 0:
+            time.sleep(1.0)
+    sweep_until(rec, 2)
+    rec.close()
+    a, b = bag.iter_raw(path, [JS])
+    for m, (before, after) in zip((a, b), brackets, strict=True):
+        assert before <= m.publish_time_ns <= after  # the source timestamp: set inside publish()
+        assert m.log_time_ns >= m.publish_time_ns  # received after it was sent (one host clock)
+    assert a.log_time_ns < brackets[1][0]  # received before the second sample was sent
+    assert a.sequence >= 1 and b.sequence == a.sequence + 1  # the publisher's sequence numbers
+    custom = bag.read_info(path).custom_data
+    assert custom["par4.log_time"] == "received_timestamp" and custom["par4.publish_time"] == "source_timestamp"
+    # Both readers see it: mcap's reader returns the publish time; rosbags' opens the bag (it returns
+    # only log times: its API has no publish time).
+    with bag.mcap_file(path).open("rb") as f:
+        pubs = [m.publish_time for _, _, m in make_reader(f).iter_messages(topics=[JS])]
+    assert pubs == [a.publish_time_ns, b.publish_time_ns]
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([path]) as reader:
+        assert [t for _, t, _ in reader.messages(connections=[
+            c for c in reader.connections if c.topic == JS])] == [a.log_time_ns, b.log_time_ns]
+
+
+def test_sim_time_log_time_is_the_clock_received_before_each_sample(ctx_recorder, tmp_path):
+    """clock 5 s, state a, clock 6 s, state b, all taken in one sweep: a is logged at 5 s and b at
+    6 s (take order would stamp both with the clock taken last); publish time = log time, so no
+    wall time enters a lockstep bag."""
+    from rosgraph_msgs.msg import Clock
+
+    pub_node, make = ctx_recorder
+    path = tmp_path / "sim"
+    rec = make(path, sim=True)
+    js = pub_node.create_publisher(JointState, JS, qos_profile(wiring.STREAM))
+    clock = pub_node.create_publisher(Clock, wiring.TOPICS["clock"].name, qos_profile(wiring.CLOCK))
+    wait_known(rec, JS)
+    wait_known(rec, wiring.TOPICS["clock"].name)
+    for sec, i in ((5, 0), (6, 1)):
+        clock.publish(Clock(clock=Time(sec=sec, nanosec=0)))
+        time.sleep(0.01)  # distinct receive timestamps
+        js.publish(msg_for("joint_states", i))
+        time.sleep(0.01)
+    sweep_until(rec, 4)
+    rec.close()
+    got = {(m.topic, m.log_time_ns, m.publish_time_ns) for m in bag.iter_raw(path)}
+    assert got == {(wiring.TOPICS["clock"].name, 5 * 10**9, 5 * 10**9), (JS, 5 * 10**9, 5 * 10**9),
+                   (wiring.TOPICS["clock"].name, 6 * 10**9, 6 * 10**9), (JS, 6 * 10**9, 6 * 10**9)}
+    assert bag.read_info(path).custom_data["par4.publish_time"] == "log_time"
