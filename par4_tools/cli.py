@@ -5,7 +5,9 @@
     par4 param list|get|set NODE [NAME [VALUE]]
     par4 record --ros-args -p bag_path:=DIR
     par4 report BAG... [--out DIR]
-    par4 play BAG [--rate R] [--loop] [--clock]
+    par4 play BAG [--rate R] [--loop] [--clock] [--prefix /ns | --allow-live]
+    par4 bag info BAG                     topics, counts, duration, custom data, needs repair?
+    par4 bag repair BAG                   make a killed recording readable again (in place)
     par4 experiment [--out DIR] [--cases 1,2,3] [--controllers pd,spd,spd_tde]
 """
 
@@ -22,6 +24,7 @@ COMMANDS = {
     "record": "par4_tools.recorder_node:main",
     "report": "par4_tools.report:main",
     "play": "par4_tools.play:main",
+    "bag": "par4_tools.bag_tool:main",
     "experiment": "par4_tools.experiment:main",
 }
 

@@ -56,16 +56,21 @@ def node():
     yield from _node()
 
 
-def kill_domain() -> int:
-    """A second private domain for the SIGKILL test: a killed participant stays in discovery until
-    its lease expires (~20 s with Fast DDS), and meanwhile reliable writers of the same topics keep
-    waiting for its acknowledgements; other tests must not meet it."""
-    return 1 + (int(os.environ["ROS_DOMAIN_ID"]) + 49) % 100
+def kill_domain(k: int = 0) -> int:
+    """A private domain per SIGKILL test: a killed participant stays in discovery until its lease
+    expires (~20 s with Fast DDS), and meanwhile reliable writers of the same topics keep waiting
+    for its acknowledgements (and count it as a match); other tests must not meet it."""
+    return 1 + (int(os.environ["ROS_DOMAIN_ID"]) + 49 + 17 * k) % 100
 
 
 @pytest.fixture
 def kill_node():
     yield from _node(kill_domain())
+
+
+@pytest.fixture
+def stream_kill_node():
+    yield from _node(kill_domain(1))
 
 
 def start_recorder(bag_path: Path, env: dict[str, str], *params: str) -> subprocess.Popen:
@@ -344,8 +349,9 @@ def test_identical_runs_give_identical_payloads(node, ros_env, tmp_path):
 @pytest.fixture
 def ctx_recorder(tmp_path):
     """(publishing node, make_recorder) in one private context; the recorder sweeps only when told."""
-    from par4_tools.recorder_node import Recorder
     from rclpy.parameter import Parameter
+
+    from par4_tools.recorder_node import Recorder
 
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
@@ -443,3 +449,66 @@ def test_sim_time_log_time_is_the_clock_received_before_each_sample(ctx_recorder
     assert got == {(wiring.TOPICS["clock"].name, 5 * 10**9, 5 * 10**9), (JS, 5 * 10**9, 5 * 10**9),
                    (wiring.TOPICS["clock"].name, 6 * 10**9, 6 * 10**9), (JS, 6 * 10**9, 6 * 10**9)}
     assert bag.read_info(path).custom_data["par4.publish_time"] == "log_time"
+
+
+def test_sigkill_while_streaming_then_repair(stream_kill_node, ros_env, tmp_path):
+    """SIGKILL in the middle of a stream (a chunk is being filled, maybe being written): after
+    `repair` both readers open the bag, its counts are what was recovered, every flushed sample is
+    there, and what is there is exactly a prefix of what was sent: nothing invented or reordered."""
+    import threading
+
+    from par4_tools import bag_tool
+
+    path = tmp_path / "run"
+    env = dict(ros_env, ROS_DOMAIN_ID=str(kill_domain(1)))
+    proc = start_recorder(path, env, "flush_period:=0.05", "chunk_kib:=4")
+    pub = publishers(stream_kill_node)["joint_states"]
+    handshake(path, proc, {JS: (pub, msg_for("joint_states", -1))})
+    sent = [0]
+    streaming = threading.Event()
+    streaming.set()
+
+    def stream() -> None:
+        while streaming.is_set():
+            pub.publish(msg_for("joint_states", sent[0]))
+            sent[0] += 1
+            time.sleep(0.001)
+
+    worker = threading.Thread(target=stream, daemon=True)
+    worker.start()
+    try:
+        wait_sidecar(path, JS, 500, proc)  # well into the stream, several chunks flushed
+        flushed = json.loads((path / bag.SIDECAR).read_text())["counts"][JS]
+        proc.kill()  # while the stream goes on
+        proc.communicate(timeout=WAIT)
+    finally:
+        streaming.clear()
+        worker.join(timeout=WAIT)
+    assert bag.needs_repair(path)
+    recovered = [index_of(JS, bag.deserialize(m.data, m.msgtype)) for m in bag.recover(path) if m.topic == JS]
+
+    result = bag_tool.repair(path)
+    assert result.repaired and bag.needs_repair(path) is None
+    info = bag.read_info(path)
+    assert info.topics[JS].count == len(recovered) == result.messages - sum(
+        1 for m in bag.iter_raw(path) if m.topic != JS)
+    assert json.loads(info.custom_data["par4.message_counts"])[JS] == len(recovered)
+    assert info.custom_data["case"] == METADATA["case"]  # from the sidecar
+    # mcap's seeking reader: summary and every message, with send times and sequences.
+    with bag.mcap_file(path).open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        assert reader.get_summary().statistics.message_count == result.messages
+        seen = []
+        for _, _channel, message, decoded in reader.iter_decoded_messages(topics=[JS]):
+            check_decoded(JS, index_of(JS, decoded), decoded)
+            assert message.publish_time <= message.log_time and message.sequence > 0
+            seen.append(index_of(JS, decoded))
+    # rosbags: the same messages.
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([path]) as reader:
+        ros = [index_of(JS, reader.deserialize(d, c.msgtype)) for c, _, d in reader.messages(
+            connections=[c for c in reader.connections if c.topic == JS])]
+    assert seen == ros == recovered
+    assert recovered == list(range(-1, len(recovered) - 1))  # the probe, then 0, 1, ... : a prefix
+    assert flushed <= len(recovered) < sent[0] + 1  # all that was flushed; not all that was sent
