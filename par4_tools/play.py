@@ -1,16 +1,26 @@
-"""`par4 play BAG [--rate R] [--loop] [--clock] [--topics T ...] [--delay S]`: republish a bag.
+"""`par4 play BAG [--rate R] [--loop] [--clock] [--topics T ...] [--prefix /NS | --allow-live]`: replay.
 
 Each topic is published as the raw CDR stored in the bag (rclpy 7.1's Publisher.publish takes
 `bytes` and hands them to the middleware unchanged), with the QoS recorded as offered for that topic
 (latched topics stay latched). Timing: the gaps between log times, divided by `rate`. With `--clock`,
 /clock is published from the bag's log times (at `--clock-hz`) and the bag's own /clock messages
 are not replayed, so there is a single clock source. Ctrl-C or SIGTERM stops between messages.
+
+Safety: a bag holds /par4/torque_command and /par4/joint_states; replayed on a live cell they would
+be obeyed. So by default the player first listens for `--discovery-wait` s and refuses (exit 3) if
+a live graph is there: any subscriber on the command topic (a drive bridge) or any other publisher
+on a topic it would publish (but /parameter_events, which every ROS node publishes); it keeps
+checking once a second while it plays and stops (exit 3) if one appears. `--prefix /ns` publishes
+every topic (and --clock's /clock) under /ns instead, which no live node listens to, and skips the
+check; `--allow-live` plays on the live names anyway.
+A bag that needs repair (a killed recording) is refused with the `par4 bag repair` command to run.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -29,9 +39,19 @@ from par4_msgs_py.convert import qos_profile
 from par4_msgs_py.runtime import stop_on_signals
 from par4_msgs_py.wiring import TOPICS
 
-from .bag import BagError, connection_qos, iter_raw
+from .bag import BagError, connection_qos, iter_raw, needs_repair
 
 CLOCK_TOPIC = TOPICS["clock"].name
+COMMAND_TOPIC = TOPICS["torque_command"].name  # what a drive bridge obeys
+PARAMETER_EVENTS = TOPICS["parameter_events"].name
+RECHECK_PERIOD = 1.0  # s between live-graph checks while playing
+NAME_GRACE = 2.0  # s to wait for a discovered endpoint's node name before refusing without it
+UNKNOWN = "_UNKNOWN_"  # in rmw's placeholder node name / namespace, before the name is discovered
+REFUSED = 3  # exit status when a live graph is present
+
+
+class LiveGraph(BagError):
+    """A live graph would hear the replay; the message says who and how to play safely."""
 
 
 def ros_class(msgtype: str) -> type:
@@ -55,6 +75,12 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
         "--wait-for-subscribers", type=float, default=0.0, metavar="TIMEOUT",
         help="wait up to TIMEOUT s until every topic has a subscriber before starting",
     )
+    p.add_argument("--prefix", default="", metavar="/NS",
+                   help="publish every topic under this namespace (e.g. /replay): never reaches a live cell")
+    p.add_argument("--allow-live", action="store_true",
+                   help="play on the live topic names even if a live graph (drive bridge, publishers) is there")
+    p.add_argument("--discovery-wait", type=float, default=2.0, metavar="S",
+                   help="listen this long for a live graph before the first message (default 2)")
     p.add_argument(
         "--delay", type=float, default=0.0, metavar="S",
         help="wait S s before the first message (after --wait-for-subscribers): a writer can see a "
@@ -64,28 +90,105 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     ns = p.parse_args(argv)
     if ns.rate <= 0:
         p.error("--rate must be > 0")
+    if ns.prefix and (not ns.prefix.startswith("/") or ns.prefix.rstrip("/") == ""):
+        p.error("--prefix must be an absolute namespace such as /replay")
+    if ns.prefix and ns.allow_live:
+        p.error("--prefix never reaches the live graph; --allow-live has nothing to allow")
+    ns.prefix = ns.prefix.rstrip("/")
     return ns
+
+
+def live_graph(node: Node, topics: list[str]) -> list[str]:
+    """Who would hear a replay on `topics` (live names): subscribers of the command topic, other
+    nodes' publishers on the topics; one line each, [] when the graph is quiet."""
+    me = (node.get_name(), node.get_namespace())
+    found = []
+
+    def others(infos) -> list[str]:
+        names = {f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos
+                 if (i.node_name, i.node_namespace) != me}
+        return sorted(names)
+
+    drives = others(node.get_subscriptions_info_by_topic(COMMAND_TOPIC))
+    if drives:
+        found.append(f"{COMMAND_TOPIC} is subscribed by {', '.join(drives)} (a drive bridge obeys it)")
+    for t in topics:
+        if t == PARAMETER_EVENTS:
+            continue  # every ROS node publishes it: its publishers say nothing about a cell
+        pubs = others(node.get_publishers_info_by_topic(t))
+        if pubs:
+            found.append(f"{t} is published by {', '.join(pubs)}")
+    return found
+
+
+def refuse_if_live(node: Node, topics: list[str], wait: float, stopped: Callable[[], bool]) -> None:
+    """Listen up to `wait` s; LiveGraph as soon as a live graph shows up."""
+    deadline = time.monotonic() + wait
+    while True:
+        found = live_graph(node, topics)
+        if found:
+            # An endpoint is known before its node's name (that comes in a separate discovery
+            # message): give the names a moment, to say who is there.
+            named_by = time.monotonic() + NAME_GRACE
+            while any(UNKNOWN in line for line in found) and time.monotonic() < named_by:
+                time.sleep(0.05)
+                found = live_graph(node, topics) or found
+            raise LiveGraph(
+                "refusing to play: a live graph would hear it:\n  " + "\n  ".join(found)
+                + "\nUse --prefix /replay to publish under a namespace no live node listens to, or "
+                "--allow-live if you mean to drive it.")
+        if stopped() or time.monotonic() >= deadline:
+            return
+        time.sleep(0.1)
+
+
+def bag_topics(ns: argparse.Namespace) -> tuple[list[str], dict]:
+    """The bag's topics to replay (live names) and its recorded types and QoS; BagError if unusable."""
+    reason = needs_repair(ns.bag)
+    if reason:
+        raise BagError(f"{ns.bag}: {reason}; run `par4 bag repair {ns.bag}` first")
+    qos = connection_qos(ns.bag)
+    wanted = set(ns.topics) if ns.topics else set(qos)
+    if ns.clock:
+        wanted.discard(CLOCK_TOPIC)
+    missing = wanted - set(qos)
+    if missing:
+        raise BagError(f"{ns.bag} has no topic {sorted(missing)}")
+    return sorted(wanted), qos
 
 
 class Player:
     def __init__(self, node: Node, ns: argparse.Namespace, stopped: Callable[[], bool]) -> None:
         self.node, self.ns, self.stopped = node, ns, stopped
-        qos = connection_qos(ns.bag)
-        wanted = set(ns.topics) if ns.topics else set(qos)
-        if ns.clock:
-            wanted.discard(CLOCK_TOPIC)
-        missing = wanted - set(qos)
-        if missing:
-            raise BagError(f"{ns.bag} has no topic {sorted(missing)}")
-        self.topics = sorted(wanted)
-        self.pubs: dict[str, Publisher] = {
-            t: node.create_publisher(ros_class(qos[t][0]), t, qos_profile(qos[t][1])) for t in self.topics
-        }
-        self.clock_pub = (
-            node.create_publisher(Clock, CLOCK_TOPIC, qos_profile(TOPICS["clock"].qos)) if ns.clock else None
-        )
+        self.topics, qos = bag_topics(ns)
+        self.guarded = not ns.prefix and not ns.allow_live
+        try:
+            self.pubs: dict[str, Publisher] = {
+                t: node.create_publisher(ros_class(qos[t][0]), self.out(t), qos_profile(qos[t][1]))
+                for t in self.topics
+            }
+            self.clock_pub = (node.create_publisher(Clock, self.out(CLOCK_TOPIC), qos_profile(TOPICS["clock"].qos))
+                              if ns.clock else None)
+        except (ValueError, TypeError) as exc:  # rclpy refuses an invalid (prefixed) topic name
+            raise BagError(f"cannot publish under --prefix {ns.prefix!r}: {exc}") from exc
         self.published = 0
         self.last_clock = 0
+        self.next_check = time.monotonic() + RECHECK_PERIOD
+
+    def out(self, topic: str) -> str:
+        """The name a bag topic is published on: under --prefix, else its own."""
+        return self.ns.prefix + topic
+
+    @property
+    def live_topics(self) -> list[str]:
+        return self.topics + ([CLOCK_TOPIC] if self.clock_pub is not None else [])
+
+    def check_live(self) -> None:
+        """While playing on live names: stop (LiveGraph) if a live graph has appeared."""
+        now = time.monotonic()
+        if self.guarded and now >= self.next_check:
+            self.next_check = now + RECHECK_PERIOD
+            refuse_if_live(self.node, self.live_topics, 0.0, self.stopped)
 
     def wait_for_subscribers(self, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
@@ -116,6 +219,7 @@ class Player:
             while True:
                 if self.stopped():
                     return
+                self.check_live()
                 now = time.monotonic()
                 if self.clock_pub is not None and now >= next_clock:
                     # Never past the next message's log time: /clock stays monotonic.
@@ -144,10 +248,14 @@ def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signals = ExitStack()
     stop = signals.enter_context(stop_on_signals())
-    node = Node("player")
+    node = Node(f"par4_play_{os.getpid()}")  # unique: a second player is another node to refuse for
     code = 0
+    stopped = lambda: bool(stop)  # noqa: E731
     try:
-        player = Player(node, ns, lambda: bool(stop))
+        topics, _ = bag_topics(ns)
+        if not ns.prefix and not ns.allow_live:
+            refuse_if_live(node, topics + ([CLOCK_TOPIC] if ns.clock else []), ns.discovery_wait, stopped)
+        player = Player(node, ns, stopped)
         if ns.wait_for_subscribers > 0 and not player.wait_for_subscribers(ns.wait_for_subscribers):
             node.get_logger().warning("not every topic has a subscriber; playing anyway")
         deadline = time.monotonic() + ns.delay
@@ -160,6 +268,9 @@ def main(argv: list[str] | None = None) -> int:
         if not stop:
             player.finish()
         node.get_logger().info(f"published {player.published} messages")
+    except LiveGraph as exc:
+        print(f"[play] {exc}", file=sys.stderr)
+        code = REFUSED
     except BagError as exc:
         print(f"[play] {exc}", file=sys.stderr)
         code = 2

@@ -7,7 +7,9 @@ import json
 import signal
 import subprocess
 import sys
+import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -147,3 +149,104 @@ def test_play_stops_on_sigint(ros, ros_env, tmp_path):
     proc.send_signal(signal.SIGINT)
     out = proc.communicate(timeout=WAIT)[0]
     assert proc.returncode == 0, out
+
+
+# --- a replay cannot drive a live cell by accident (issue 8, item 4) -----------------------------
+
+CMD, JS = wiring.TOPICS["torque_command"].name, wiring.TOPICS["joint_states"].name
+M = 20  # messages per topic in the synthetic bag
+
+
+def command_bag(path: Path) -> Path:
+    """M joint states and M torque commands, 10 ms apart: what a recorded run replays."""
+    store = bag.typestore()
+    T = store.types
+    with bag.BagWriter(path) as w:
+        for key in ("joint_states", "torque_command"):
+            w.add_topic(wiring.TOPICS[key].name, wiring.TOPICS[key].type, wiring.TOPICS[key].qos)
+        for i in range(M):
+            w.write_message(CMD, i * 10**7, T["std_msgs/msg/Float64MultiArray"](
+                layout=T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0), data=np.full(4, 50.0 + i)))
+            w.write_message(JS, i * 10**7, T["sensor_msgs/msg/JointState"](
+                header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=i), frame_id=""),
+                name=list(wiring.JOINT_NAMES), position=np.full(4, 0.05), velocity=np.zeros(4), effort=np.zeros(4)))
+    return path
+
+
+def play(path: Path, env, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "par4_tools.play", str(path), *args], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=3 * WAIT)
+
+
+def listen(node, topic: str, key: str) -> list[bytes]:
+    got: list[bytes] = []
+    t = wiring.TOPICS[key]
+    node.create_subscription(msg_class(t), topic, got.append, qos_profile(t.qos), raw=True)
+    return got
+
+
+@contextmanager
+def spinning(ex):
+    """Spin the test's executor in a thread (its subscriptions receive) while a child plays."""
+    stop = threading.Event()
+
+    def spin() -> None:
+        while not stop.is_set():
+            ex.spin_once(timeout_sec=0.05)
+
+    worker = threading.Thread(target=spin, daemon=True)
+    worker.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        worker.join(timeout=WAIT)
+
+
+def wait_for(cond) -> None:
+    deadline = time.monotonic() + WAIT
+    while not cond() and time.monotonic() < deadline:
+        time.sleep(0.05)
+
+
+def test_play_refuses_when_a_drive_bridge_listens_unless_allowed(ros, ros_env, tmp_path):
+    node, ex = ros
+    path = command_bag(tmp_path / "run")
+    bridge = listen(node, CMD, "torque_command")  # a drive bridge: a plain subscriber on the command topic
+    with spinning(ex):
+        refused = play(path, ros_env, "--discovery-wait", str(WAIT))
+        assert refused.returncode == 3, refused.stderr
+        assert "refusing to play" in refused.stderr
+        assert f"{CMD} is subscribed by /play_test" in refused.stderr and "--prefix" in refused.stderr
+        assert bridge == []
+        allowed = play(path, ros_env, "--allow-live", "--wait-for-subscribers", str(WAIT), "--delay", "1.0",
+                       "--topics", CMD)
+        assert allowed.returncode == 0, allowed.stderr
+        wait_for(lambda: len(bridge) >= M)
+    assert len(bridge) == M  # --allow-live: it does reach the live name
+
+
+def test_play_refuses_when_another_node_publishes_a_topic_it_would_play(ros, ros_env, tmp_path):
+    node, _ = ros
+    path = command_bag(tmp_path / "run")
+    t = wiring.TOPICS["joint_states"]
+    node.create_publisher(msg_class(t), JS, qos_profile(t.qos))  # a live plant
+    refused = play(path, ros_env, "--topics", JS, "--discovery-wait", str(WAIT))
+    assert refused.returncode == 3, refused.stderr
+    assert f"{JS} is published by /play_test" in refused.stderr
+
+
+def test_play_under_a_prefix_never_reaches_the_live_names(ros, ros_env, tmp_path):
+    node, ex = ros
+    path = command_bag(tmp_path / "run")
+    bridge = listen(node, CMD, "torque_command")
+    t = wiring.TOPICS["joint_states"]
+    node.create_publisher(msg_class(t), JS, qos_profile(t.qos))  # a live plant as well
+    replayed = {CMD: listen(node, "/replay" + CMD, "torque_command"), JS: listen(node, "/replay" + JS, "joint_states")}
+    with spinning(ex):
+        done = play(path, ros_env, "--prefix", "/replay", "--wait-for-subscribers", str(WAIT), "--delay", "1.0")
+        assert done.returncode == 0, done.stderr
+        wait_for(lambda: all(len(v) >= M for v in replayed.values()))
+    assert [len(v) for v in replayed.values()] == [M, M]
+    assert bridge == []  # nothing on the live command topic
+    assert replayed[CMD] == [m.data for m in bag.iter_raw(path, [CMD])]
