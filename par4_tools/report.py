@@ -8,7 +8,12 @@ plant alone) q comes from /par4/joint_states and q_d from /par4/reference.
 
 Bags group by custom_data "case" and "controller", else the folder name `<case>_<controller>`,
 else "run". Outputs: DIR/report.md, DIR/metrics.csv (case,controller,metric,index,rmse_deg) and
-DIR/figures/*.png. A bag killed before closing (no metadata.yaml) is read through bag.recover.
+DIR/figures/*.png. A bag killed before closing (it needs `par4 bag repair`) is read as repair would
+make it, in memory (bag.recover: every complete chunk), and never modified; the report says so.
+
+Real-time bags get a timing section (par4_tools.timing): control period, state -> command latency,
+periods without a fresh command, watchdog trips, and a figure of the latency over time, all from
+the send times the recorder keeps; for lockstep bags it says that it does not apply (sim time).
 """
 
 from __future__ import annotations
@@ -32,15 +37,17 @@ from par4_msgs_py.wiring import (
     FAULT_FIELDS,
     JOINT_NAMES,
     N_JOINTS,
+    SAMPLE_TIME,
     SYNC_PAIRS,
     TOPICS,
 )
 
-from . import bag
+from . import bag, timing
 
 TOPIC = {k: t.name for k, t in TOPICS.items()}
 READ_TOPICS = [TOPIC[k] for k in ("controller_state", "joint_states", "platform_pose", "task_reference",
                                   "reference", "fault_state", "parameter_events")]
+TIMING_ONLY = [t for t in timing.TOPICS_NEEDED if t not in READ_TOPICS]  # read, not decoded here
 ROW = {name: i for i, name in enumerate(CONTROLLER_STATE_ROWS)}
 STYLE = {"pd": ("black", "--"), "spd": ("blue", "--"), "spd_tde": ("red", "--")}
 OTHER_COLOURS = ("green", "purple", "orange", "brown", "teal", "magenta")
@@ -89,6 +96,7 @@ class RunMetrics:
     torque_limit: np.ndarray
     idle_ticks: int = 0  # ticks without a control law output (no state / reference yet)
     warnings: list[str] = field(default_factory=list)
+    timing: timing.Timing | None = None
 
     @property
     def paper_case(self) -> int | None:
@@ -126,14 +134,16 @@ def expand_bags(paths: Iterable[str | Path]) -> list[Path]:
 def _messages(path: Path) -> tuple[dict[str, str], list[bag.RawMessage], list[str]]:
     """custom_data and the messages the report needs; a killed bag through recover()."""
     warnings: list[str] = []
-    if (path / "metadata.yaml").exists():
+    wanted = READ_TOPICS + TIMING_ONLY
+    damage = bag.needs_repair(path)
+    if damage is None:
         custom = bag.read_info(path).custom_data
-        msgs = list(bag.iter_raw(path, READ_TOPICS))
+        msgs = list(bag.iter_raw(path, wanted))
     else:
-        side = path / bag.SIDECAR
-        custom = json.loads(side.read_text()).get("custom_data", {}) if side.exists() else {}
-        msgs = sorted((m for m in bag.recover(path) if m.topic in READ_TOPICS), key=lambda m: m.log_time_ns)
-        warnings.append("bag was not closed (no metadata.yaml): read the flushed chunks only")
+        custom = {str(k): str(v) for k, v in bag.sidecar(path).get("custom_data", {}).items()}
+        msgs = sorted((m for m in bag.recover(path) if m.topic in wanted), key=lambda m: m.log_time_ns)
+        warnings.append(f"bag was not closed ({damage}): read its complete chunks only, as "
+                        f"`par4 bag repair {path}` would keep them")
     return custom, msgs, warnings
 
 
@@ -183,13 +193,15 @@ def read_run(path: Path) -> RunData:
     return _read(path)[0]
 
 
-def _read(path: Path) -> tuple[RunData, dict[str, str], list[str]]:
+def _read(path: Path) -> tuple[RunData, dict[str, str], list[str], timing.Timing]:
     custom, msgs, warnings = _messages(path)
     cs_rows, cs_log, js_raw, pose, task, refs = [], [], [], [], None, []
     plans: list[tuple[float, float]] = []
     faults: list[tuple[int, np.ndarray]] = []
     params: list[tuple[int, float, list[tuple[str, str]]]] = []
     for m in msgs:
+        if m.topic in TIMING_ONLY:
+            continue
         if m.topic == TOPIC["joint_states"]:
             js_raw.append(m)  # decoded only when there is no controller_state (it is slow to decode)
             continue
@@ -247,7 +259,7 @@ def _read(path: Path) -> tuple[RunData, dict[str, str], list[str]]:
         d.t = d.t - origin
         d.events = [replace(e, t=e.t - origin) for e in d.events]
         d.window = (d.window[0] - origin, d.window[1] - origin) if d.window is not None else None
-    return d, custom, warnings
+    return d, custom, warnings, timing.analyse(msgs, custom)
 
 
 def _events(faults, params, log: np.ndarray, t: np.ndarray) -> list[Event]:
@@ -308,7 +320,7 @@ def _torque_limit(custom: dict[str, str]) -> np.ndarray:
 
 def analyse_bag(path: str | Path) -> RunMetrics:
     path = Path(path)
-    data, custom, warnings = _read(path)
+    data, custom, warnings, loop_timing = _read(path)
     folder_case, folder_ctrl = _split_name(path.name)
     case = custom.get("case") or folder_case or "run"
     controller = custom.get("controller") or folder_ctrl
@@ -334,7 +346,8 @@ def analyse_bag(path: str | Path) -> RunMetrics:
                    if data.t.size else None)
     if run_metrics is None:
         warnings.append("no joint samples in the bag")
-    return RunMetrics(path, case, controller or "run", custom, data, run_metrics, limit, idle, warnings)
+    return RunMetrics(path, case, controller or "run", custom, data, run_metrics, limit, idle, warnings,
+                      loop_timing)
 
 
 def analyse_bags(paths: Sequence[str | Path], progress: bool = True) -> list[RunMetrics]:
@@ -474,8 +487,77 @@ def write_report(runs: Sequence[RunMetrics], out_dir: str | Path) -> Path:
                 lines += [f"- `{r.path.name}` ({r.controller}):", *notes]
         figs = draw_case(case, group, out / "figures")
         lines += [""] + [f"![{f.stem}](figures/{f.name})" for f in figs] + [""]
+    lines += timing_section(runs, out / "figures")
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+# --- real-time loop timing (par4_tools.timing) -------------------------------------------------
+
+
+def _ms(v: float, spec: str = ".3f") -> str:
+    return format(v, spec) if np.isfinite(v) else "-"
+
+
+def timing_section(runs: Sequence[RunMetrics], fig_dir: Path) -> list[str]:
+    """The report's timing section: one row per bag, a latency figure per real-time bag."""
+    lines = ["## Real-time loop timing", "",
+             "From the bag alone: the publishers' send times (MCAP publish time = rmw source timestamp)",
+             "that the recorder keeps with every message; see par4_tools/timing.py for each definition.",
+             "Lockstep bags carry sim time, in which the loop has no timing.", "",
+             _row(["bag", "periods", "period p50 / p99 / max (ms)", "latency p50 / p99 (ms)",
+                   "no fresh command (per 10,000)", "watchdog trips", "states received late by (ms, p50 / p99)",
+                   "missing from the bag (states, commands)"]), _row(["---"] * 8)]
+    figures, notes = [], []
+    for r in runs:
+        t = r.timing
+        if t is None or not t.applies:
+            reason = t.reason if t is not None else "not analysed"
+            lines.append(_row([f"`{r.path.name}`", f"does not apply: {reason}", *["-"] * 6]))
+            continue
+        trips = "not reported" if t.watchdog_trips is None else str(t.watchdog_trips)
+        lines.append(_row([
+            f"`{r.path.name}`", str(t.periods),
+            " / ".join(_ms(v) for v in t.period_ms), " / ".join(_ms(v) for v in t.latency_ms),
+            f"{_ms(t.no_fresh_per_10k, '.1f')} ({t.no_fresh} of {t.judged})", trips,
+            " / ".join(_ms(v) for v in t.receive_delay_ms),
+            f"{t.missing.get(timing.JS, 0)}, {t.missing.get(timing.CMD, 0)}"]))
+        if t.unanswered:
+            notes.append(f"- `{r.path.name}`: {t.unanswered} commands answer no state in the bag "
+                         "(the controller's own timer: no fresh state)")
+        if t.plant_late_commands is not None:
+            notes.append(f"- `{r.path.name}`: the plant itself counted {t.plant_late_commands} periods "
+                         "without a fresh command")
+        figures.append(draw_timing(r, fig_dir))
+    lines += ["", *notes, ""] if notes else [""]
+    lines += [f"![{f.stem}](figures/{f.name})" for f in figures]
+    return lines + [""]
+
+
+def draw_timing(r: RunMetrics, fig_dir: Path) -> Path:
+    """State -> command latency and control period over the run."""
+    from matplotlib.figure import Figure
+
+    t = r.timing
+    assert t is not None and t.applies
+    fig = Figure(figsize=(11, 6), layout="constrained")
+    ax_lat, ax_per = fig.subplots(2, 1, sharex=True)
+    ax_lat.plot(t.latency_t, t.latency, ".", ms=2, color="red", label="latency")
+    if t.latency.size:
+        ax_lat.axhline(t.latency_ms[1], color="grey", ls="--", lw=0.8, label=f"p99 {t.latency_ms[1]:.3f} ms")
+    ax_lat.set_ylabel("state -> command (ms)")
+    ax_lat.legend(fontsize=7, loc="upper right")
+    ax_per.plot(t.period_t, t.period, ".", ms=2, color="black")
+    ax_per.axhline(1e3 * SAMPLE_TIME, color="grey", ls="--", lw=0.8)
+    ax_per.set_ylabel("control period (ms)")
+    ax_per.set_xlabel("time since the first state in the bag (s)")
+    for ax in (ax_lat, ax_per):
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"{r.path.name}: real-time loop timing (send times)")
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    path = fig_dir / f"{safe_name(r.path.name)}_timing.png"
+    fig.savefig(path, dpi=110)
     return path
 
 
