@@ -1,8 +1,19 @@
 """`par4 launch`: the graph as separate processes, supervised until the trajectory ends.
 
 ros2 launch has no wheels, so this is the venv's launcher; launch/par4.launch.py starts the same
-graph (par4_tools.graph) on a ROS install. Exit status: 0 when the trajectory generator finished
-and every node stopped cleanly, 1 when a node failed or the run timed out, 2 for bad arguments.
+graph (par4_tools.graph) on a ROS install.
+
+Recording never steers the robot: a recorder that ends early (SIGINT, SIGTERM, SIGKILL, an
+exception) is reported at once on stderr and in the final status line, and
+- in real time the control graph keeps running to the end of the trajectory (a real cell must not
+  stop, or drop its torque, because a logger died);
+- in lockstep the graph is stopped cleanly at once: there nothing moves, and the bag is the run's
+  product (the run is deterministic: run it again).
+
+Exit status: 0 when the trajectory generator finished and every node stopped cleanly; 1 when a
+control node failed or the run timed out; 2 for bad arguments; 3 when only the recording failed
+(the recorder ended early; in real time the control run itself completed), so that a script
+chaining `par4 launch --bag B && par4 report B` does not take a truncated bag for a whole one.
 """
 
 from __future__ import annotations
@@ -19,6 +30,7 @@ from pathlib import Path
 from .graph import MODES, GraphConfig, NodeSpec, build, run_metadata
 
 STOP_GRACE = 10.0  # s a node gets to exit after SIGINT before SIGTERM, then SIGKILL
+RECORDING_INCOMPLETE = 3  # exit status: the recorder ended early, nothing else failed
 
 
 @dataclass
@@ -76,24 +88,36 @@ def _sigint_ok(code: int) -> bool:
 
 
 def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None) -> int:
-    """Start, supervise and stop the graph; returns the exit status."""
+    """Start, supervise and stop the graph; returns the exit status (see the module doc)."""
     log_dir.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     procs: list[Proc] = []
     code = 0
+    lost: Proc | None = None  # the recorder, once it has ended early
     try:
         for spec in build(cfg):
             procs.append(start(spec, log_dir, env))
         generator = next(p for p in procs if p.spec.executable == "trajectory_generator")
         deadline = time.monotonic() + timeout
         while True:
+            failed = False
             for p in procs:
                 rc = p.popen.poll()
-                if rc is not None and p is not generator:
-                    print(f"[par4 launch] {p.spec.executable} exited early with {rc}; last lines:\n{tail(p.log)}",
-                          file=sys.stderr)
-                    return 1
+                if rc is None or p is generator or p is lost:
+                    continue
+                if p.spec.executable == "recorder":
+                    lost = p
+                    _report_recorder_exit(p, rc, cfg)
+                    code = RECORDING_INCOMPLETE
+                    continue
+                print(f"[par4 launch] {p.spec.executable} exited early with {rc}; last lines:\n{tail(p.log)}",
+                      file=sys.stderr)
+                failed = True
+            if failed:
+                return 1
+            if lost is not None and cfg.mode == "lockstep":
+                break  # the bag is the product of a lockstep run: stop cleanly, now
             rc = generator.popen.poll()
             if rc is not None:
                 if rc != 0:
@@ -112,11 +136,34 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None) ->
         # Stop the controller-side nodes first, the recorder last, so it sees everything.
         for p in sorted(procs, key=lambda p: p.spec.executable == "recorder"):
             rc = stop(p)
-            if code == 0 and not _sigint_ok(rc) and p.spec.executable != "trajectory_generator":
+            if (code in (0, RECORDING_INCOMPLETE) and not _sigint_ok(rc) and p is not lost
+                    and p.spec.executable != "trajectory_generator"):
                 print(f"[par4 launch] {p.spec.executable} stopped with {rc}:\n{tail(p.log)}", file=sys.stderr)
                 code = 1
         signal.signal(signal.SIGTERM, previous)
+        if lost is not None and cfg.bag:
+            _report_bag_state(Path(cfg.bag))
     return code
+
+
+def _report_recorder_exit(p: Proc, rc: int, cfg: GraphConfig) -> None:
+    how = f"was killed by {signal.Signals(-rc).name}" if rc < 0 and -rc in signal.valid_signals() else (
+        f"exited with {rc}")
+    then = ("the control graph keeps running to the end of the trajectory; the bag ends here"
+            if cfg.mode == "realtime" else "stopping the lockstep run (its bag is its product)")
+    print(f"[par4 launch] RECORDER ENDED EARLY: it {how} at t = {time.time():.3f} s (system time); {then}. "
+          f"Last lines of its log:\n{tail(p.log)}", file=sys.stderr)
+
+
+def _report_bag_state(path: Path) -> None:
+    from .bag import needs_repair
+
+    reason = needs_repair(path) if path.exists() else "no bag folder"
+    if reason:
+        print(f"[par4 launch] the bag {path} is incomplete and needs repair ({reason}): "
+              f"run `par4 bag repair {path}`", file=sys.stderr)
+    else:
+        print(f"[par4 launch] the bag {path} was closed by the recorder but ends where it stopped", file=sys.stderr)
 
 
 def _raise_interrupt(signum, frame) -> None:
@@ -143,5 +190,15 @@ def main(argv: list[str]) -> int:
     default_logs = Path(args.bag).parent / (Path(args.bag).name + "_logs") if args.bag else Path("out/logs")
     log_dir = Path(args.log_dir) if args.log_dir else default_logs
     code = run_graph(cfg, log_dir, args.timeout)
-    print(f"[par4 launch] {'done' if code == 0 else 'FAILED'} (logs in {log_dir})")
+    print(f"[par4 launch] {status_line(code, cfg.mode)} (logs in {log_dir})")
     return code
+
+
+def status_line(code: int, mode: str) -> str:
+    if code == 0:
+        return "done"
+    if code == RECORDING_INCOMPLETE:
+        if mode == "realtime":
+            return "done: the control run completed, but the RECORDING IS INCOMPLETE (the recorder ended early)"
+        return "FAILED: the recorder ended early, the lockstep run was stopped"
+    return "FAILED"

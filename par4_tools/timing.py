@@ -174,15 +174,12 @@ def _pair(cmds: list[bag.RawMessage], states: list[bag.RawMessage]) -> list[tupl
     if not ticks or not cmds:
         return []
     if all(s > 0 for s, _, _ in ticks) and all(c.sequence > 0 for c in cmds):
-        by_seq = {s: (pub, tick) for s, pub, tick in ticks}
-        out = []
-        for c in cmds:
-            hit = by_seq.get(c.sequence)
-            # Same tick: the state goes out right after its command, well within a period.
-            if hit is not None and 0 <= hit[0] - c.publish_time_ns < SAMPLE_TIME * 1e9:
-                out.append((c.publish_time_ns, hit[1]))
-        return out
-    # No sequence numbers: each controller state with the latest command sent before it.
+        # Equal sequence numbers = the same tick, however long the controller was preempted
+        # between its two publishes.
+        by_seq = {s: tick for s, _, tick in ticks}
+        return [(c.publish_time_ns, by_seq[c.sequence]) for c in cmds if c.sequence in by_seq]
+    # No sequence numbers: each controller state with the latest command sent before it, within
+    # a period (the state goes out right after its command).
     ticks.sort(key=lambda t: t[1])
     cmd_pub = np.array([c.publish_time_ns for c in cmds], np.int64)
     cmd_pub.sort()

@@ -209,7 +209,7 @@ def test_killed_bag_is_read_from_its_flushed_chunks(bags, tmp_path):
     run = report.analyse_bag(killed)
     assert run.controller == "pd" and run.case == "case1_nominal"  # from the sidecar's custom data
     assert 0 < run.metrics.samples < int(DURATION * RATE)
-    assert any("not closed" in w for w in run.warnings)
+    assert any("not closed" in w and "par4 bag repair" in w for w in run.warnings)
 
 
 def test_paper_tables_flag_the_duplicate():
