@@ -9,12 +9,16 @@ Times, from the message info rmw hands back with every take (as rosbag2 records 
   it was taken), publish time = the source timestamp (when the publisher sent it), both system
   time; sequence = the publisher's publication sequence number (mod 2**32), so a gap in it is a
   sample the recording lacks.
-- lockstep (use_sim_time): log time = the sim time of the latest /clock *received* before the
-  sample (by received timestamp, not by take order: a sample is never stamped with a later tick's
-  clock because both were taken in the same sweep); samples received before the first /clock get
-  0, the simulation's start (they are NOT dropped: every subscription exists from start-up,
-  independent of the clock). Publish time = log time and no wall time is stored, so lockstep bags
-  stay deterministic; the report's time axis comes from the stamps inside the messages.
+- lockstep (use_sim_time): log time = the sim time of the latest /clock *sent* before the sample
+  was sent (source timestamps, one host clock), i.e. the tick during which it was published. By
+  causality that is the same tick in every run: the controller's command for tick k is sent after
+  the plant sent clock k and before the plant, having received it, sends clock k+1; stamping by
+  receive or take order instead lets the recorder's delivery race decide between k and k+1.
+  Samples are processed in order of reception, which brings every /clock sent before a sample
+  first. Samples sent before the first /clock get 0, the simulation's start (they are NOT
+  dropped: every subscription exists from start-up, independent of the clock). Publish time =
+  log time and no wall time is stored in a lockstep bag; the report's time axis comes from the
+  stamps inside the messages.
 
 Determinism: payloads are re-encoded through the typestore (`canonical`, default on), because Fast
 DDS delivers stale bytes in CDR alignment padding; identical lockstep runs then give identical
@@ -77,7 +81,7 @@ TIME_SEMANTICS = {
         "par4.clock": "system_time",
     },
     "sim": {
-        "par4.log_time": "sim time of the latest /clock received before the message (0 before the first)",
+        "par4.log_time": "sim time of the latest /clock sent before the message was (0 before the first)",
         "par4.publish_time": "log_time",
         "par4.sequence": "publication_sequence_number",
         "par4.clock": "sim_time",
@@ -104,7 +108,7 @@ class Recorder(Node):
         custom.setdefault("git_revision", git_revision())
         self.poll_period = float(self.declare_parameter("poll_period", 0.02).value)
         self.sim = bool(self.get_parameter("use_sim_time").value)
-        self._clock_recv: list[int] = []  # receive times of recent /clock samples (sorted)
+        self._clock_sent: list[int] = []  # send times of recent /clock samples (sorted)
         self._clock_sim: list[int] = []  # their sim times
         self._clock_floor = 0  # sim time before the oldest remembered /clock
         custom.update(TIME_SEMANTICS["sim" if self.sim else "realtime"])
@@ -134,7 +138,7 @@ class Recorder(Node):
         in order of reception; -> count.
 
         /clock is taken last in each pass: every /clock received before a sample taken earlier in
-        the pass is then in hand when that sample's sim time is looked up.
+        the pass is then in hand when that sample's sim time is looked up (lockstep).
         """
         batch: list[Taken] = list(pending)
         for _ in range(max_passes):
@@ -160,9 +164,10 @@ class Recorder(Node):
     def _record(self, topic: str, data: bytes, info: dict) -> None:
         received = _received(info)
         if self.sim:
+            sent = int(info.get("source_timestamp") or 0) or received  # 0: this rmw gives none
             if topic == CLOCK_TOPIC:
-                self._clock_at(received, clock_ns(data))
-            log = publish = self._sim_at(received)
+                self._clock_at(sent, clock_ns(data))
+            log = publish = self._sim_at(sent)
         else:
             log = received or self.get_clock().now().nanoseconds  # 0: this rmw gives no receive time
             publish = int(info.get("source_timestamp") or 0) or log
@@ -176,21 +181,21 @@ class Recorder(Node):
             return
         self.total += 1
 
-    # ---- sim time by reception --------------------------------------------------------------
-    def _clock_at(self, received: int, sim_ns: int) -> None:
-        """Remember that sim time reached `sim_ns` (never backwards) at receive time `received`."""
+    # ---- sim time by send time --------------------------------------------------------------
+    def _clock_at(self, sent: int, sim_ns: int) -> None:
+        """Remember that sim time reached `sim_ns` (never backwards) at send time `sent`."""
         sim_ns = max(sim_ns, self._clock_sim[-1] if self._clock_sim else self._clock_floor)
-        if self._clock_recv and received < self._clock_recv[-1]:
-            received = self._clock_recv[-1]  # keep the history sorted (one reader: never happens)
-        self._clock_recv.append(received)
+        if self._clock_sent and sent < self._clock_sent[-1]:
+            sent = self._clock_sent[-1]  # keep the history sorted (one /clock writer: never happens)
+        self._clock_sent.append(sent)
         self._clock_sim.append(sim_ns)
-        if len(self._clock_recv) > 2 * CLOCK_HISTORY:  # a sweep never spans this many ticks
+        if len(self._clock_sent) > 2 * CLOCK_HISTORY:  # a sweep never spans this many ticks
             self._clock_floor = self._clock_sim[-CLOCK_HISTORY - 1]
-            del self._clock_recv[:-CLOCK_HISTORY], self._clock_sim[:-CLOCK_HISTORY]
+            del self._clock_sent[:-CLOCK_HISTORY], self._clock_sim[:-CLOCK_HISTORY]
 
-    def _sim_at(self, received: int) -> int:
-        """Sim time of the latest /clock received at or before `received` (0 before the first)."""
-        i = bisect.bisect_right(self._clock_recv, received)
+    def _sim_at(self, sent: int) -> int:
+        """Sim time of the latest /clock sent at or before `sent` (0 before the first)."""
+        i = bisect.bisect_right(self._clock_sent, sent)
         return self._clock_sim[i - 1] if i else self._clock_floor
 
     def maybe_flush(self) -> None:

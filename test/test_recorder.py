@@ -512,3 +512,36 @@ def test_sigkill_while_streaming_then_repair(stream_kill_node, ros_env, tmp_path
     assert seen == ros == recovered
     assert recovered == list(range(-1, len(recovered) - 1))  # the probe, then 0, 1, ... : a prefix
     assert flushed <= len(recovered) < sent[0] + 1  # all that was flushed; not all that was sent
+
+
+def test_sim_time_is_looked_up_by_send_time_not_by_arrival(ctx_recorder, tmp_path):
+    """The lockstep race, replayed with the message info it comes with: the command for tick 5 s
+    is sent before the plant sends clock 6 s (the plant waits for it), but reaches the recorder
+    after that clock. It belongs to tick 5 s in every run, whatever the delivery order."""
+    from par4_tools.recorder_node import CLOCK_TOPIC
+
+    _, make = ctx_recorder
+    path = tmp_path / "race"
+    rec = make(path, sim=True)
+    store = bag.typestore()
+    T = store.types
+
+    def clock(sec: int) -> bytes:
+        return bag.serialize(T["rosgraph_msgs/msg/Clock"](clock=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=0)),
+                             "rosgraph_msgs/msg/Clock")
+
+    command = bag.serialize(T["std_msgs/msg/Float64MultiArray"](
+        layout=T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0), data=np.zeros(4)),
+        "std_msgs/msg/Float64MultiArray")
+
+    def info(sent: int, received: int, seq: int) -> dict:
+        return {"source_timestamp": sent, "received_timestamp": received, "publication_sequence_number": seq}
+
+    rec.sweep(pending=[
+        (TC, command, info(sent=150, received=300, seq=1)),  # sent in tick 5 s, arrives after clock 6 s
+        (CLOCK_TOPIC, clock(5), info(sent=100, received=101, seq=1)),
+        (CLOCK_TOPIC, clock(6), info(sent=200, received=201, seq=2)),
+    ])
+    rec.close()
+    logged = {(m.topic, m.sequence): m.log_time_ns for m in bag.iter_raw(path)}
+    assert logged == {(CLOCK_TOPIC, 1): 5 * 10**9, (CLOCK_TOPIC, 2): 6 * 10**9, (TC, 1): 5 * 10**9}
