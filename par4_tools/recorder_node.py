@@ -121,12 +121,18 @@ class Recorder(Node):
             # Offered QoS recorded = the wiring's (every publisher uses it): deterministic connection
             # order and a connection even for a topic that never speaks.
             self.bag.add_topic(TOPICS[key].name, TOPICS[key].type, TOPICS[key].qos)
-        for key in sorted(RECORDED, key=lambda k: TOPICS[k].name == CLOCK_TOPIC):  # /clock last: see sweep
+        # Created /clock first, as the wiring lists it: the lockstep plant starts once the state and
+        # pose readers match, without waiting for the clock reader; created first, that one is
+        # matched by then (measured: created last, tick 0's /clock was lost in 1 of 8 runs;
+        # created first, in none of 8).
+        for key in RECORDED:
             t = TOPICS[key]
             qos = qos_profile(replace(t.qos, depth=max(RECORDER_DEPTH, t.qos.depth)))
             qos.history = HistoryPolicy.KEEP_ALL  # see RECORDER_DEPTH
             self._subs[t.name] = self.create_subscription(
                 msg_class(t), t.name, partial(self._on_message, t.name), qos, raw=True)
+        # Taken /clock last: see sweep.
+        self._take_order = sorted(self._subs.items(), key=lambda item: item[0] == CLOCK_TOPIC)
         self.get_logger().info(f"recording {len(RECORDED)} topics to {bag_path}")
 
     def _on_message(self, topic: str, data: bytes, info: dict) -> None:
@@ -143,7 +149,7 @@ class Recorder(Node):
         batch: list[Taken] = list(pending)
         for _ in range(max_passes):
             taken_this_pass = 0
-            for name, sub in self._subs.items():
+            for name, sub in self._take_order:
                 for _ in range(TAKE_BATCH):
                     try:
                         with sub.handle:
