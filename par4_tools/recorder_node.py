@@ -14,8 +14,8 @@ Times, from the message info rmw hands back with every take (as rosbag2 records 
   causality that is the same tick in every run: the controller's command for tick k is sent after
   the plant sent clock k and before the plant, having received it, sends clock k+1; stamping by
   receive or take order instead lets the recorder's delivery race decide between k and k+1.
-  Samples are processed in order of reception, which brings every /clock sent before a sample
-  first. Samples sent before the first /clock get 0, the simulation's start (they are NOT
+  Samples are processed in order of reception, which brings every /clock a sample was caused by
+  before it. Samples sent before the first /clock get 0, the simulation's start (they are NOT
   dropped: every subscription exists from start-up, independent of the clock). Publish time =
   log time and no wall time is stored in a lockstep bag; the report's time axis comes from the
   stamps inside the messages.
@@ -71,7 +71,7 @@ CLOCK_TOPIC = TOPICS["clock"].name
 # QoS introspection only.
 RECORDER_DEPTH = 1000
 TAKE_BATCH = 200  # samples taken per subscription per pass (see Recorder.sweep)
-CLOCK_HISTORY = 4096  # /clock samples kept for the sim time at reception (20 s of ticks)
+CLOCK_HISTORY = 4096  # /clock samples kept to look up a sample's sim time (20 s of ticks)
 # What the bag's log time, publish time and sequence mean: custom_data, read by `par4 report`.
 TIME_SEMANTICS = {
     "realtime": {
@@ -81,7 +81,7 @@ TIME_SEMANTICS = {
         "par4.clock": "system_time",
     },
     "sim": {
-        "par4.log_time": "sim time of the latest /clock sent before the message was (0 before the first)",
+        "par4.log_time": "sim time of the latest /clock sent before the message was sent (0 before the first)",
         "par4.publish_time": "log_time",
         "par4.sequence": "publication_sequence_number",
         "par4.clock": "sim_time",
