@@ -56,16 +56,21 @@ def node():
     yield from _node()
 
 
-def kill_domain() -> int:
-    """A second private domain for the SIGKILL test: a killed participant stays in discovery until
-    its lease expires (~20 s with Fast DDS), and meanwhile reliable writers of the same topics keep
-    waiting for its acknowledgements; other tests must not meet it."""
-    return 1 + (int(os.environ["ROS_DOMAIN_ID"]) + 49) % 100
+def kill_domain(k: int = 0) -> int:
+    """A private domain per SIGKILL test: a killed participant stays in discovery until its lease
+    expires (~20 s with Fast DDS), and meanwhile reliable writers of the same topics keep waiting
+    for its acknowledgements (and count it as a match); other tests must not meet it."""
+    return 1 + (int(os.environ["ROS_DOMAIN_ID"]) + 49 + 17 * k) % 100
 
 
 @pytest.fixture
 def kill_node():
     yield from _node(kill_domain())
+
+
+@pytest.fixture
+def stream_kill_node():
+    yield from _node(kill_domain(1))
 
 
 def start_recorder(bag_path: Path, env: dict[str, str], *params: str) -> subprocess.Popen:
@@ -336,3 +341,207 @@ def test_identical_runs_give_identical_payloads(node, ros_env, tmp_path):
     n = wiring.STREAM.depth + 300
     first, second = one_run(tmp_path / "a"), one_run(tmp_path / "b")
     assert len(first) == n + 1 and first == second
+
+
+# --- times kept per message (issue 14): the recorder in this process, sweeps under the test's control
+
+
+@pytest.fixture
+def ctx_recorder(tmp_path):
+    """(publishing node, make_recorder) in one private context; the recorder sweeps only when told."""
+    from rclpy.parameter import Parameter
+
+    from par4_tools.recorder_node import Recorder
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    pub_node = rclpy.create_node("times_test_pub", context=ctx)
+    made = []
+
+    def make(path: Path, sim: bool):
+        rec = Recorder(context=ctx, parameter_overrides=[
+            Parameter("bag_path", value=str(path)), Parameter("use_sim_time", value=sim)])
+        made.append(rec)
+        return rec
+
+    yield pub_node, make
+    for rec in made:
+        rec.destroy_node()
+    pub_node.destroy_node()
+    rclpy.try_shutdown(context=ctx)
+
+
+def sweep_until(rec, n: int) -> None:
+    deadline = time.monotonic() + WAIT
+    while rec.total < n:
+        assert time.monotonic() < deadline, f"recorder took {rec.total} of {n}"
+        rec.sweep()
+        time.sleep(0.01)
+
+
+def wait_known(rec, topic: str) -> None:
+    """Until the recorder's reader knows the writer (then nothing published afterwards is missed)."""
+    deadline = time.monotonic() + WAIT
+    while rec._subs[topic].get_publisher_count() == 0:
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+
+
+def test_real_time_log_time_is_reception_and_publish_time_is_sending(ctx_recorder, tmp_path):
+    """Two samples a second apart, taken in one sweep after both were sent: each keeps its own send
+    time (bracketed by the publish call) and a log time from before the second was even sent (the
+    take-time stamping this replaced gave both the same log time, after both)."""
+    pub_node, make = ctx_recorder
+    path = tmp_path / "rt"
+    rec = make(path, sim=False)
+    pub = pub_node.create_publisher(JointState, JS, qos_profile(wiring.STREAM))
+    wait_known(rec, JS)
+    brackets = []
+    for i in range(2):
+        before = time.time_ns()
+        pub.publish(msg_for("joint_states", i))
+        brackets.append((before, time.time_ns()))
+        if i == 0:
+            time.sleep(1.0)
+    sweep_until(rec, 2)
+    rec.close()
+    a, b = bag.iter_raw(path, [JS])
+    for m, (before, after) in zip((a, b), brackets, strict=True):
+        assert before <= m.publish_time_ns <= after  # the source timestamp: set inside publish()
+        assert m.log_time_ns >= m.publish_time_ns  # received after it was sent (one host clock)
+    assert a.log_time_ns < brackets[1][0]  # received before the second sample was sent
+    assert a.sequence >= 1 and b.sequence == a.sequence + 1  # the publisher's sequence numbers
+    custom = bag.read_info(path).custom_data
+    assert custom["par4.log_time"] == "received_timestamp" and custom["par4.publish_time"] == "source_timestamp"
+    # Both readers see it: mcap's reader returns the publish time; rosbags' opens the bag (it returns
+    # only log times: its API has no publish time).
+    with bag.mcap_file(path).open("rb") as f:
+        pubs = [m.publish_time for _, _, m in make_reader(f).iter_messages(topics=[JS])]
+    assert pubs == [a.publish_time_ns, b.publish_time_ns]
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([path]) as reader:
+        assert [t for _, t, _ in reader.messages(connections=[
+            c for c in reader.connections if c.topic == JS])] == [a.log_time_ns, b.log_time_ns]
+
+
+def test_sim_time_log_time_is_the_clock_received_before_each_sample(ctx_recorder, tmp_path):
+    """clock 5 s, state a, clock 6 s, state b, all taken in one sweep: a is logged at 5 s and b at
+    6 s (take order would stamp both with the clock taken last); publish time = log time, so no
+    wall time enters a lockstep bag."""
+    from rosgraph_msgs.msg import Clock
+
+    pub_node, make = ctx_recorder
+    path = tmp_path / "sim"
+    rec = make(path, sim=True)
+    js = pub_node.create_publisher(JointState, JS, qos_profile(wiring.STREAM))
+    clock = pub_node.create_publisher(Clock, wiring.TOPICS["clock"].name, qos_profile(wiring.CLOCK))
+    wait_known(rec, JS)
+    wait_known(rec, wiring.TOPICS["clock"].name)
+    for sec, i in ((5, 0), (6, 1)):
+        clock.publish(Clock(clock=Time(sec=sec, nanosec=0)))
+        time.sleep(0.01)  # distinct receive timestamps
+        js.publish(msg_for("joint_states", i))
+        time.sleep(0.01)
+    sweep_until(rec, 4)
+    rec.close()
+    got = {(m.topic, m.log_time_ns, m.publish_time_ns) for m in bag.iter_raw(path)}
+    assert got == {(wiring.TOPICS["clock"].name, 5 * 10**9, 5 * 10**9), (JS, 5 * 10**9, 5 * 10**9),
+                   (wiring.TOPICS["clock"].name, 6 * 10**9, 6 * 10**9), (JS, 6 * 10**9, 6 * 10**9)}
+    assert bag.read_info(path).custom_data["par4.publish_time"] == "log_time"
+
+
+def test_sigkill_while_streaming_then_repair(stream_kill_node, ros_env, tmp_path):
+    """SIGKILL in the middle of a stream (a chunk is being filled, maybe being written): after
+    `repair` both readers open the bag, its counts are what was recovered, every flushed sample is
+    there, and what is there is exactly a prefix of what was sent: nothing invented or reordered."""
+    import threading
+
+    from par4_tools import bag_tool
+
+    path = tmp_path / "run"
+    env = dict(ros_env, ROS_DOMAIN_ID=str(kill_domain(1)))
+    proc = start_recorder(path, env, "flush_period:=0.05", "chunk_kib:=4")
+    pub = publishers(stream_kill_node)["joint_states"]
+    handshake(path, proc, {JS: (pub, msg_for("joint_states", -1))})
+    sent = [0]
+    streaming = threading.Event()
+    streaming.set()
+
+    def stream() -> None:
+        while streaming.is_set():
+            pub.publish(msg_for("joint_states", sent[0]))
+            sent[0] += 1
+            time.sleep(0.001)
+
+    worker = threading.Thread(target=stream, daemon=True)
+    worker.start()
+    try:
+        wait_sidecar(path, JS, 500, proc)  # well into the stream, several chunks flushed
+        flushed = json.loads((path / bag.SIDECAR).read_text())["counts"][JS]
+        proc.kill()  # while the stream goes on
+        proc.communicate(timeout=WAIT)
+    finally:
+        streaming.clear()
+        worker.join(timeout=WAIT)
+    assert bag.needs_repair(path)
+    recovered = [index_of(JS, bag.deserialize(m.data, m.msgtype)) for m in bag.recover(path) if m.topic == JS]
+
+    result = bag_tool.repair(path)
+    assert result.repaired and bag.needs_repair(path) is None
+    info = bag.read_info(path)
+    assert info.topics[JS].count == len(recovered) == result.messages - sum(
+        1 for m in bag.iter_raw(path) if m.topic != JS)
+    assert json.loads(info.custom_data["par4.message_counts"])[JS] == len(recovered)
+    assert info.custom_data["case"] == METADATA["case"]  # from the sidecar
+    # mcap's seeking reader: summary and every message, with send times and sequences.
+    with bag.mcap_file(path).open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        assert reader.get_summary().statistics.message_count == result.messages
+        seen = []
+        for _, _channel, message, decoded in reader.iter_decoded_messages(topics=[JS]):
+            check_decoded(JS, index_of(JS, decoded), decoded)
+            assert message.publish_time <= message.log_time and message.sequence > 0
+            seen.append(index_of(JS, decoded))
+    # rosbags: the same messages.
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([path]) as reader:
+        ros = [index_of(JS, reader.deserialize(d, c.msgtype)) for c, _, d in reader.messages(
+            connections=[c for c in reader.connections if c.topic == JS])]
+    assert seen == ros == recovered
+    assert recovered == list(range(-1, len(recovered) - 1))  # the probe, then 0, 1, ... : a prefix
+    assert flushed <= len(recovered) < sent[0] + 1  # all that was flushed; not all that was sent
+
+
+def test_sim_time_is_looked_up_by_send_time_not_by_arrival(ctx_recorder, tmp_path):
+    """The lockstep race, replayed with the message info it comes with: the command for tick 5 s
+    is sent before the plant sends clock 6 s (the plant waits for it), but reaches the recorder
+    after that clock. It belongs to tick 5 s in every run, whatever the delivery order."""
+    from par4_tools.recorder_node import CLOCK_TOPIC
+
+    _, make = ctx_recorder
+    path = tmp_path / "race"
+    rec = make(path, sim=True)
+    store = bag.typestore()
+    T = store.types
+
+    def clock(sec: int) -> bytes:
+        return bag.serialize(T["rosgraph_msgs/msg/Clock"](clock=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=0)),
+                             "rosgraph_msgs/msg/Clock")
+
+    command = bag.serialize(T["std_msgs/msg/Float64MultiArray"](
+        layout=T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0), data=np.zeros(4)),
+        "std_msgs/msg/Float64MultiArray")
+
+    def info(sent: int, received: int, seq: int) -> dict:
+        return {"source_timestamp": sent, "received_timestamp": received, "publication_sequence_number": seq}
+
+    rec.sweep(pending=[
+        (TC, command, info(sent=150, received=300, seq=1)),  # sent in tick 5 s, arrives after clock 6 s
+        (CLOCK_TOPIC, clock(5), info(sent=100, received=101, seq=1)),
+        (CLOCK_TOPIC, clock(6), info(sent=200, received=201, seq=2)),
+    ])
+    rec.close()
+    logged = {(m.topic, m.sequence): m.log_time_ns for m in bag.iter_raw(path)}
+    assert logged == {(CLOCK_TOPIC, 1): 5 * 10**9, (CLOCK_TOPIC, 2): 6 * 10**9, (TC, 1): 5 * 10**9}
