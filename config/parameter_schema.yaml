@@ -173,7 +173,7 @@ controller:
   auto_enable: {type: bool, unit: "-", read_only: false,
                 description: "ask the drive bridge to enable (/par4/enable) once, when first active with a plan"}
   reentry_time: {type: double, unit: s, range: "[0, inf)", read_only: false,
-                 description: "after the drives were off, the reference blends from the held pose back into the plan over this time"}
+                 description: "after the drives were off, the path resumes from rest, its time ramping up to full speed over this"}
   realtime_priority: {type: integer, unit: "-", range: "[0, 99]", read_only: true,
                       description: "real time: SCHED_FIFO priority of the loop's threads (0 = off; falls back to nice -10)"}
 
