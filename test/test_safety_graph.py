@@ -147,3 +147,14 @@ def test_a_killed_controller_leaves_torque_off_and_the_plant_alive(attacked_run)
     after = np.abs(effort[t > last_tick + 1e-6]).max(axis=1) > 0
     assert after.size > 20 and int(np.argmin(after)) <= 3 and not after[3:].any()
     assert log.count("watchdog") >= 2
+
+
+def test_a_real_time_bag_holds_tick_0_and_every_state(attacked_run):
+    """The plant's tick 0 waits for its subscribers (the recorder among them) in real time too, and
+    the recorder ends last: the bag has one state per plant tick, from the first."""
+    import re
+
+    bag, _, log = attacked_run
+    ticks = int(re.search(r"after (\d+) ticks", log).group(1))
+    assert len(bag[TOPICS["joint_states"].name]) == ticks + 1
+    assert len(bag[TOPICS["platform_pose"].name]) == ticks + 1
