@@ -43,6 +43,7 @@ os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 50))
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 from par4_msgs_py.wiring import COMMAND_LAYOUT, DIAGNOSTIC_NAMES, SERVICES, TOPICS  # noqa: E402
+from par4_tools.bag import read_all  # noqa: E402
 
 WAIT = 30.0  # s, bound on every wait for a process or a message
 CYCLE = 4  # commands in the commander's cycle of values, two DAC codes apart (see commander())
@@ -323,16 +324,6 @@ def watchdog_hold(kills: int, probe: Probe, log_dir: Path, watchdog_periods: int
 
 
 # ---- 2. stall and real-time start, judged from the bag --------------------------------------------------
-def read_bag(bag: Path) -> dict[str, list]:
-    from rosbags.highlevel import AnyReader
-
-    out: dict[str, list] = {}
-    with AnyReader([bag]) as reader:
-        for conn, _, raw in reader.messages():
-            out.setdefault(conn.topic, []).append(reader.deserialize(raw, conn.msgtype))
-    return out
-
-
 def stall_run(base: Path, probe: Probe) -> tuple[dict[str, list], dict[str, float], str]:
     """One attacked run; returns the bag, the wall times (s) of path start, first enable, SIGSTOP
     and SIGCONT, and a note. The stall comes 2 s into the path as in the test, but never earlier
@@ -356,7 +347,7 @@ def stall_run(base: Path, probe: Probe) -> tuple[dict[str, list], dict[str, floa
             found = re.search(r"reference published: start ([\d.]+) s", log.read_text())
             time.sleep(0.05)
         if found is None:
-            return read_bag(base / "bag"), times, "no plan"
+            return read_all(base / "bag"), times, "no plan"
         times["path"] = float(found.group(1))
         if not probe.wait_for(lambda: any(on for _, on in probe.enabled), 2 * WAIT):
             note = "never enabled"
@@ -382,7 +373,7 @@ def stall_run(base: Path, probe: Probe) -> tuple[dict[str, list], dict[str, floa
     finally:
         for p in sorted(procs, key=lambda p: p.spec.executable == "recorder"):
             stop(p)
-    return read_bag(base / "bag"), times, note
+    return read_all(base / "bag"), times, note
 
 
 def stall_and_start(runs: int, probe: Probe, out: Path) -> None:

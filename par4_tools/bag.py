@@ -383,6 +383,15 @@ def read_info(path: str | Path) -> BagInfo:
     )
 
 
+def read_all(path: str | Path) -> dict[str, list[Any]]:
+    """Every message of a closed bag, decoded (the Jazzy typestore), per topic in log-time order:
+    for tests, benchmarks and short analyses, not for streaming long bags."""
+    out: dict[str, list[Any]] = {}
+    for m in iter_raw(path):
+        out.setdefault(m.topic, []).append(deserialize(m.data, m.msgtype))
+    return out
+
+
 def iter_raw(path: str | Path, topics: Sequence[str] | None = None) -> Iterator[RawMessage]:
     """Messages of a closed bag in log-time order (file order among equal log times), optionally
     only `topics`, with publish time and sequence (mcap's seeking reader: rosbags' drops both)."""
@@ -459,40 +468,9 @@ def needs_repair(path: str | Path) -> str | None:
         return str(exc)
 
 
-def recover(path: str | Path) -> Iterator[RawMessage]:
-    """Messages of a possibly truncated MCAP (a SIGKILLed recording), in file order.
-
-    Scans records linearly and stops quietly at the first incomplete one; every chunk that was
-    completely written is returned whole, a partial chunk not at all.
-    """
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, McapChannel] = {}
-    with mcap_file(path).open("rb") as f:
-        records = StreamReader(f, emit_chunks=True, record_size_limit=1 << 30).records
-        while True:
-            try:
-                record = next(records)
-                inner = _chunk_records(record) if isinstance(record, Chunk) else [record]
-            except StopIteration:
-                return
-            except (McapError, struct.error, EOFError, ValueError):
-                return  # truncated tail: end of what was flushed
-            for rec in inner:
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec
-                elif isinstance(rec, McapChannel):
-                    channels[rec.id] = rec
-                elif isinstance(rec, Message) and rec.channel_id in channels:
-                    ch = channels[rec.channel_id]
-                    schema = schemas.get(ch.schema_id)
-                    yield RawMessage(ch.topic, schema.name if schema else "", rec.log_time, rec.data,
-                                     rec.publish_time, rec.sequence)
-
-
-def recovered_channels(path: str | Path) -> dict[str, tuple[str, list[Qos]]]:
-    """topic -> (msgtype, offered QoS) of every channel a possibly truncated MCAP announced."""
-    out: dict[str, tuple[str, list[Qos]]] = {}
-    schemas: dict[int, str] = {}
+def _complete_records(path: str | Path) -> Iterator[Any]:
+    """The records of a possibly truncated MCAP in file order, chunks opened, stopping quietly at
+    the first incomplete one: every chunk completely written comes whole, a partial one not at all."""
     with mcap_file(path).open("rb") as f:
         records = StreamReader(f, emit_chunks=True, record_size_limit=1 << 30).records
         while True:
@@ -500,13 +478,37 @@ def recovered_channels(path: str | Path) -> dict[str, tuple[str, list[Qos]]]:
                 record = next(records)
                 inner = _chunk_records(record) if isinstance(record, Chunk) else [record]
             except (StopIteration, McapError, struct.error, EOFError, ValueError):
-                return out
-            for rec in inner:
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec.name
-                elif isinstance(rec, McapChannel) and rec.topic not in out:
-                    qos = parse_qos(rec.metadata.get("offered_qos_profiles", "")) if rec.metadata else []
-                    out[rec.topic] = (schemas.get(rec.schema_id, ""), qos)
+                return  # the end, or a truncated tail: the end of what was flushed
+            yield from inner
+
+
+def recover(path: str | Path) -> Iterator[RawMessage]:
+    """Messages of a possibly truncated MCAP (a SIGKILLed recording), in file order."""
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, McapChannel] = {}
+    for rec in _complete_records(path):
+        if isinstance(rec, Schema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, McapChannel):
+            channels[rec.id] = rec
+        elif isinstance(rec, Message) and rec.channel_id in channels:
+            ch = channels[rec.channel_id]
+            schema = schemas.get(ch.schema_id)
+            yield RawMessage(ch.topic, schema.name if schema else "", rec.log_time, rec.data,
+                             rec.publish_time, rec.sequence)
+
+
+def recovered_channels(path: str | Path) -> dict[str, tuple[str, list[Qos]]]:
+    """topic -> (msgtype, offered QoS) of every channel a possibly truncated MCAP announced."""
+    out: dict[str, tuple[str, list[Qos]]] = {}
+    schemas: dict[int, str] = {}
+    for rec in _complete_records(path):
+        if isinstance(rec, Schema):
+            schemas[rec.id] = rec.name
+        elif isinstance(rec, McapChannel) and rec.topic not in out:
+            qos = parse_qos(rec.metadata.get("offered_qos_profiles", "")) if rec.metadata else []
+            out[rec.topic] = (schemas.get(rec.schema_id, ""), qos)
+    return out
 
 
 def _chunk_records(chunk: Chunk) -> list[Any]:

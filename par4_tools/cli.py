@@ -9,6 +9,7 @@
     par4 bag info BAG                     topics, counts, duration, custom data, needs repair?
     par4 bag repair BAG                   make a killed recording readable again (in place)
     par4 experiment [--out DIR] [--cases 1,2,3] [--controllers pd,spd,spd_tde]
+    par4 enable [on|off]                  servo enable / e-stop at the drive bridge (/par4/enable)
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ COMMANDS = {
     "play": "par4_tools.play:main",
     "bag": "par4_tools.bag_tool:main",
     "experiment": "par4_tools.experiment:main",
+    "enable": "par4_tools.enable:main",
 }
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 import rclpy
+from nodeproc import start_node, stop_node
 from rcl_interfaces.srv import DescribeParameters, GetParameters, ListParameters, SetParameters
 from rclpy.parameter import Parameter, parameter_value_to_python
 
@@ -28,20 +29,7 @@ def _env() -> dict[str, str]:
 
 
 def _start(module: str, *params: str) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", module, "--ros-args"]
-    for p in params:
-        cmd += ["-p", p]
-    return subprocess.Popen(cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-
-
-def _stop(proc: subprocess.Popen) -> str:
-    proc.send_signal(2)
-    try:
-        out, _ = proc.communicate(timeout=15)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, _ = proc.communicate()
-    return out
+    return start_node(module, _env(), *params)
 
 
 class Client:
@@ -91,7 +79,7 @@ def graph():
         node.destroy_node()
         rclpy.try_shutdown()
         for p in procs:
-            _stop(p)
+            stop_node(p)
 
 
 def refused(result, *words: str) -> bool:

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
+from nodeproc import start_node, stop_node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
@@ -23,22 +24,7 @@ WAIT = 30.0  # s: generous bound for discovery and start-up, never a timing asse
 
 
 def start_plant(env, *params: str) -> subprocess.Popen:
-    # No --params-file: the node's defaults are config/par4.yaml already, and rcl would let the file's
-    # node section win over -p.
-    cmd = [sys.executable, "-m", "par4_sim.nodes.plant_node", "--ros-args"]
-    for p in params:
-        cmd += ["-p", p]
-    return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-
-
-def stop(proc: subprocess.Popen) -> str:
-    proc.send_signal(2)
-    try:
-        out, _ = proc.communicate(timeout=15)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, _ = proc.communicate()
-    return out
+    return start_node("par4_sim.nodes.plant_node", env, *params)
 
 
 class Probe:
@@ -127,7 +113,7 @@ def test_realtime_plant_without_controller_keeps_torque_off_and_streams(probe, r
         assert probe.spin_until(lambda: int(probe.plant_diag().get("rejected", 0)) >= 2)
         assert all(np.all(np.isfinite(m.position)) for m in probe.states)
     finally:
-        stop(proc)
+        stop_node(proc)
 
 
 def test_lockstep_advances_only_on_commands_and_refuses_a_second_publisher(probe, ros_env):
@@ -161,7 +147,7 @@ def test_lockstep_advances_only_on_commands_and_refuses_a_second_publisher(probe
         assert int(probe.plant_diag()["source_conflicts"]) >= 1
         probe.node.destroy_publisher(silent)
     finally:
-        stop(proc)
+        stop_node(proc)
 
 
 def set_watchdog(probe: Probe, periods: int) -> None:
@@ -215,7 +201,7 @@ def test_realtime_bridge_holds_until_enabled_then_watchdog_trips_within_three_pe
         assert probe.enable().success
         assert probe.spin_until(lambda: np.allclose(probe.states[-1].effort, 0.3, atol=0.05))
     finally:
-        out = stop(proc)
+        out = stop_node(proc)
     assert "torque off, brakes on: node stopping (signal SIGINT)" in out
     assert proc.returncode == 0
 
@@ -227,8 +213,12 @@ def test_estop_bad_layouts_saturation_and_soft_limits(probe, ros_env):
         assert probe.spin_until(lambda: probe.answered >= 20)
         assert probe.enable().success
         assert probe.spin_until(lambda: np.allclose(probe.states[-1].effort, 0.2, atol=0.05))
-        # E-stop: torque off at once and latched while commands keep coming.
-        assert probe.enable(False).success
+        # E-stop, the way an operator gives it (`par4 enable off`): torque off at once and latched
+        # while commands keep coming.
+        estop = subprocess.Popen([sys.executable, "-m", "par4_tools.cli", "enable", "off"], env=ros_env,
+                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        assert probe.spin_until(lambda: estop.poll() is not None, limit=60)  # keep answering meanwhile
+        assert estop.returncode == 0, estop.stdout.read()
         n = len(probe.states)
         assert probe.spin_until(lambda: len(probe.states) >= n + 20)
         assert all(np.allclose(m.effort, 0.0) for m in probe.states[n + 2:])
@@ -244,7 +234,7 @@ def test_estop_bad_layouts_saturation_and_soft_limits(probe, ros_env):
         assert probe.spin_until(lambda: diag_int(probe, "rejected") >= 2)
         # A huge command is clipped at the drive's range, and counted.
         probe.answer = [1e6, 0.0, 0.0, 0.0]
-        assert probe.spin_until(lambda: diag_int(probe, "saturated_ticks") >= 5)
+        assert probe.spin_until(lambda: diag_int(probe, "saturated_ticks") >= 1)  # until the limit stops it
         assert float(probe.plant_diag()["saturation_s"].split(",")[0].split("=")[1]) > 0
         # ... and drives joint 1 towards its soft limit: disabled before it crosses (the brakes hold
         # it short of the limit, well short of the end stop), and the node lives.
@@ -261,8 +251,7 @@ def test_estop_bad_layouts_saturation_and_soft_limits(probe, ros_env):
         assert probe.spin_until(lambda: diag_int(probe, "soft_limit_trips") > trips)
         assert max(m.position[0] for m in probe.states[n:]) <= 0.7854 + 0.011
     finally:
-        proc.send_signal(15)
-        out, _ = proc.communicate(timeout=30)
+        out = stop_node(proc, 15)
     assert "torque off, brakes on: node stopping (signal SIGTERM)" in out
 
 
@@ -283,4 +272,4 @@ def test_a_changed_watchdog_is_honoured(probe, ros_env):
         assert probe.plant_diag().get("watchdog_periods") == "8" or probe.spin_until(
             lambda: probe.plant_diag().get("watchdog_periods") == "8")
     finally:
-        stop(proc)
+        stop_node(proc)

@@ -13,16 +13,15 @@ from __future__ import annotations
 import os
 import signal
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 import rclpy
-from rosbags.highlevel import AnyReader
-from std_srvs.srv import SetBool
 
-from par4_msgs_py.wiring import SERVICES, TOPICS
+from par4_msgs_py.wiring import TOPICS
 from par4_sim import offline
+from par4_tools.bag import read_all
+from par4_tools.enable import request
 from par4_tools.graph import REALTIME_START_DELAY, GraphConfig, build
 from par4_tools.launch import start, stop
 
@@ -32,30 +31,6 @@ WAIT = 60.0
 
 def stamp(m) -> float:
     return m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
-
-
-def read_bag(bag: Path) -> dict[str, list]:
-    out: dict[str, list] = {}
-    with AnyReader([bag]) as reader:
-        for conn, _, raw in reader.messages():
-            out.setdefault(conn.topic, []).append(reader.deserialize(raw, conn.msgtype))
-    return out
-
-
-def enable() -> bool:
-    node = rclpy.create_node("safety_operator")
-    try:
-        client = node.create_client(SetBool, SERVICES["enable"].name)
-        assert client.wait_for_service(timeout_sec=WAIT)
-        for _ in range(20):  # like an operator: again, if the bridge saw no command in the last period
-            future = client.call_async(SetBool.Request(data=True))
-            rclpy.spin_until_future_complete(node, future, timeout_sec=WAIT)
-            if future.result() is not None and future.result().success:
-                return True
-            time.sleep(0.1)
-        return False
-    finally:
-        node.destroy_node()
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +51,10 @@ def attacked_run(tmp_path_factory):
         time.sleep(0.5)
         ctrl.send_signal(signal.SIGCONT)
         time.sleep(0.3)
-        assert enable(), "the operator's re-enable was refused"
+        operator = rclpy.create_node("safety_operator")
+        ok, why = request(operator, True)  # what `par4 enable on` does
+        operator.destroy_node()
+        assert ok, f"the operator's re-enable was refused: {why}"
         time.sleep(1.5)
         ctrl.kill()  # SIGKILL: no goodbye from the controller
         time.sleep(0.5)
@@ -85,7 +63,7 @@ def attacked_run(tmp_path_factory):
         rclpy.try_shutdown()
         for p in sorted(procs, key=lambda p: p.spec.executable == "recorder"):
             stop(p)
-    return read_bag(base / "bag"), plant_alive, (base / "plant.log").read_text()
+    return read_all(base / "bag"), plant_alive, (base / "plant.log").read_text()
 
 
 def effort_trace(bag) -> tuple[np.ndarray, np.ndarray]:

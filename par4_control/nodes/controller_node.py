@@ -62,7 +62,6 @@ from par4_msgs_py.wiring import (
 )
 
 LIVE = set(GAIN_NAMES) | {"controller_type", "delay_steps", "accel_filter_hz"}
-TIMEOUTS = {"state_timeout", "reference_timeout", "blend_time", "reentry_time"}
 # The loop answers the newest state only: a reliable reader that keeps one sample.
 LATEST_STATE = QoS(reliable=True, transient_local=False, depth=1)
 # auto_enable asks only once the loop has run this many ticks in a row with a plan and a fresh state,
@@ -383,11 +382,7 @@ class ControllerNode(Node):
         for prm in changes:
             value = prm.value
             updated[prm.name] = list(value) if hasattr(value, "__len__") and not isinstance(value, str) else value
-        names = {prm.name for prm in changes}
-        for name in names & TIMEOUTS:
-            value = updated[name]
-            if not isinstance(value, float | int) or not np.isfinite(value) or value < 0:
-                return self._refuse(f"{name} must be a finite number >= 0 s")
+        names = {prm.name for prm in changes}  # each value passed its schema range already
         if names & (LIVE | {"blend_time"}):
             try:
                 candidate = Gains.from_params(updated)

@@ -186,12 +186,8 @@ class PlantNode(Node):
         return (q < self.q_min) | (q > self.q_max)
 
     def on_set_parameters(self, changes) -> SetParametersResult:
-        for prm in changes:
-            if prm.name == "watchdog_periods":
-                value = prm.value
-                if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= 20:
-                    return SetParametersResult(successful=False,
-                                               reason="watchdog_periods must be an integer in [1, 20] periods")
+        """The one live parameter, honoured from the next period (its range is the schema's, checked
+        before this runs: runtime.add_schema_check)."""
         for prm in changes:
             if prm.name == "watchdog_periods":
                 self.watchdog = int(prm.value)  # honoured from the next period
