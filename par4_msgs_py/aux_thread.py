@@ -46,8 +46,13 @@ class AuxThread:
         self._thread.start()
 
     def _spin(self) -> None:
-        try:  # slow work never competes with the loop at real-time priority
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        # Slow work never competes with the loop at its priority, but when the loop runs on
+        # SCHED_FIFO this thread stays real-time at the lowest priority: it shares the GIL with the
+        # loop, and a holder that ordinary processes could preempt would stall the loop behind it
+        # (priority inversion through the GIL: one false watchdog trip in 10,000 periods under load).
+        try:
+            if os.sched_getscheduler(0) == os.SCHED_FIFO:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
         except (OSError, AttributeError):
             pass
         while not self._stop.is_set() and self.node.context.ok():
