@@ -90,6 +90,11 @@ class Topic:
     publisher: str
     subscribers: tuple[str, ...]
     layout: Layout | None = None
+    # Where a message says which sim time it belongs to, for a lockstep bag's log time: "header"
+    # (a leading builtin_interfaces/Time, header.stamp, on the sim clock), "row0" (the first
+    # value of the data: the controller state's tick time), or "clock" (none: the latest /clock
+    # sent before it).
+    sim_time: str = "clock"
 
     @property
     def module_class(self) -> tuple[str, str]:
@@ -142,21 +147,21 @@ TOPICS: dict[str, Topic] = {
         f"{NAMESPACE}/joint_states", "sensor_msgs/msg/JointState", STREAM, "200 Hz",
         "position rad, velocity rad/s, effort N·m (drive output: the command after saturation, DAC, "
         "delay and torque-off; before efficiency loss)",
-        "plant", ("controller", "recorder"),
+        "plant", ("controller", "recorder"), sim_time="header",
     ),
     "platform_pose": Topic(
         f"{NAMESPACE}/platform_pose", "geometry_msgs/msg/PoseStamped", STREAM, "200 Hz",
-        "m; orientation = yaw theta about z", "plant", ("trajectory_generator", "recorder"),
+        "m; orientation = yaw theta about z", "plant", ("trajectory_generator", "recorder"), sim_time="header",
     ),
     "reference": Topic(
         f"{NAMESPACE}/reference", "trajectory_msgs/msg/JointTrajectory", LATCHED,
         "once per plan (5 ms samples)", "rad, rad/s, rad/s²; header.stamp = plan start time",
-        "trajectory_generator", ("controller", "recorder"),
+        "trajectory_generator", ("controller", "recorder"), sim_time="header",
     ),
     "task_reference": Topic(
         f"{NAMESPACE}/task_reference", "trajectory_msgs/msg/JointTrajectory", LATCHED,
         "once per plan (5 ms samples)", "x, y, z in m, theta in rad (and rates)",
-        "trajectory_generator", ("recorder",),
+        "trajectory_generator", ("recorder",), sim_time="header",
     ),
     "torque_command": Topic(
         f"{NAMESPACE}/torque_command", "std_msgs/msg/Float64MultiArray", STREAM, "200 Hz",
@@ -165,7 +170,7 @@ TOPICS: dict[str, Topic] = {
     "controller_state": Topic(
         f"{NAMESPACE}/controller_state", "std_msgs/msg/Float64MultiArray", STREAM, "200 Hz",
         "rad, rad/s; N_hat, tau in N·m; u in rad/s²", "controller", ("recorder",),
-        CONTROLLER_STATE_LAYOUT,
+        CONTROLLER_STATE_LAYOUT, sim_time="row0",
     ),
     "fault_state": Topic(
         f"{NAMESPACE}/fault_state", "std_msgs/msg/Float64MultiArray", SCHEDULE,
@@ -180,11 +185,11 @@ TOPICS: dict[str, Topic] = {
     ),
     "diagnostics": Topic(
         "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", STREAM, "1 Hz + on every safety change", "-",
-        "plant, controller", ("recorder",),
+        "plant, controller", ("recorder",), sim_time="header",
     ),
     "parameter_events": Topic(
         "/parameter_events", "rcl_interfaces/msg/ParameterEvent", STREAM, "on change", "-",
-        "every node", ("recorder",),
+        "every node", ("recorder",),  # stamped by each node's clock: wall time in some (ik_service)
     ),
 }
 

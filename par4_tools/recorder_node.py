@@ -9,8 +9,12 @@ Times, from the message info rmw hands back with every take (as rosbag2 records 
   it was taken), publish time = the source timestamp (when the publisher sent it), both system
   time; sequence = the publisher's publication sequence number (mod 2**32), so a gap in it is a
   sample the recording lacks.
-- lockstep (use_sim_time): log time = the sim time of the latest /clock *sent* before the sample
-  was sent (source timestamps, one host clock), i.e. the tick during which it was published. By
+- lockstep (use_sim_time): log time = the sim time the message names itself where it does (wiring's
+  Topic.sim_time: a header stamp, the controller state's tick time), else the sim time of the
+  latest /clock *sent* before the sample was sent (source timestamps, one host clock), i.e. the
+  tick during which it was published. A message's own stamp settles what send order cannot: the
+  controller state goes out after the command the plant is waiting for, so it may be sent after the
+  next /clock. By
   causality that is the same tick in every run: the controller's command for tick k is sent after
   the plant sent clock k and before the plant, having received it, sends clock k+1; stamping by
   receive or take order instead lets the recorder's delivery race decide between k and k+1.
@@ -62,7 +66,7 @@ from par4_msgs_py.convert import msg_class, qos_profile
 from par4_msgs_py.runtime import stop_on_signals
 from par4_msgs_py.wiring import RECORDED, TOPICS
 
-from .bag import DEFAULT_CHUNK_BYTES, BagError, BagWriter, git_revision
+from .bag import DEFAULT_CHUNK_BYTES, BagError, BagWriter, deserialize, git_revision
 
 CLOCK_TOPIC = TOPICS["clock"].name
 # Reader history: KEEP_ALL. With KEEP_LAST 1000 a burst of more than 1000 samples on one topic
@@ -81,7 +85,8 @@ TIME_SEMANTICS = {
         "par4.clock": "system_time",
     },
     "sim": {
-        "par4.log_time": "sim time of the latest /clock sent before the message was sent (0 before the first)",
+        "par4.log_time": "the sim time the message names (header stamp; the controller state's tick time), "
+                         "else that of the latest /clock sent before it (0 before the first)",
         "par4.publish_time": "log_time",
         "par4.sequence": "publication_sequence_number",
         "par4.clock": "sim_time",
@@ -111,6 +116,8 @@ class Recorder(Node):
         self._clock_sent: list[int] = []  # send times of recent /clock samples (sorted)
         self._clock_sim: list[int] = []  # their sim times
         self._clock_floor = 0  # sim time before the oldest remembered /clock
+        self._sim_time_source = {TOPICS[k].name: TOPICS[k].sim_time for k in RECORDED}
+        self._msgtype = {TOPICS[k].name: TOPICS[k].type for k in RECORDED}
         custom.update(TIME_SEMANTICS["sim" if self.sim else "realtime"])
         self.bag = BagWriter(bag_path, custom, chunk_bytes=chunk_kib * 1024)
         self.total = 0
@@ -173,7 +180,9 @@ class Recorder(Node):
             sent = int(info.get("source_timestamp") or 0) or received  # 0: this rmw gives none
             if topic == CLOCK_TOPIC:
                 self._clock_at(sent, clock_ns(data))
-            log = publish = self._sim_at(sent)
+            log = publish = self._own_sim_time(topic, data)
+            if log is None:
+                log = publish = self._sim_at(sent)
         else:
             log = received or self.get_clock().now().nanoseconds  # 0: this rmw gives no receive time
             publish = int(info.get("source_timestamp") or 0) or log
@@ -188,6 +197,19 @@ class Recorder(Node):
         self.total += 1
 
     # ---- sim time by send time --------------------------------------------------------------
+    def _own_sim_time(self, topic: str, data: bytes) -> int | None:
+        """The sim time a message names itself (wiring's Topic.sim_time), or None: the order in
+        which two processes send is not determined, what a message says about itself is."""
+        source = self._sim_time_source.get(topic, "clock")
+        try:
+            if source == "header":
+                return clock_ns(data)  # a leading builtin_interfaces/Time, the same CDR as a Clock
+            if source == "row0":
+                return int(round(float(deserialize(data, self._msgtype[topic]).data[0]) * 1e9))
+        except (struct.error, IndexError, ValueError, TypeError):
+            return None  # malformed: fall back on the clock (the sample is recorded all the same)
+        return None
+
     def _clock_at(self, sent: int, sim_ns: int) -> None:
         """Remember that sim time reached `sim_ns` (never backwards) at send time `sent`."""
         sim_ns = max(sim_ns, self._clock_sim[-1] if self._clock_sim else self._clock_floor)

@@ -231,13 +231,11 @@ def test_realtime_bag_timing_equals_a_live_probe(tmp_path, monkeypatch):
 
 
 # Lockstep topics whose every record (log time, publish time, sequence, payload) is the same in two
-# identical runs: each is sent causally between clock k and clock k+1 (the joint reference before
-# tick 1: the controller waits for it). The controller state goes out after the command the plant
-# is waiting for, and the task reference after the joint reference, so either may be sent after
-# the next clock (payloads and sequences are still identical); /diagnostics, /parameter_events and
-# the fault injector's periodic re-publication run on wall-clock timers.
+# identical runs: each names its own sim time (a header stamp, the controller state's tick time) or
+# is sent causally between clock k and clock k+1 (the command the plant waits for); /diagnostics,
+# /parameter_events and the fault injector's periodic re-publication run on wall-clock timers.
 CAUSAL = tuple(wiring.TOPICS[k].name for k in ("clock", "joint_states", "platform_pose", "torque_command",
-                                                "reference"))
+                                                "controller_state", "reference", "task_reference"))
 
 
 def test_identical_lockstep_runs_give_identical_records(tmp_path, monkeypatch):
@@ -254,8 +252,6 @@ def test_identical_lockstep_runs_give_identical_records(tmp_path, monkeypatch):
     for topic in CAUSAL:
         # Keyed by sequence number: a sample one run missed at start-up shifts nothing.
         common = {k for k in a if k[0] == topic} & {k for k in b if k[0] == topic}
-        assert len(common) > (100 if topic != CAUSAL[-1] else 0), topic
-        assert all(a[k] == b[k] for k in common), topic
-    for topic in (CS, wiring.TOPICS["task_reference"].name):
-        common = {k for k in a if k[0] == topic} & {k for k in b if k[0] == topic}
-        assert common and all(a[k][1] == b[k][1] for k in common), topic  # same payloads
+        assert len(common) > (0 if "reference" in topic else 100), topic
+        differ = [(k, a[k][0], b[k][0]) for k in sorted(common) if a[k] != b[k]]
+        assert not differ, (topic, differ[:5])

@@ -26,6 +26,7 @@ from mcap_ros2.decoder import DecoderFactory  # noqa: E402
 from rclpy.duration import Duration  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from par4_msgs_py import wiring  # noqa: E402
 from par4_msgs_py.convert import joint_state, pack, qos_profile  # noqa: E402
@@ -300,21 +301,22 @@ def test_sim_time_keeps_samples_from_before_clock_starts(node, ros_env, tmp_path
 
     path = tmp_path / "sim"
     proc = start_recorder(path, ros_env, "use_sim_time:=true")
-    js = node.create_publisher(JointState, JS, qos_profile(wiring.STREAM))
+    # Commands name no sim time of their own (wiring Topic.sim_time "clock"): the clock's rule applies.
+    js = node.create_publisher(Float64MultiArray, TC, qos_profile(wiring.STREAM))
     clock = node.create_publisher(Clock, wiring.TOPICS["clock"].name, qos_profile(wiring.CLOCK))
-    handshake(path, proc, {JS: (js, msg_for("joint_states", -1))})
+    handshake(path, proc, {TC: (js, msg_for("torque_command", -1))})
     for i in range(3):  # no /clock yet
-        js.publish(msg_for("joint_states", i))
-    wait_sidecar(path, JS, 4, proc)
+        js.publish(msg_for("torque_command", i))
+    wait_sidecar(path, TC, 4, proc)
     # The first /clock, 5 s; recorded (taken) before the next samples are published.
     handshake(path, proc, {wiring.TOPICS["clock"].name: (clock, Clock(clock=Time(sec=5, nanosec=0)))})
     for i in range(3, 6):
-        js.publish(msg_for("joint_states", i))
+        js.publish(msg_for("torque_command", i))
     assert js.wait_for_all_acked(Duration(seconds=WAIT))
     rc, out = stop(proc, signal.SIGINT)
     assert rc == 0, out
     logged = [(index_of(m.topic, bag.deserialize(m.data, m.msgtype)), m.log_time_ns)
-              for m in bag.iter_raw(path, [JS])]
+              for m in bag.iter_raw(path, [TC])]
     assert sorted(logged) == [(-1, 0), (0, 0), (1, 0), (2, 0), (3, 5 * 10**9), (4, 5 * 10**9), (5, 5 * 10**9)]
     assert "/clock" in bag.read_info(path).custom_data["par4.log_time"]
 
@@ -426,29 +428,49 @@ def test_real_time_log_time_is_reception_and_publish_time_is_sending(ctx_recorde
 
 
 def test_sim_time_log_time_is_the_clock_received_before_each_sample(ctx_recorder, tmp_path):
-    """clock 5 s, state a, clock 6 s, state b, all taken in one sweep: a is logged at 5 s and b at
-    6 s (take order would stamp both with the clock taken last); publish time = log time, so no
-    wall time enters a lockstep bag."""
+    """clock 5 s, command a, clock 6 s, command b, all taken in one sweep: a is logged at 5 s and b
+    at 6 s (take order would stamp both with the clock taken last); publish time = log time, so no
+    wall time enters a lockstep bag. (Commands carry no stamp: the clock's rule applies to them.)"""
     from rosgraph_msgs.msg import Clock
 
     pub_node, make = ctx_recorder
     path = tmp_path / "sim"
     rec = make(path, sim=True)
-    js = pub_node.create_publisher(JointState, JS, qos_profile(wiring.STREAM))
+    js = pub_node.create_publisher(Float64MultiArray, TC, qos_profile(wiring.STREAM))
     clock = pub_node.create_publisher(Clock, wiring.TOPICS["clock"].name, qos_profile(wiring.CLOCK))
-    wait_known(rec, JS)
+    wait_known(rec, TC)
     wait_known(rec, wiring.TOPICS["clock"].name)
     for sec, i in ((5, 0), (6, 1)):
         clock.publish(Clock(clock=Time(sec=sec, nanosec=0)))
         time.sleep(0.01)  # distinct receive timestamps
-        js.publish(msg_for("joint_states", i))
+        js.publish(msg_for("torque_command", i))
         time.sleep(0.01)
     sweep_until(rec, 4)
     rec.close()
     got = {(m.topic, m.log_time_ns, m.publish_time_ns) for m in bag.iter_raw(path)}
-    assert got == {(wiring.TOPICS["clock"].name, 5 * 10**9, 5 * 10**9), (JS, 5 * 10**9, 5 * 10**9),
-                   (wiring.TOPICS["clock"].name, 6 * 10**9, 6 * 10**9), (JS, 6 * 10**9, 6 * 10**9)}
+    assert got == {(wiring.TOPICS["clock"].name, 5 * 10**9, 5 * 10**9), (TC, 5 * 10**9, 5 * 10**9),
+                   (wiring.TOPICS["clock"].name, 6 * 10**9, 6 * 10**9), (TC, 6 * 10**9, 6 * 10**9)}
     assert bag.read_info(path).custom_data["par4.publish_time"] == "log_time"
+
+
+def test_sim_time_of_a_stamped_message_is_its_own_stamp(ctx_recorder, tmp_path):
+    """A joint state names its tick (header.stamp): logged there whatever /clock was sent around it."""
+    from rosgraph_msgs.msg import Clock
+
+    pub_node, make = ctx_recorder
+    path = tmp_path / "stamped"
+    rec = make(path, sim=True)
+    js = pub_node.create_publisher(JointState, JS, qos_profile(wiring.STREAM))
+    clock = pub_node.create_publisher(Clock, wiring.TOPICS["clock"].name, qos_profile(wiring.CLOCK))
+    wait_known(rec, JS)
+    wait_known(rec, wiring.TOPICS["clock"].name)
+    clock.publish(Clock(clock=Time(sec=9, nanosec=0)))
+    time.sleep(0.01)
+    js.publish(msg_for("joint_states", 3))  # stamped tick 3 = 15 ms
+    sweep_until(rec, 2)
+    rec.close()
+    got = {(m.topic, m.log_time_ns) for m in bag.iter_raw(path)}
+    assert (JS, 15_000_000) in got and (wiring.TOPICS["clock"].name, 9 * 10**9) in got
 
 
 def test_sigkill_while_streaming_then_repair(stream_kill_node, ros_env, tmp_path):
