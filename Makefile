@@ -1,6 +1,7 @@
 # par4: `make run` (the paper's experiment) and `make test` do all set-up on a fresh machine.
 # The venv (.venv) is built from requirements.txt (the one place dependencies are pinned), the
-# interface package par4_msgs is built into it, and par4 itself is installed editable.
+# interface package par4_msgs is built into it, par4 itself is installed editable, and the real
+# launch / ros2cli are installed from source archives where present (tools/install_ros2_tools.sh).
 SHELL := /bin/bash
 PYTHON ?= python3
 VENV := .venv
@@ -8,9 +9,9 @@ PY := $(VENV)/bin/python
 PIP_FILTER := grep -v "^WARNING: Location 'file:" || true
 OUT ?= out/experiment
 
-.PHONY: setup run test lint bench clean
+.PHONY: setup ros2-tools run test lint bench clean
 
-setup: $(VENV)/.deps.stamp $(VENV)/.par4_msgs.stamp $(VENV)/.par4.stamp
+setup: $(VENV)/.deps.stamp $(VENV)/.par4_msgs.stamp $(VENV)/.par4.stamp ros2-tools
 
 $(VENV)/.deps.stamp: requirements.txt
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -25,6 +26,11 @@ $(VENV)/.par4.stamp: $(VENV)/.deps.stamp setup.py setup.cfg
 	@echo "[setup] installing par4 (editable) into $(VENV)"
 	@set -o pipefail; $(PY) -m pip install -q --no-deps --no-build-isolation -e . 2>&1 | $(PIP_FILTER)
 	@touch $@
+
+# The real launch / launch_ros / ros2cli from their source archives, where those are on the machine
+# (the script skips, saying so, where they are not; it is a no-op when up to date).
+ros2-tools: $(VENV)/.par4_msgs.stamp
+	@bash tools/install_ros2_tools.sh $(VENV)
 
 run: setup
 	$(VENV)/bin/par4 experiment --out $(OUT)

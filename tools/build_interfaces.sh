@@ -1,28 +1,30 @@
 #!/usr/bin/env bash
-# Build the typed interface package par4_msgs (interfaces/par4_msgs) with plain CMake and
-# install it INTO the venv prefix, next to the ROS 2 Jazzy wheels, so that
+# Build a rosidl interface package (default: par4_msgs, interfaces/par4_msgs) with plain CMake
+# and install it INTO the venv prefix, next to the ROS 2 Jazzy wheels, so that
 #     VENV/bin/python -c "from par4_msgs.srv import SolveIK"
-# works with no extra environment at run time.
+# works with no extra environment at run time. tools/install_ros2_tools.sh builds
+# composition_interfaces (which launch_ros imports) the same way.
 #
-# Usage: tools/build_interfaces.sh VENV_DIR
+# Usage: tools/build_interfaces.sh VENV_DIR [PACKAGE_SOURCE_DIR]
 #
-# Idempotent: a second call returns at once while VENV/.par4_msgs.stamp is newer than every
-# file in interfaces/par4_msgs/ and this script (and the installed package is still there).
+# Idempotent: a second call returns at once while VENV/.<package>.stamp is newer than every
+# file in the package's source and this script (and the installed package is still there).
 # Needs cmake >= 3.20, a C/C++ compiler and the headers of the venv's Python.
 set -euo pipefail
 
 say() { printf 'build_interfaces: %s\n' "$*"; }
 die() { printf 'build_interfaces: error: %s\n' "$*" >&2; exit 1; }
 
-[ $# -eq 1 ] || { echo "usage: $0 VENV_DIR" >&2; exit 2; }
+[ $# -ge 1 ] && [ $# -le 2 ] || { echo "usage: $0 VENV_DIR [PACKAGE_SOURCE_DIR]" >&2; exit 2; }
 [ -x "$1/bin/python" ] || die "$1/bin/python not found: not a venv"
 
 VENV=$(cd "$1" && pwd)
 REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 SELF="$REPO/tools/build_interfaces.sh"
-SRC="$REPO/interfaces/par4_msgs"
-BUILD="$REPO/build/par4_msgs"
-STAMP="$VENV/.par4_msgs.stamp"
+SRC=$(cd "${2:-$REPO/interfaces/par4_msgs}" && pwd)
+PKG=$(basename "$SRC")
+BUILD="$REPO/build/$PKG"
+STAMP="$VENV/.$PKG.stamp"
 PY="$VENV/bin/python"
 
 # The venv's site-packages (relative to the prefix) and its Python and NumPy header directories.
@@ -37,8 +39,8 @@ except ImportError:
     print("")' "$VENV")
 [ -n "${PYINSTALL:-}" ] && [ -n "${PYINC:-}" ] || die "could not query $PY"
 [ -n "${NPINC:-}" ] || die "NumPy is not installed in $VENV"
-INDEX_ENTRY="$VENV/share/ament_index/resource_index/packages/par4_msgs"
-MODULE_DIR="$VENV/$PYINSTALL/par4_msgs"
+INDEX_ENTRY="$VENV/share/ament_index/resource_index/packages/$PKG"
+MODULE_DIR="$VENV/$PYINSTALL/$PKG"
 
 # --- Rewrite the wheels' exported CMake configs ------------------------------------------------
 # The *__rosidl_generator_pyExport.cmake files of the wheels name the Python and NumPy include
@@ -60,7 +62,7 @@ fi
 if [ -f "$STAMP" ] && [ -f "$INDEX_ENTRY" ] && [ -f "$MODULE_DIR/srv/__init__.py" ] \
    && [ -z "$(find "$SRC" "$SELF" -newer "$STAMP" -print -quit)" ]; then
   touch "$STAMP"  # so that make, which also compares it with the venv's own stamp, sees it fresh
-  say "par4_msgs is up to date in $VENV"
+  say "$PKG is up to date in $VENV"
   exit 0
 fi
 
@@ -90,7 +92,7 @@ mkdir -p "$BUILD"
 gen=()
 if [ ! -f "$BUILD/CMakeCache.txt" ] && command -v ninja >/dev/null; then gen=(-G Ninja); fi
 
-say "configuring par4_msgs (prefix $VENV)"
+say "configuring $PKG (prefix $VENV)"
 cmake -S "$SRC" -B "$BUILD" "${gen[@]}" \
   -DCMAKE_BUILD_TYPE=Release \
   -DCMAKE_INSTALL_PREFIX="$VENV" \
@@ -120,8 +122,9 @@ cmake --install "$BUILD" >"$BUILD/install.log" 2>&1 \
 [ -f "$MODULE_DIR/srv/__init__.py" ] || die "generated Python package missing: $MODULE_DIR"
 ( cd / && env -u AMENT_PREFIX_PATH -u CMAKE_PREFIX_PATH -u LD_LIBRARY_PATH \
     -u _ROS_WHEELS_BOOTSTRAP_COMPLETE \
-    "$PY" -c 'from par4_msgs.srv import SolveIK; SolveIK.Request(); SolveIK.Response()' ) \
-  || die "par4_msgs was installed but does not import"
+    "$PY" -c "import importlib, sys; srv = importlib.import_module(sys.argv[1] + '.srv')
+[getattr(srv, n).Request() for n in dir(srv) if hasattr(getattr(srv, n), 'Request')]" "$PKG" ) \
+  || die "$PKG was installed but does not import"
 
 touch "$STAMP"
-say "par4_msgs built and installed in $((SECONDS - start)) s"
+say "$PKG built and installed in $((SECONDS - start)) s"
