@@ -26,16 +26,23 @@ class NodeSpec:
     def module(self) -> str:
         return EXECUTABLES[self.executable].split(":")[0]
 
-    def ros_args(self, override_dir: Path) -> list[str]:
-        """--ros-args for this node; its overrides go into a node-specific params file, because rcl
-        lets a node's own section in a params file win over `-p` (which applies as `/**`)."""
-        args = ["--ros-args"]
-        for f in self.params_files:
-            args += ["--params-file", f]
+    def params_file_list(self, override_dir: Path) -> list[str]:
+        """The params files this node gets, in order: the shared ones, then its overrides written
+        under its own name. rcl lets a node's own section of a params file win over `-p` and over
+        `/**` sections (where launch_ros puts dict parameters), so overrides given any other way
+        would lose to config/par4.yaml's section for the node."""
+        files = list(self.params_files)
         if self.params:
             path = override_dir / f"{self.executable}.params.yaml"
             path.write_text(yaml.safe_dump({self.executable: {"ros__parameters": nest(self.params)}}))
-            args += ["--params-file", str(path)]
+            files.append(str(path))
+        return files
+
+    def ros_args(self, override_dir: Path) -> list[str]:
+        """--ros-args for this node (see params_file_list)."""
+        args = ["--ros-args"]
+        for f in self.params_file_list(override_dir):
+            args += ["--params-file", f]
         return args
 
 

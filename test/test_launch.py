@@ -39,8 +39,8 @@ def test_malformed_scenario_is_refused_at_start(tmp_path):
 
 
 def test_ros_launch_file_builds_the_same_graph():
-    """launch/par4.launch.py cannot run here (no launch wheels); it must at least take its nodes from
-    par4_tools.graph.build, so it cannot drift from `par4 launch`."""
+    """launch/par4.launch.py takes its nodes from par4_tools.graph.build, so it cannot drift from
+    `par4 launch` (test_ros_launch.py runs it under the real launch system where installed)."""
     import ast
 
     from par4_control.config import CONFIG_DIR
@@ -50,6 +50,6 @@ def test_ros_launch_file_builds_the_same_graph():
     assert ("par4_tools.graph", "build") in imports and ("par4_tools.graph", "GraphConfig") in imports
     calls = {n.func.id for n in ast.walk(tree) if isinstance(n, ast.Call) and isinstance(n.func, ast.Name)}
     assert "build" in calls
-    args = {n.args[0].value for n in ast.walk(tree) if isinstance(n, ast.Call)
-            and getattr(n.func, "id", "") == "DeclareLaunchArgument"}
-    assert args == {"controller", "scenario", "mode", "bag"}
+    arguments = next(n.value for n in ast.walk(tree) if isinstance(n, ast.Assign)
+                     and getattr(n.targets[0], "id", "") == "ARGUMENTS")
+    assert {k.value for k in arguments.keys} == {"controller", "scenario", "mode", "bag", "duration", "params_file"}

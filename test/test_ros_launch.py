@@ -1,0 +1,238 @@
+"""launch/par4.launch.py under the real ROS 2 launch system (launch, launch_ros, ros2launch, installed
+from their sources by `make setup`; these tests skip where they are not installed).
+
+- Every argument combination: the parameters each node really receives, read back by rcl itself
+  (an rclpy node created with the launch's own --params-file arguments), not by re-reading our code.
+- End to end with `ros2 launch`: a realtime run is controlled (non-zero torque applied by the plant)
+  and ends by itself; a lockstep bag holds tick 0 and every later tick, and the launch ends by
+  itself when the path is done; a terminal's Ctrl-C (SIGINT to the whole process group, and
+  launch's own SIGINT on top) stops every node cleanly.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import itertools
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+launch_ros = pytest.importorskip("launch_ros", reason="launch_ros not installed (make setup installs it from "
+                                 "/work/shared/ros2-sources where those archives are present)")
+
+from launch.actions import DeclareLaunchArgument, OpaqueFunction  # noqa: E402
+
+from launch import LaunchContext  # noqa: E402
+from par4_control.config import CONFIG_DIR, load_node_params  # noqa: E402
+from par4_msgs_py.wiring import EXECUTABLES, TOPICS  # noqa: E402
+
+REPO = CONFIG_DIR.parent
+LAUNCH_FILE = REPO / "launch" / "par4.launch.py"
+CONTROL_NODES = {"plant", "fault_injector", "ik_service", "controller", "trajectory_generator"}
+SCENARIO = REPO / "config" / "scenarios" / "case2_delay.yaml"
+
+
+def _launch_module():
+    spec = importlib.util.spec_from_file_location("par4_launch_file", LAUNCH_FILE)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def evaluate(args: dict[str, str]) -> dict[str, list[str]]:
+    """node name -> its --ros-args parameter arguments, as launch_ros builds them for these args."""
+    context = LaunchContext()
+    context.launch_configurations.update(args)
+    nodes = []
+    for entity in _launch_module().generate_launch_description().entities:
+        if isinstance(entity, DeclareLaunchArgument):
+            entity.visit(context)  # the default where not given; refuses a value outside its choices
+        elif isinstance(entity, OpaqueFunction):
+            nodes += [a for a in entity.visit(context) if isinstance(a, launch_ros.actions.Node)]
+    out = {}
+    for node in nodes:
+        node._perform_substitutions(context)
+        argv = []
+        for value, is_file in node._Node__expanded_parameter_arguments:
+            argv += ["--params-file" if is_file else "-p", value]
+        out[node.node_name.rsplit("/", 1)[-1]] = argv
+    return out
+
+
+@pytest.fixture(scope="module")
+def rcl_context():
+    import rclpy
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, args=[])
+    yield ctx
+    rclpy.shutdown(context=ctx)
+
+
+def received(ctx, name: str, argv: list[str]) -> dict[str, object]:
+    """The parameters rcl hands node `name` for these arguments (node sections win over `/**`)."""
+    from rclpy.node import Node
+
+    node = Node(name, context=ctx, cli_args=["--ros-args", *argv], use_global_arguments=False,
+                automatically_declare_parameters_from_overrides=True, start_parameter_services=False,
+                enable_rosout=False)
+    try:
+        return {k: (list(p.value) if isinstance(p.value, list | tuple) or hasattr(p.value, "tolist") else p.value)
+                for k, p in node._parameters.items()}
+    finally:
+        node.destroy_node()
+
+
+COMBINATIONS = list(itertools.product(("lockstep", "realtime"), ("", "pd", "spd", "spd_tde"), ("", "scenario"),
+                                      ("", "bag"), ("", "2.5")))
+
+
+@pytest.mark.parametrize("mode,controller,scenario,bag,duration", COMBINATIONS)
+def test_each_node_receives_what_the_launch_arguments_ask(rcl_context, tmp_path, mode, controller, scenario, bag,
+                                                          duration):
+    args = {"mode": mode, "controller": controller, "scenario": str(SCENARIO) if scenario else "",
+            "bag": str(tmp_path / "bag") if bag else "", "duration": duration}
+    graph = evaluate(args)
+    assert set(graph) == CONTROL_NODES | ({"recorder"} if bag else set())
+    got = {name: received(rcl_context, name, argv) for name, argv in graph.items()}
+    lockstep = mode == "lockstep"
+    listeners = 2 if bag else 1  # tick 0 waits for the recorder too
+    assert got["plant"]["clock_mode"] == mode
+    assert got["plant"]["wait_for_subscribers"] == [listeners, listeners]
+    assert got["controller"]["wait_for_subscribers"] == listeners
+    assert got["controller"]["controller_type"] == (controller or load_node_params("controller")["controller_type"])
+    assert got["fault_injector"]["scenario"] == (str(SCENARIO) if scenario else "")
+    gen_defaults = load_node_params("trajectory_generator")
+    assert got["trajectory_generator"]["start_delay"] == (gen_defaults["start_delay"] if lockstep else 1.0)
+    assert got["trajectory_generator"]["circle.duration"] == (
+        float(duration) if duration else gen_defaults["circle.duration"])
+    for name in graph:
+        if name not in ("plant", "ik_service"):
+            assert got[name]["use_sim_time"] is lockstep, name
+    if bag:
+        assert got["recorder"]["bag_path"] == str(tmp_path / "bag")
+        meta = json.loads(got["recorder"]["metadata"])
+        assert meta["mode"] == mode and meta["controller"] == got["controller"]["controller_type"]
+
+
+def test_a_launch_argument_outside_its_choices_is_refused():
+    for bad in ({"mode": "fast"}, {"controller": "spd_tdee"}):
+        with pytest.raises(Exception, match="is not valid"):
+            evaluate(bad)
+
+
+# --- end to end with `ros2 launch` ------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def par4_prefix(tmp_path_factory) -> Path:
+    """An install prefix for package `par4` the way colcon lays it out (ament index entry,
+    lib/par4/<executable>, share/par4/launch), pointing at this checkout's venv entry points."""
+    prefix = tmp_path_factory.mktemp("prefix")
+    index = prefix / "share" / "ament_index" / "resource_index" / "packages"
+    index.mkdir(parents=True)
+    (index / "par4").write_text("")
+    (prefix / "share" / "par4").mkdir()
+    (prefix / "share" / "par4" / "launch").symlink_to(REPO / "launch")
+    (prefix / "share" / "par4" / "package.xml").symlink_to(REPO / "package.xml")
+    lib = prefix / "lib" / "par4"
+    lib.mkdir(parents=True)
+    bindir = Path(sys.executable).parent
+    for exe in EXECUTABLES:
+        if not (bindir / exe).exists():
+            pytest.skip(f"{bindir / exe} missing: par4 is not installed in this venv")
+        (lib / exe).symlink_to(bindir / exe)
+    return prefix
+
+
+def _launch_env(ros_env, prefix: Path) -> dict[str, str]:
+    env = dict(ros_env)
+    bindir = Path(sys.executable).parent
+    env["AMENT_PREFIX_PATH"] = os.pathsep.join([str(prefix), str(bindir.parent)])
+    env["PATH"] = os.pathsep.join([str(bindir), env.get("PATH", "")])
+    return env
+
+
+def ros2_launch(env, *args: str, **popen) -> subprocess.Popen:
+    ros2 = Path(sys.executable).parent / "ros2"
+    if not ros2.exists():
+        pytest.skip(f"{ros2} missing (ros2cli not installed)")
+    return subprocess.Popen([str(ros2), "launch", "par4", "par4.launch.py", *args], env=env, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True, **popen)
+
+
+def _finish(proc: subprocess.Popen, timeout: float) -> str:
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, _ = proc.communicate()
+        pytest.fail(f"ros2 launch did not end by itself within {timeout:.0f} s:\n{out[-4000:]}")
+    return out
+
+
+def _assert_all_clean(out: str, expected: set[str]) -> None:
+    clean = set(re.findall(r"\[INFO\] \[(\w+?)-\d+\]: process has finished cleanly", out))
+    died = re.findall(r"process has died.*", out)
+    assert not died, "\n".join(died) + "\n" + out[-4000:]
+    assert "SIGTERM" not in out and "SIGKILL" not in out, out[-4000:]
+    assert clean == expected, out[-4000:]
+
+
+def _bag_messages(bag: Path, topic: str) -> list:
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        return [reader.deserialize(raw, conn.msgtype) for conn, _, raw in reader.messages(connections=conns)]
+
+
+def test_realtime_launch_is_controlled_and_ends_by_itself(ros_env, par4_prefix, tmp_path):
+    bag = tmp_path / "bag"
+    proc = ros2_launch(_launch_env(ros_env, par4_prefix), "mode:=realtime", f"bag:={bag}", "duration:=1.0")
+    out = _finish(proc, timeout=240)
+    assert proc.returncode == 0, out[-4000:]
+    _assert_all_clean(out, CONTROL_NODES | {"recorder"})
+    states = _bag_messages(bag, TOPICS["joint_states"].name)
+    effort = np.array([m.effort for m in states])
+    assert len(states) > 200 and np.count_nonzero(np.abs(effort).max(axis=1) > 1e-6) > 100, "torque never applied"
+    assert "no joint state: zero torque" not in out
+
+
+def test_lockstep_bag_launch_holds_tick_0_and_ends_when_the_path_is_done(ros_env, par4_prefix, tmp_path):
+    bag = tmp_path / "bag"
+    proc = ros2_launch(_launch_env(ros_env, par4_prefix), f"bag:={bag}", "duration:=1.0", "controller:=spd")
+    out = _finish(proc, timeout=240)
+    assert proc.returncode == 0, out[-4000:]
+    _assert_all_clean(out, CONTROL_NODES | {"recorder"})
+    ticks = int(re.search(r"after (\d+) ticks", out).group(1))
+    assert ticks > 0
+    assert len(_bag_messages(bag, TOPICS["joint_states"].name)) == ticks + 1  # tick 0 and one per step
+
+
+def test_ctrl_c_stops_every_node_cleanly(ros_env, par4_prefix):
+    """A terminal's Ctrl-C reaches the whole process group; launch then forwards its own SIGINT,
+    so every node gets two."""
+    proc = ros2_launch(_launch_env(ros_env, par4_prefix), "duration:=60")
+    lines: list[str] = []
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        if "reference published" in line:
+            break
+    assert any("reference published" in ln for ln in lines), "".join(lines)[-4000:]
+    time.sleep(1.0)  # the graph is running
+    os.killpg(proc.pid, signal.SIGINT)
+    out = "".join(lines) + _finish(proc, timeout=60)
+    _assert_all_clean(out, CONTROL_NODES)
