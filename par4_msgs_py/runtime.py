@@ -181,15 +181,26 @@ def make_executor(message_info: bool = False):
 def stop_on_signals() -> Iterator[list[int]]:
     """SIGINT/SIGTERM append to the yielded list instead of interrupting: loops check it between
     callbacks (rclpy's own handlers would shut the context down mid-callback). Restored on exit.
-    Use with rclpy.init(..., signal_handler_options=SignalHandlerOptions.NO)."""
+    Use with rclpy.init(..., signal_handler_options=SignalHandlerOptions.NO).
+
+    Once a stop is asked for, a further SIGINT is ignored to the end of the process: a terminal's
+    Ctrl-C reaches every node and `ros2 launch` forwards its own SIGINT on top, which must not kill
+    a node on its way out (exit -2). SIGTERM then ends the process at once, even inside native
+    code: that is launch's escalation for a node that did not stop in time."""
     stop: list[int] = []
-    previous = {sig: signal.signal(sig, lambda signum, frame: stop.append(signum))
-                for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def on_signal(signum, frame) -> None:
+        stop.append(signum)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield stop
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        if not stop:  # stopping on a signal: leave the late-SIGINT guard in force
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:

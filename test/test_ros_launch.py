@@ -140,8 +140,8 @@ def par4_prefix(tmp_path_factory) -> Path:
     index = prefix / "share" / "ament_index" / "resource_index" / "packages"
     index.mkdir(parents=True)
     (index / "par4").write_text("")
-    (prefix / "share" / "par4").mkdir()
-    (prefix / "share" / "par4" / "launch").symlink_to(REPO / "launch")
+    (prefix / "share" / "par4" / "launch").mkdir(parents=True)
+    (prefix / "share" / "par4" / "launch" / LAUNCH_FILE.name).symlink_to(LAUNCH_FILE)
     (prefix / "share" / "par4" / "package.xml").symlink_to(REPO / "package.xml")
     lib = prefix / "lib" / "par4"
     lib.mkdir(parents=True)
@@ -220,7 +220,7 @@ def test_lockstep_bag_launch_holds_tick_0_and_ends_when_the_path_is_done(ros_env
 
 def test_ctrl_c_stops_every_node_cleanly(ros_env, par4_prefix):
     """A terminal's Ctrl-C reaches the whole process group; launch then forwards its own SIGINT,
-    so every node gets two."""
+    so every node gets two (before, a node often died with -2 on the second)."""
     proc = ros2_launch(_launch_env(ros_env, par4_prefix), "duration:=60")
     lines: list[str] = []
     deadline = time.monotonic() + 120
@@ -234,5 +234,12 @@ def test_ctrl_c_stops_every_node_cleanly(ros_env, par4_prefix):
     assert any("reference published" in ln for ln in lines), "".join(lines)[-4000:]
     time.sleep(1.0)  # the graph is running
     os.killpg(proc.pid, signal.SIGINT)
+    # An operator presses Ctrl-C again while the nodes stop: launch ignores a repeat; nodes must too.
+    for _ in range(20):
+        time.sleep(0.1)
+        try:
+            os.killpg(proc.pid, signal.SIGINT)
+        except ProcessLookupError:
+            break
     out = "".join(lines) + _finish(proc, timeout=60)
     _assert_all_clean(out, CONTROL_NODES)
