@@ -82,7 +82,9 @@ class PlantNode(Node):
         self.plant = Plant(params, seed=int(self.get_parameter("seed").value))
         self.plant.reset()
 
-        self.clock_pub = publisher(self, "clock")
+        # Only lockstep owns /clock; in real time the wall clock is the clock, and an advertised
+        # /clock that never ticks would stall any node started with use_sim_time.
+        self.clock_pub = publisher(self, "clock") if self.mode == "lockstep" else None
         self.js_pub = publisher(self, "joint_states")
         self.pose_pub = publisher(self, "platform_pose")
         self.diag_pub = publisher(self, "diagnostics")
