@@ -17,6 +17,7 @@ JOINT_NAMES: tuple[str, ...] = ("joint_1", "joint_2", "joint_3", "joint_4")
 N_JOINTS = len(JOINT_NAMES)
 # Platform coordinates of the control point P, and the adjacent joint pairs of eq. 11.
 POSE_NAMES: tuple[str, ...] = ("x", "y", "z", "theta")
+BASE_FRAME = "par4_base"  # frame_id of the platform poses (REP 103: x forward, z up)
 SYNC_PAIRS: tuple[tuple[int, int], ...] = ((0, 1), (1, 2), (2, 3), (3, 0))
 
 CONTROL_RATE_HZ = 200.0

@@ -20,7 +20,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from par4_control.kinematics import Robot, solve_ik
 from par4_msgs_py.runtime import declare_from_config, run_node
-from par4_msgs_py.wiring import JOINT_NAMES, POSE_NAMES, SERVICES
+from par4_msgs_py.wiring import BASE_FRAME, JOINT_NAMES, POSE_NAMES, SERVICES
 
 
 class IkService(Node):
@@ -59,6 +59,12 @@ class IkService(Node):
         except Exception as exc:  # a bug must cost one request, not the service
             self.get_logger().error(f"IK response failed: {type(exc).__name__}: {exc}")
             return type(response)(success=False, message=f"internal error: {type(exc).__name__}: {exc}")
+        # The answer is stamped like the request it answers (or now, for an unstamped request), in
+        # the frame the poses were given in.
+        header = response.joints.header
+        header.frame_id = header.frame_id or BASE_FRAME
+        if header.stamp.sec == 0 and header.stamp.nanosec == 0:
+            header.stamp = self.get_clock().now().to_msg()
         response.success = True
         response.message = f"{int(result.ok.sum())} of {len(pose)} poses solved"
         return response
@@ -72,6 +78,8 @@ class IkService(Node):
             raise ValueError(f"too many poses: {n} > max_poses {self.max_poses}; split the request")
         if list(traj.joint_names) and list(traj.joint_names) != list(POSE_NAMES):
             raise ValueError(f"poses.joint_names must be {list(POSE_NAMES)}, got {list(traj.joint_names)}")
+        if traj.header.frame_id not in ("", BASE_FRAME):
+            raise ValueError(f"poses must be given in {BASE_FRAME!r} (no tf lookup here), got {traj.header.frame_id!r}")
         pose = _stack(traj.points, "positions", n)
         if pose is None:
             raise ValueError("every point needs 4 positions (x, y, z, theta)")

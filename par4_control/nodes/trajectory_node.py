@@ -21,7 +21,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from par4_control.config import ConfigError
 from par4_control.trajectory import check_rates, path_from_params, plan
 from par4_msgs_py.runtime import declare_from_config, publisher, run_node, subscription
-from par4_msgs_py.wiring import JOINT_NAMES, POSE_NAMES, SERVICES
+from par4_msgs_py.wiring import BASE_FRAME, JOINT_NAMES, POSE_NAMES, SERVICES
 
 IK_RETRY = 10.0  # s of wall time without an IK answer before the request is sent again
 
@@ -92,6 +92,7 @@ class TrajectoryGenerator(Node):
             return
         req = self.SolveIK.Request()
         req.poses = trajectory_msg(POSE_NAMES, self.plan.t, self.plan.pose, self.plan.vel, self.plan.acc)
+        req.poses.header.stamp, req.poses.header.frame_id = self.get_clock().now().to_msg(), BASE_FRAME
         self.get_logger().info(
             f"planned {len(self.plan.t)} samples ({self.plan.t[-1]:.2f} s, approach "
             f"{self.plan.approach_duration:.2f} s); asking IK"
