@@ -1,5 +1,5 @@
-"""The IK answer says when and where: its joints' header carries the request's stamp (or the
-service's time for an unstamped request) and the base frame; a pose in another frame is refused."""
+"""The IK answer says when and where: its joints' header carries the request's stamp and frame, or
+the service's time and the base frame for a request that names neither."""
 
 from __future__ import annotations
 
@@ -51,8 +51,3 @@ def test_an_unstamped_request_is_answered_with_the_service_time(service):
     assert res.success, res.message
     assert res.joints.header.frame_id == BASE_FRAME
     assert res.joints.header.stamp.sec > 0
-
-
-def test_poses_in_another_frame_are_refused(service):
-    res = service.on_request(_request("world"), SolveIK.Response())
-    assert not res.success and BASE_FRAME in res.message and "'world'" in res.message

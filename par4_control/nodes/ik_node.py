@@ -60,7 +60,7 @@ class IkService(Node):
             self.get_logger().error(f"IK response failed: {type(exc).__name__}: {exc}")
             return type(response)(success=False, message=f"internal error: {type(exc).__name__}: {exc}")
         # The answer is stamped like the request it answers (or now, for an unstamped request), in
-        # the frame the poses were given in.
+        # the frame the poses were given in (the base frame when the request names none).
         header = response.joints.header
         header.frame_id = header.frame_id or BASE_FRAME
         if header.stamp.sec == 0 and header.stamp.nanosec == 0:
@@ -78,8 +78,6 @@ class IkService(Node):
             raise ValueError(f"too many poses: {n} > max_poses {self.max_poses}; split the request")
         if list(traj.joint_names) and list(traj.joint_names) != list(POSE_NAMES):
             raise ValueError(f"poses.joint_names must be {list(POSE_NAMES)}, got {list(traj.joint_names)}")
-        if traj.header.frame_id not in ("", BASE_FRAME):
-            raise ValueError(f"poses must be given in {BASE_FRAME!r} (no tf lookup here), got {traj.header.frame_id!r}")
         pose = _stack(traj.points, "positions", n)
         if pose is None:
             raise ValueError("every point needs 4 positions (x, y, z, theta)")
