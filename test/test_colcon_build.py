@@ -117,6 +117,10 @@ def test_colcon_builds_both_packages(tmp_path: Path) -> None:
     index = Path("share/ament_index/resource_index/packages")
     assert (par4_prefix / index / "par4").is_file()
     assert (msgs_prefix / index / "par4_msgs").is_file()
+    # The README's `source install/setup.bash` (colcon-bash; setup.sh alone was there before).
+    sourced = subprocess.run(["bash", "-c", f"source {install / 'setup.bash'} && echo $AMENT_PREFIX_PATH"],
+                             env=env, capture_output=True, text=True, timeout=60)
+    assert sourced.returncode == 0 and str(par4_prefix) in sourced.stdout, sourced.stderr
 
     site = msgs_prefix / "lib" / f"python{sys.version_info.major}.{sys.version_info.minor}" / "site-packages"
     assert (site / "par4_msgs" / "srv" / "_solve_ik.py").is_file(), f"no generated par4_msgs in {site}"
