@@ -8,14 +8,16 @@ would win over them.
 
 The run ends as `par4 launch` ends it: when the trajectory generator exits (the path is done, or
 the plan was refused) the control nodes are stopped, and once the plant has stopped the launch
-shuts down (the recorder, stopped last, has then seen every tick).
+shuts down (the recorder, stopped last, has then seen every tick). A control node that fails ends
+the run too.
 """
 
+import shutil
 import tempfile
 from pathlib import Path
 
 from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
-from launch.event_handlers import OnProcessExit
+from launch.event_handlers import OnProcessExit, OnShutdown
 from launch.events import Shutdown
 from launch.events.matchers import matches_action
 from launch.events.process import ShutdownProcess
@@ -60,8 +62,19 @@ def _nodes(context):
         RegisterEventHandler(OnProcessExit(target_action=nodes[GENERATOR], on_exit=stop_control)),
         RegisterEventHandler(OnProcessExit(target_action=nodes["plant"],
                                            on_exit=[EmitEvent(event=Shutdown(reason="the run is over"))])),
+        # A control node that fails (a refused configuration, a crash) ends the run, as in `par4
+        # launch`: the rest of the graph would wait on it forever.
+        *(RegisterEventHandler(OnProcessExit(target_action=n, on_exit=_shutdown_on_failure)) for n in control),
+        RegisterEventHandler(OnShutdown(on_shutdown=[OpaqueFunction(
+            function=lambda _: shutil.rmtree(override_dir, ignore_errors=True))])),
         *nodes.values(),
     ]
+
+
+def _shutdown_on_failure(event, context):
+    if event.returncode != 0:
+        return [EmitEvent(event=Shutdown(reason=f"{event.action.name} failed with exit code {event.returncode}"))]
+    return None
 
 
 def generate_launch_description() -> LaunchDescription:

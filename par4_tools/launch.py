@@ -1,7 +1,8 @@
 """`par4 launch`: the graph as separate processes, supervised until the trajectory ends.
 
-ros2 launch has no wheels, so this is the venv's launcher; launch/par4.launch.py starts the same
-graph (par4_tools.graph) on a ROS install.
+The venv's own launcher (ros2 launch has no wheels; `make setup` installs it from source where the
+archives are present); launch/par4.launch.py starts the same graph (par4_tools.graph) with the
+same params files under `ros2 launch`, and ends it the same way.
 
 Recording never steers the robot: a recorder that ends early (SIGINT, SIGTERM, SIGKILL, an
 exception) is reported at once on stderr and in the final status line, and

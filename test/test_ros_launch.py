@@ -243,3 +243,13 @@ def test_ctrl_c_stops_every_node_cleanly(ros_env, par4_prefix):
             break
     out = "".join(lines) + _finish(proc, timeout=60)
     _assert_all_clean(out, CONTROL_NODES)
+
+
+def test_a_node_refusing_its_configuration_ends_the_launch(ros_env, par4_prefix, tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("fault_injector:\n  ros__parameters:\n    scenario:\n      initial: {alpha_9: 0.5}\n")
+    proc = ros2_launch(_launch_env(ros_env, par4_prefix), f"scenario:={bad}")
+    out = _finish(proc, timeout=120)  # before: the plant waited for a fault state forever
+    assert "unknown fault field 'alpha_9'" in out
+    assert re.search(r"fault_injector-\d+\]: process has died \[pid \d+, exit code 2", out), out[-4000:]
+    assert "after 0 ticks" in out
