@@ -87,6 +87,7 @@ trajectory_generator:
     sample_time: 0.005          # s, one control period
     max_joint_velocity: 3.0     # rad/s, drive limit: faster paths are refused
     max_joint_acceleration: 60.0  # rad/s²
+    wait_for_subscribers: 1     # readers of the plan (controller [+ recorder]) that have it before the node exits
 
 controller:
   ros__parameters:

@@ -134,6 +134,8 @@ trajectory_generator:
                        description: "drive limit: a path needing faster joints is refused"}
   max_joint_acceleration: {type: double, unit: rad/s², range: "(0, inf)", read_only: true,
                            description: "drive limit: a path needing larger joint accelerations is refused"}
+  wait_for_subscribers: {type: integer, unit: subscribers, range: "[0, 16]", read_only: true,
+                         description: "readers of the plan (controller [+ recorder]) that have it before the node exits"}
 
 controller:
   # Live parameters are validated as a set (par4_control.gain_check) on top of these per-value specs.

@@ -4,7 +4,8 @@ started with use_sim_time would wait on it forever."""
 from __future__ import annotations
 
 import pytest
-from test_plant_node import Probe, start_plant, stop
+from nodeproc import stop_node
+from test_plant_node import Probe, start_plant
 
 from par4_msgs_py.wiring import TOPICS
 
@@ -20,5 +21,5 @@ def test_clock_is_advertised_only_in_lockstep(ros_env, mode, clock_publishers):
         probe.spin_until(lambda: node.count_publishers(TOPICS["clock"].name) >= 1, limit=3.0)
         assert node.count_publishers(TOPICS["clock"].name) == clock_publishers
     finally:
-        stop(proc)
+        stop_node(proc)
         probe.close()

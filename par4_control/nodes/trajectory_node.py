@@ -24,6 +24,7 @@ from par4_msgs_py.runtime import declare_from_config, publisher, run_node, subsc
 from par4_msgs_py.wiring import BASE_FRAME, JOINT_NAMES, POSE_NAMES, SERVICES
 
 IK_RETRY = 10.0  # s of wall time without an IK answer before the request is sent again
+READERS_WAIT = 10.0  # s at most, at the end, for the plan's readers to have it
 
 
 def duration(t: float) -> Duration:
@@ -146,7 +147,22 @@ class TrajectoryGenerator(Node):
     def finish(self, code: int) -> None:
         self.exit_code = code
         self.timer.cancel()
+        if code == 0:
+            self.hand_over()
         rclpy.try_shutdown()
+
+    def hand_over(self, limit: float = READERS_WAIT) -> None:
+        """Before leaving, let every reader the graph expects (the controller, a recorder) have the
+        latched plan: once this node is gone, so is its transient-local copy, and a reader that
+        discovered it late (a loaded machine: seconds) would never get it. Bounded: never hangs."""
+        want = int(self.params["wait_for_subscribers"])
+        deadline = time.monotonic() + limit
+        while time.monotonic() < deadline and (self.ref_pub.get_subscription_count() < want
+                                                or self.task_pub.get_subscription_count() < want - 1):
+            time.sleep(0.05)
+        for pub in (self.ref_pub, self.task_pub):
+            if not pub.wait_for_all_acked(rclpy.duration.Duration(seconds=max(0.1, deadline - time.monotonic()))):
+                self.get_logger().warning(f"{pub.topic_name}: not every reader acknowledged the plan")
 
 
 def main(args: list[str] | None = None) -> int:
