@@ -186,8 +186,8 @@ def holding_torque() -> np.ndarray:
     from par4_sim.plant import Plant
 
     plant = Plant.from_config()
-    s = plant.reset()
-    return plant.backend.model.gravity(s.q)
+    plant.reset()
+    return plant.holding_torque()
 
 
 def spawn_commander(hold: np.ndarray, code: float, log: Path) -> subprocess.Popen:

@@ -87,6 +87,13 @@ class Plant:
         self.backend.advance()
         return self.state()
 
+    def holding_torque(self) -> np.ndarray:
+        """Gravity at the current configuration, N·m at the joints: the constant command that
+        keeps the platform where it is (a test's or a bench's commander that must not drift)."""
+        if self.model is None:
+            raise RuntimeError("holding_torque needs the simulated backend")
+        return self.model.gravity(self.state().q_true)
+
     def set_brake(self, engaged: bool) -> None:
         """Brakes on (joints locked at rest, servo off) or off (from rest at the held angles)."""
         self.backend.set_brake(engaged)

@@ -162,6 +162,16 @@ def set_watchdog(probe: Probe, periods: int) -> None:
     probe.node.destroy_client(client)
 
 
+def holding() -> list[float]:
+    """A command that keeps the platform at the plant's start pose (gravity there): a responder
+    that answers with it lets the platform stay put, whatever the order and pace of the tests."""
+    from par4_sim.plant import Plant
+
+    plant = Plant.from_config()
+    plant.reset()
+    return plant.holding_torque().tolist()
+
+
 def diag_int(probe: Probe, key: str) -> int:
     return int(probe.plant_diag().get(key, 0))
 
@@ -209,10 +219,11 @@ def test_realtime_bridge_holds_until_enabled_then_watchdog_trips_within_three_pe
 def test_estop_bad_layouts_saturation_and_soft_limits(probe, ros_env):
     proc = start_plant(ros_env, "clock_mode:=realtime", "watchdog_periods:=20")  # see above
     try:
-        probe.answer = [0.2, 0.2, 0.2, 0.2]
+        hold = holding()
+        probe.answer = hold
         assert probe.spin_until(lambda: probe.answered >= 20)
         assert probe.enable().success
-        assert probe.spin_until(lambda: np.allclose(probe.states[-1].effort, 0.2, atol=0.05))
+        assert probe.spin_until(lambda: np.allclose(probe.states[-1].effort, hold, atol=0.05))
         # E-stop, the way an operator gives it (`par4 enable off`): torque off at once and latched
         # while commands keep coming.
         estop = subprocess.Popen([sys.executable, "-m", "par4_tools.cli", "enable", "off"], env=ros_env,
@@ -234,7 +245,7 @@ def test_estop_bad_layouts_saturation_and_soft_limits(probe, ros_env):
         assert probe.spin_until(lambda: diag_int(probe, "rejected") >= 2)
         # A huge command is clipped at the drive's range, and counted.
         probe.answer = [1e6, 0.0, 0.0, 0.0]
-        assert probe.spin_until(lambda: diag_int(probe, "saturated_ticks") >= 1)  # until the limit stops it
+        assert probe.spin_until(lambda: diag_int(probe, "saturated_ticks") >= 1), probe.plant_diag()  # until the limit
         assert float(probe.plant_diag()["saturation_s"].split(",")[0].split("=")[1]) > 0
         # ... and drives joint 1 towards its soft limit: disabled before it crosses (the brakes hold
         # it short of the limit, well short of the end stop), and the node lives.
