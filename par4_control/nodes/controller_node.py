@@ -169,8 +169,8 @@ class ControllerNode(Node):
         self.reference = ref
         self.get_logger().info(
             f"reference: {len(msg.points)} samples from t = {ref.t0:.3f} s to {ref.end:.3f} s")
-        # A tick waiting for it (lockstep) is retried by the loop's own 20 ms timer: the
-        # EventsExecutor has no guard conditions, and ticks never run on this thread.
+        # A tick waiting for it (lockstep) is retried by the loop's own 20 ms timer: ticks never
+        # run on this thread.
 
     def now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
