@@ -154,8 +154,9 @@ controller:
   m_bar: {type: double_array, unit: kg·m², length: 4, range: "(0, inf)", read_only: false,
           description: "SPD-TDE constant inertia estimate per joint; 0 < m_bar < 2 M(q) (eq. 25)"}
   # Upper bound: the gain check's cost grows about as L³ (eigenvalues of a closed loop of size
-  # 4(2L + 3) at 18 workspace poses). Measured (median, 2 shared cores): L = 1: 4 ms, 5: 10 ms,
-  # 10: 45 ms, 20: 220-290 ms, 60: 3.7-4.5 s. L <= 10 keeps one check near 50 ms.
+  # 4(2L + 3) at 18 workspace poses). Measured (median, 2 shared cores; bench/bench_gain_check.py):
+  # L = 1: 4-6 ms, 5: 10-14 ms, 10: 45-58 ms, 20: 220-290 ms, 60: 3.7-4.5 s. L <= 10 keeps one check
+  # near 50 ms.
   delay_steps: {type: integer, unit: periods, range: "[1, 10]", read_only: false,
                 description: "TDE delay L in control periods (paper: L = T, one period)"}
   accel_filter_hz: {type: double, unit: Hz, range: "[0, inf)", read_only: false,

@@ -59,6 +59,9 @@ LATCHED = QoS(reliable=True, transient_local=True, depth=1)
 # get every pending one: keep the scenario's whole schedule.
 SCHEDULE = QoS(reliable=True, transient_local=True, depth=100)
 CLOCK = QoS(reliable=True, transient_local=False, depth=1000)  # as deep as a stream: the bag holds every tick
+# The controller's reader of joint states: the newest sample only, so a stall is followed by one
+# answer to the present, never by a burst through a backlog (reliable: lockstep answers every state).
+LATEST = QoS(reliable=True, transient_local=False, depth=1)
 
 
 @dataclass(frozen=True)

@@ -56,14 +56,12 @@ from par4_msgs_py.wiring import (
     CONTROLLER_STATE_LAYOUT,
     DIAGNOSTIC_NAMES,
     JOINT_NAMES,
+    LATEST,
     SERVICES,
     TOPICS,
-    QoS,
 )
 
 LIVE = set(GAIN_NAMES) | {"controller_type", "delay_steps", "accel_filter_hz"}
-# The loop answers the newest state only: a reliable reader that keeps one sample.
-LATEST_STATE = QoS(reliable=True, transient_local=False, depth=1)
 # auto_enable asks only once the loop has run this many ticks in a row with a plan and a fresh state,
 # so the bridge is not enabled in the middle of the plan's arrival (a burst of CPU on every node).
 ENABLE_AFTER_TICKS = 40
@@ -102,7 +100,7 @@ class ControllerNode(Node):
         t = TOPICS["joint_states"]
         from sensor_msgs.msg import JointState
 
-        self.state_sub = self.create_subscription(JointState, t.name, self.on_state, qos_profile(LATEST_STATE))
+        self.state_sub = self.create_subscription(JointState, t.name, self.on_state, qos_profile(LATEST))
         subscription(self, "drive_enabled", self.on_drive_enabled)
         self.add_on_set_parameters_callback(self.on_set_parameters)
 
