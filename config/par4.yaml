@@ -117,6 +117,7 @@ fault_injector:
   ros__parameters:
     scenario: ""                # path to a scenario YAML (config/scenarios/*.yaml); "" = nominal
     publish_period: 0.5         # s, periodic re-publication of the fault state
+    wait_for_subscribers: 1     # readers of the schedule (plant [+ recorder]) that have it before the node exits
 
 plant:
   ros__parameters:

@@ -186,6 +186,8 @@ fault_injector:
              description: "path to a scenario YAML (config/scenarios/*.yaml), taken once at start; empty = nominal"}
   publish_period: {type: double, unit: s, range: "(0, inf)", read_only: true,
                    description: "period of the re-publication of the fault state in force"}
+  wait_for_subscribers: {type: integer, unit: subscribers, range: "[0, 16]", read_only: true,
+                         description: "readers of the schedule (plant [+ recorder]) that have it before the node exits"}
 
 plant:
   clock_mode: {type: string, unit: "-", choices: [lockstep, realtime], read_only: true,

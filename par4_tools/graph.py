@@ -98,6 +98,7 @@ def build(cfg: GraphConfig) -> list[NodeSpec]:
         },
         "fault_injector": {
             "use_sim_time": lockstep, "scenario": str(Path(cfg.scenario).resolve()) if cfg.scenario else "",
+            "wait_for_subscribers": 1 + extra,
         },
         "ik_service": {},
         "controller": {"use_sim_time": lockstep, "wait_for_subscribers": 1 + extra},

@@ -8,7 +8,10 @@ apply every change at exactly its tick, whatever the processes' timing.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.time import Time
 
@@ -17,6 +20,8 @@ from par4_msgs_py.runtime import declare_from_config, publisher, run_node, subsc
 from par4_msgs_py.wiring import FAULT_FIELDS, FAULT_LAYOUT
 from par4_sim import scenario as scen
 from par4_sim.scenario import Scenario
+
+HAND_OVER = 2.0  # s at most, at the end, for the schedule's readers to have it (under launch's 5 s before SIGTERM)
 
 
 def fault_vector(stamp: float, state: dict[str, float]) -> np.ndarray:
@@ -66,6 +71,17 @@ class FaultInjector(Node):
             self.get_logger().info(f"in force since t = {stamp:.3f} s: {self.describe(due[-1])}")
             self.current = stamp
         self.publish_state(stamp, self.scenario.state_at(now))
+
+    def destroy_node(self) -> None:
+        """Before leaving, let every reader the graph expects (the plant, a recorder) have the
+        schedule: once this node is gone, so is its transient-local copy, and a reader that found
+        it late (seconds, on a loaded machine) would never get it. Bounded: never hangs a stop."""
+        want, deadline = int(self.get_parameter("wait_for_subscribers").value), time.monotonic() + HAND_OVER
+        while self.pub.get_subscription_count() < want and time.monotonic() < deadline:
+            time.sleep(0.05)
+        if not self.pub.wait_for_all_acked(Duration(seconds=max(0.1, deadline - time.monotonic()))):
+            self.get_logger().warning("not every reader acknowledged the fault schedule")
+        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:
