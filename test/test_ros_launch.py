@@ -252,4 +252,5 @@ def test_a_node_refusing_its_configuration_ends_the_launch(ros_env, par4_prefix,
     out = _finish(proc, timeout=120)  # before: the plant waited for a fault state forever
     assert "unknown fault field 'alpha_9'" in out
     assert re.search(r"fault_injector-\d+\]: process has died \[pid \d+, exit code 2", out), out[-4000:]
-    assert "after 0 ticks" in out
+    # The plant never ticked (it may be stopped before it even logs its start: either way no tick 0).
+    assert "tick 0" not in out or "after 0 ticks" in out
