@@ -30,7 +30,7 @@ from par4_control import param_schema
 from par4_control.config import ConfigError, load_node_params
 
 from .convert import msg_class, qos_profile
-from .wiring import TOPICS
+from .wiring import TOPICS, QoS
 
 INT64 = (-(2**63), 2**63 - 1)
 
@@ -135,9 +135,10 @@ def publisher(node: Node, key: str):
     return node.create_publisher(msg_class(t), t.name, qos_profile(t.qos))
 
 
-def subscription(node: Node, key: str, callback: Callable, raw: bool = False):
+def subscription(node: Node, key: str, callback: Callable, raw: bool = False, qos: QoS | None = None):
+    """A reader of wiring topic `key`, with the topic's QoS or another of the wiring's (qos)."""
     t = TOPICS[key]
-    return node.create_subscription(msg_class(t), t.name, callback, qos_profile(t.qos), raw=raw)
+    return node.create_subscription(msg_class(t), t.name, callback, qos_profile(qos or t.qos), raw=raw)
 
 
 def realtime_scheduling(priority: int) -> str:

@@ -47,7 +47,7 @@ from par4_control.controllers import GAIN_NAMES, Controller, Gains
 from par4_control.gain_check import validate
 from par4_control.reference import JointReference, Reentry
 from par4_msgs_py.aux_thread import AuxThread
-from par4_msgs_py.convert import LayoutError, joint_arrays, pack, qos_profile
+from par4_msgs_py.convert import LayoutError, joint_arrays, pack
 from par4_msgs_py.runtime import declare_from_config, publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
 from par4_msgs_py.wiring import (
@@ -97,10 +97,7 @@ class ControllerNode(Node):
         self.cmd_pub = publisher(self, "torque_command")
         self.state_pub = publisher(self, "controller_state")
         self.diag_pub = publisher(self, "diagnostics")
-        t = TOPICS["joint_states"]
-        from sensor_msgs.msg import JointState
-
-        self.state_sub = self.create_subscription(JointState, t.name, self.on_state, qos_profile(LATEST))
+        self.state_sub = subscription(self, "joint_states", self.on_state, qos=LATEST)
         subscription(self, "drive_enabled", self.on_drive_enabled)
         self.add_on_set_parameters_callback(self.on_set_parameters)
 
