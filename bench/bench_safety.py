@@ -4,6 +4,7 @@ largest applied |tau| after a 0.5 s controller stall and at a real-time start (a
 steady-state peak), false watchdog trips in a nominal run. Prints figures, asserts nothing.
 
     .venv/bin/python bench/bench_safety.py [--kills 20] [--stall-runs 3] [--nominal-seconds 50]
+        [--nominal-runs 1]
 
 1. Watchdog hold: one real-time plant; a small commander process (`--commander`, below) answers
    every joint state with the gravity-holding torque of the start pose (so twenty-odd releases do
@@ -17,12 +18,17 @@ steady-state peak), false watchdog trips in a nominal run. Prints figures, asser
 2. Stall and start: the whole graph in real time recorded to a bag (as test/test_safety_graph.py):
    2 s into the path the controller is SIGSTOPped for 0.5 s, SIGCONTed, re-enabled by an operator
    0.3 s later; judged from the bag against par4_sim.offline.run of the same path and law.
-3. Nominal: a real-time graph run (no bag), counted from the plant's /diagnostics and its log.
+3. Nominal: real-time graph runs (no bag), counted from the plant's /diagnostics and its log, each
+   beside idle SCHED_FIFO 80 probes, one pinned to each CPU, that log the machine's own stalls
+   (each sleeps 1 ms at a time; a wake-up 10 ms late is that CPU not running anything of ours).
+   A trip inside such a stall of at least watchdog_periods - 1 periods is counted apart from the
+   false ones: the controller on that CPU could not run, and no bridge can tell that from a crash.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import os
 import re
@@ -168,10 +174,15 @@ class Probe:
         return False
 
     def drop_streams(self) -> None:
-        with self.lock:
-            for sub in self.streams:
-                self.node.destroy_subscription(sub)
-            self.streams = []
+        # Not while the spin thread waits on them (rclpy: "destruction was requested").
+        self.stop = True
+        self.thread.join()
+        for sub in self.streams:
+            self.node.destroy_subscription(sub)
+        self.streams = []
+        self.stop = False
+        self.thread = threading.Thread(target=self.spin, daemon=True)
+        self.thread.start()
 
     def close(self) -> None:
         self.stop = True
@@ -435,37 +446,90 @@ def stall_and_start(runs: int, probe: Probe, out: Path) -> None:
 
 
 # ---- 3. nominal real-time run -------------------------------------------------------------------------------
-def nominal(seconds: float, probe: Probe, log_dir: Path) -> None:
+def host_stalls(seconds: float, cpu: int) -> int:
+    """`bench_safety.py --host-stalls S --cpu N`: an idle process pinned to CPU N on SCHED_FIFO 80
+    (above every node) sleeps 1 ms at a time for S seconds and prints each wake-up more than 5 ms
+    late, as `start end` in system-clock seconds (the nodes' log stamps). Such a gap is that CPU not
+    running at all (on this VM: the hypervisor holding the virtual CPU, or throttling the VM), and
+    whatever else was on it stopped with it. One such process per CPU."""
+    with contextlib.suppress(OSError):
+        os.sched_setaffinity(0, {cpu})
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(80))
+    end = time.monotonic() + seconds
+    prev, prev_wall = time.monotonic(), time.time()
+    while prev < end:
+        time.sleep(0.001)
+        now, wall = time.monotonic(), time.time()
+        if now - prev - 0.001 > 0.005:
+            print(f"{prev_wall + 0.001:.6f} {wall:.6f}", flush=True)
+        prev, prev_wall = now, wall
+    return 0
+
+
+def explained(trip: float, stalls: list[tuple[float, float]], watchdog: int, period: float) -> bool:
+    """A trip is the host's doing when a stall that alone outlasts the watchdog's tolerance minus
+    one period (the commander's CPU not running for that long) overlaps the silence before it."""
+    return any(e - s >= (watchdog - 1) * period and s <= trip and e >= trip - (watchdog + 1) * period
+               for s, e in stalls)
+
+
+def nominal(seconds: float, runs: int, probe: Probe, out: Path) -> None:
     from par4_tools.graph import GraphConfig
     from par4_tools.launch import run_graph
 
-    probe.diag.clear()
-    code = run_graph(GraphConfig(controller="spd_tde", mode="realtime", duration=seconds), log_dir,
-                     timeout=5 * seconds + 120)
-    plant = dict(probe.diag.get(DIAGNOSTIC_NAMES["plant"], {}))
-    ctrl = dict(probe.diag.get(DIAGNOSTIC_NAMES["controller"], {}))
-    text = (log_dir / "plant.log").read_text(errors="replace")
-    trips_log = text.count("torque off, brakes on: watchdog")
-    end = re.search(r"stopping at t = [\d.]+ s after (\d+) ticks", text)
-    path = re.search(r"reference published: start ([\d.]+) s",
-                     (log_dir / "trajectory_generator.log").read_text(errors="replace"))
-    trip_at = [float(m.group(1)) for m in re.finditer(r"\[ERROR\] \[([\d.]+)\] \[plant\]: torque off, brakes on: "
-                                                       r"watchdog", text)]
-    ticks = int(plant.get("ticks", "0"))
-    late = int(plant.get("late_commands", "0"))
-    trips = max(int(plant.get("watchdog_trips", "0")), trips_log)
-    per = 10000 / max(ticks, 1)
-    print(f"nominal real time ({seconds:.0f} s of circle, SPD-TDE{'' if code == 0 else f'; run FAILED ({code})'}): "
-          f"plant's last /diagnostics at {ticks} ticks ({end.group(1) if end else '?'} at stop)")
-    print(f"  false watchdog trips: {trips} = {trips * per:.1f} per 10,000 periods (diagnostics "
-          f"{plant.get('watchdog_trips', '?')}, log {trips_log}); periods without a fresh command: {late} = "
-          f"{late * per:.1f} per 10,000")
-    if trip_at and path:
-        print(f"  trips at {', '.join(f'{t - float(path.group(1)):+.2f}' for t in trip_at)} s from the path start; "
-              "the drives stay off after one (latched until enable), so the periods after it were not exposed")
-    print(f"  scheduling: plant {plant.get('scheduling', '?')}; controller {ctrl.get('scheduling', '?')}; "
-          f"plant period p99 {plant.get('period_ms_p99', '?')} ms, state -> command p99 "
-          f"{plant.get('state_to_command_us_p99', '?')} us (last 10 s)")
+    totals = Counter()
+    for run in range(1, runs + 1):
+        log_dir = out / f"run{run}"
+        log_dir.mkdir()
+        probe.diag.clear()
+        stalls = [subprocess.Popen([sys.executable, __file__, "--host-stalls", str(seconds + 10), "--cpu", str(cpu)],
+                                   stdout=subprocess.PIPE, text=True, env=env())
+                  for cpu in sorted(os.sched_getaffinity(0))]
+        code = run_graph(GraphConfig(controller="spd_tde", mode="realtime", duration=seconds), log_dir,
+                         timeout=5 * seconds + 120)
+        gaps = [tuple(map(float, line.split())) for p in stalls
+                for line in p.communicate(timeout=WAIT + seconds)[0].split("\n") if line.strip()]
+        lengths = [(e - s) * 1e3 for s, e in gaps]
+        over5, over10, worst = len(lengths), sum(g > 10 for g in lengths), max(lengths, default=0.0)
+        plant = dict(probe.diag.get(DIAGNOSTIC_NAMES["plant"], {}))
+        ctrl = dict(probe.diag.get(DIAGNOSTIC_NAMES["controller"], {}))
+        text = (log_dir / "plant.log").read_text(errors="replace")
+        trips_log = text.count("torque off, brakes on: watchdog")
+        end = re.search(r"stopping at t = [\d.]+ s after (\d+) ticks", text)
+        path = re.search(r"reference published: start ([\d.]+) s",
+                         (log_dir / "trajectory_generator.log").read_text(errors="replace"))
+        trip_at = [float(m.group(1)) for m in re.finditer(
+            r"\[ERROR\] \[([\d.]+)\] \[plant\]: torque off, brakes on: watchdog", text)]
+        ticks = int(end.group(1)) if end else int(plant.get("ticks", "0"))
+        late = int(plant.get("late_commands", "0"))
+        trips = max(int(plant.get("watchdog_trips", "0")), trips_log)
+        excused = int(plant.get("excused_periods", "0"))
+        wd, period = int(plant.get("watchdog_periods", "3")), 0.005
+        by_host = sum(explained(t, gaps, wd, period) for t in trip_at)
+        totals.update(ticks=ticks, late=late, trips=trips, by_host=by_host, excused=excused, over5=over5,
+                      over10=over10)
+        per = 10000 / max(ticks, 1)
+        print(f"nominal real time, run {run} of {runs} ({seconds:.0f} s of circle, SPD-TDE"
+              f"{'' if code == 0 else f'; run FAILED ({code})'}): {ticks} ticks")
+        print(f"  watchdog trips: {trips} = {trips * per:.1f} per 10,000 periods, {by_host} of them inside a host "
+              f"stall of >= {wd - 1} periods; periods without a fresh command: {late} = {late * per:.1f} per 10,000 "
+              f"(at the last /diagnostics); excused (the bridge itself late): {excused}")
+        print(f"  host stalls seen by idle SCHED_FIFO 80 probes (one per CPU) meanwhile: {over5} > 5 ms, "
+              f"{over10} > 10 ms, longest {worst:.1f} ms")
+        if trip_at and path:
+            print(f"  trips at {', '.join(f'{t - float(path.group(1)):+.2f}' for t in trip_at)} s from the path "
+                  "start; the drives stay off after one (latched until enable), so the periods after it were not "
+                  "exposed")
+        print(f"  scheduling: plant {plant.get('scheduling', '?')}; controller {ctrl.get('scheduling', '?')}; "
+              f"plant period p99 {plant.get('period_ms_p99', '?')} ms, state -> command p99 "
+              f"{plant.get('state_to_command_us_p99', '?')} us (last 10 s)")
+    if runs > 1:
+        per = 10000 / max(totals["ticks"], 1)
+        false = totals["trips"] - totals["by_host"]
+        print(f"nominal, all {runs} runs: {totals['ticks']} periods; watchdog trips {totals['trips']}, inside host "
+              f"stalls {totals['by_host']}, others (false trips) {false} = {false * per:.2f} per 10,000; without a "
+              f"fresh command {totals['late'] * per:.1f} per 10,000; excused {totals['excused']}; host stalls "
+              f"> 10 ms {totals['over10']}")
 
 
 def load() -> str:
@@ -478,11 +542,16 @@ def main() -> int:
     ap.add_argument("--kills", type=int, default=20)
     ap.add_argument("--stall-runs", type=int, default=3)
     ap.add_argument("--nominal-seconds", type=float, default=50.0)
+    ap.add_argument("--nominal-runs", type=int, default=1)
+    ap.add_argument("--host-stalls", type=float, help=argparse.SUPPRESS)  # the stall probe's seconds
+    ap.add_argument("--cpu", type=int, default=0, help=argparse.SUPPRESS)  # and its CPU
     ap.add_argument("--watchdog-periods", type=int, help="part 1 only: override the plant's (default: config)")
     ap.add_argument("--commander", type=float, nargs=5, help=argparse.SUPPRESS)  # code, tau x 4
     args = ap.parse_args()
     if args.commander:
         return commander(args.commander[1:], args.commander[0])
+    if args.host_stalls:
+        return host_stalls(args.host_stalls, args.cpu)
     out = REPO / "out" / "bench_safety"
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
@@ -498,7 +567,7 @@ def main() -> int:
         watchdog_hold(args.kills, probe, fresh("hold"), args.watchdog_periods)
         probe.drop_streams()
         stall_and_start(args.stall_runs, probe, fresh("stall"))
-        nominal(args.nominal_seconds, probe, fresh("nominal"))
+        nominal(args.nominal_seconds, args.nominal_runs, probe, fresh("nominal"))
     finally:
         probe.close()
     print(f"bench_safety: {time.monotonic() - t0:.0f} s wall, {load()} at the end")

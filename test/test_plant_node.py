@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager, suppress
 from pathlib import Path
 
 import numpy as np
@@ -48,9 +51,13 @@ class Probe:
         self.enable_client = self.node.create_client(SetBool, SERVICES["enable"].name)
         self.answer: list[float] | None = None  # when set, every state is answered with this command
         self.answered = 0
+        self.skip = 0  # states left to leave unanswered (a commander silent for that many periods)
 
     def on_state(self, msg: JointState) -> None:
         self.states.append(msg)
+        if self.skip > 0:
+            self.skip -= 1
+            return
         if self.answer is not None:
             self.cmd.publish(pack(COMMAND_LAYOUT, self.answer))
             self.answered += 1
@@ -282,5 +289,49 @@ def test_a_changed_watchdog_is_honoured(probe, ros_env):
         assert 6 <= held <= 8 and not any(tail[held:]), tail  # 8 periods now, not the default 3
         assert probe.plant_diag().get("watchdog_periods") == "8" or probe.spin_until(
             lambda: probe.plant_diag().get("watchdog_periods") == "8")
+    finally:
+        stop_node(proc)
+
+
+@contextmanager
+def fifo_scheduling(priority: int = 50) -> Iterator[None]:
+    """This process's threads on SCHED_FIFO for a while (root here; skipped where refused)."""
+    tids = [int(t) for t in os.listdir("/proc/self/task")]
+    try:
+        for tid in tids:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        pytest.skip(f"SCHED_FIFO refused ({exc}): a plain-Python commander is too often late")
+    try:
+        yield
+    finally:
+        for tid in tids:
+            with suppress(OSError):
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+
+
+def test_the_watchdog_counts_whole_periods_without_a_command(probe, ros_env):
+    """watchdog_periods = N: a commander silent for N - 1 periods in a row keeps the drives on (the
+    bridge once tripped there, one period early: the period still waiting for its answer counted);
+    silent for N, torque goes off."""
+    n_wd = 6
+    proc = start_plant(ros_env, "clock_mode:=realtime", f"watchdog_periods:={n_wd}")
+    try:
+        with fifo_scheduling():  # this probe is the commander: keep it from being late itself
+            probe.answer = holding()  # holds the platform still (no soft limit in reach)
+            assert probe.spin_until(lambda: probe.answered >= 20)
+            assert probe.enable().success
+            assert probe.spin_until(lambda: np.allclose(probe.states[-1].effort, probe.answer, atol=0.05))
+            for _ in range(3):
+                probe.skip = n_wd - 1
+                n = len(probe.states)
+                assert probe.spin_until(lambda n=n: len(probe.states) >= n + n_wd + 10)
+                d = len(probe.diags)
+                assert probe.spin_until(lambda d=d: len(probe.diags) > d)  # a report from after the gap
+                assert probe.plant_diag()["enabled"] == "true", probe.plant_diag()
+                assert diag_int(probe, "watchdog_trips") == 0
+            probe.skip = n_wd
+            assert probe.spin_until(lambda: probe.plant_diag().get("enabled") == "false")
+            assert "watchdog" in probe.plant_diag()["disable_reason"] and diag_int(probe, "watchdog_trips") == 1
     finally:
         stop_node(proc)

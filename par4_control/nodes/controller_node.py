@@ -50,6 +50,7 @@ from par4_msgs_py.aux_thread import AuxThread
 from par4_msgs_py.convert import LayoutError, joint_arrays, pack
 from par4_msgs_py.runtime import declare_from_config, publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
+from par4_msgs_py.trace import CMD_OUT, STATE_IN, TICK, Trace
 from par4_msgs_py.wiring import (
     COMMAND_LAYOUT,
     CONTROLLER_CODES,
@@ -78,6 +79,7 @@ class ControllerNode(Node):
 
     def __init__(self) -> None:
         super().__init__("controller", start_parameter_services=False)
+        self.trace = Trace("controller")
         sys.setswitchinterval(SWITCH_INTERVAL)
         params = declare_from_config(self, "controller")
         self.params = params
@@ -171,6 +173,7 @@ class ControllerNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def on_state(self, msg, info) -> None:
+        self.trace.event(STATE_IN, info)
         if not self.guard.admit(info.get("publication_sequence_number"), time.monotonic()):
             self.counts["refused_source"] += 1
             self.counts["source_conflicts"] = self.guard.conflicts
@@ -252,10 +255,12 @@ class ControllerNode(Node):
     def destroy_node(self) -> None:
         self.get_logger().info(f"stopping after {self.counts['ticks']} commands: {self.counts}")
         self.aux.stop()
+        self.trace.save()
         super().destroy_node()
 
     def on_timer(self) -> None:
         """Real time: ticks come with the states; if they stop, command zero torque each period."""
+        self.trace.event(TICK)
         now = self.now()
         if self.state is None or now - self.state[0] > float(self.params["state_timeout"]):
             self.tick(now)
@@ -360,6 +365,7 @@ class ControllerNode(Node):
     def publish(self, now: float, tau: np.ndarray, detail) -> None:
         tau = np.where(np.isfinite(tau), tau, 0.0)  # never a NaN to an actuator
         self.cmd_pub.publish(pack(COMMAND_LAYOUT, tau))
+        self.trace.event(CMD_OUT)
         rows = np.zeros(CONTROLLER_STATE_LAYOUT.shape)
         rows[0] = [now, self.tick_index, CONTROLLER_CODES[self.ctrl.gains.controller_type], 0.0]
         if detail is not None:

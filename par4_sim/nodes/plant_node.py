@@ -16,7 +16,10 @@ Safety lives here, whatever the rest of the graph does:
   source exists. A lockstep simulation starts enabled (its tick 0 waits for the first command
   anyway). Every disable latches until the next enable: e-stop (enable false), watchdog, soft limit,
   simulation fault.
-- watchdog: `watchdog_periods` (live) periods without a valid command -> disabled.
+- watchdog: `watchdog_periods` (live) whole periods in a row without a valid command -> disabled,
+  so a dead commander's last command drives at most that many periods past its own. Commands the
+  middleware holds are taken before each tick judges; one period per silence that the bridge
+  itself cut short after a host stall is not held against the commander (par4_sim.watchdog).
 - one source: commands from more than one publisher, judged by who actually sends (publication
   sequence numbers, par4_msgs_py.sources), are refused (torque off) until one remains; a publisher
   that never sends is reported, never obeyed or refused.
@@ -49,10 +52,12 @@ from par4_control.config import ConfigError
 from par4_msgs_py.convert import LayoutError, joint_state, unpack
 from par4_msgs_py.runtime import declare_from_config, publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
+from par4_msgs_py.trace import CMD_IN, DISABLE, STATE_OUT, TICK, Trace
 from par4_msgs_py.wiring import COMMAND_LAYOUT, DIAGNOSTIC_NAMES, FAULT_LAYOUT, JOINT_NAMES, SERVICES, TOPICS
 from par4_sim.faults import FaultState
 from par4_sim.model import SimulationError
 from par4_sim.plant import Plant
+from par4_sim.watchdog import Watchdog
 
 STATS_WINDOW = 2000
 NOT_ENABLED = "not enabled yet (call /par4/enable)"
@@ -66,6 +71,7 @@ class PlantNode(Node):
 
     def __init__(self) -> None:
         super().__init__("plant")
+        self.trace = Trace("plant")
         self.declare_parameter("seed", 0)
         params = declare_from_config(self, "plant")
         self.mode = str(params["clock_mode"])
@@ -74,7 +80,6 @@ class PlantNode(Node):
         if params["backend"] != "sim":
             raise ConfigError(f"backend {params['backend']!r} is not available here (only 'sim')")
         self.period = float(params["sample_time"])
-        self.watchdog = int(params["watchdog_periods"])
         self.wait_for = [int(v) for v in params["wait_for_subscribers"]]
         self.wait_for_faults = bool(params["wait_for_faults"])
         self.q_min = np.asarray(params["limits.q_min"], dtype=float)
@@ -99,7 +104,7 @@ class PlantNode(Node):
         self.applied_fault_stamp: float | None = None
         self.last_cmd: np.ndarray | None = None
         self.fresh = False  # a valid command arrived since the last period began
-        self.missed = 0  # consecutive periods without a valid command
+        self.wd = Watchdog(int(params["watchdog_periods"]), self.period)
         self.guard = SourceGuard(grace=20 * self.period, hold=1.0)
         self.counts = {"ticks": 0, "rejected": 0, "watchdog_off": 0, "watchdog_trips": 0, "refused_source": 0,
                        "source_conflicts": 0, "late_commands": 0, "saturated_ticks": 0, "soft_limit_trips": 0,
@@ -118,7 +123,8 @@ class PlantNode(Node):
         self.step_us: deque[float] = deque(maxlen=STATS_WINDOW)
         self.wait_us: deque[float] = deque(maxlen=STATS_WINDOW)  # state out -> first command in
         self.period_ms: deque[float] = deque(maxlen=STATS_WINDOW)  # realtime: timer period
-        self.sent_at: float | None = None
+        self.sent_at: float | None = None  # state out, until the first command in
+        self.state_out_at: float | None = None  # realtime: when the current period's state went out
         self.last_tick_wall: float | None = None
         self.started = False
         self.awaiting = False
@@ -147,6 +153,7 @@ class PlantNode(Node):
         """Torque off and brakes on from now, latched until /par4/enable true."""
         was = self.enabled
         self.enabled = False
+        self.trace.event(DISABLE)
         self.disable_reason = reason
         self.plant.backend.torque_off()
         self.plant.set_brake(True)
@@ -180,7 +187,7 @@ class PlantNode(Node):
     def command_stream_problem(self) -> str:
         if self.guard.in_conflict(time.monotonic()):
             return "commands come from more than one publisher"
-        if self.last_cmd is None or self.missed > 1:
+        if self.last_cmd is None or self.wd.missed > 0:
             return "no valid command in the last period (start the controller first)"
         return ""
 
@@ -192,8 +199,8 @@ class PlantNode(Node):
         before this runs: runtime.add_schema_check)."""
         for prm in changes:
             if prm.name == "watchdog_periods":
-                self.watchdog = int(prm.value)  # honoured from the next period
-                self.get_logger().info(f"watchdog: {self.watchdog} periods")
+                self.wd.limit = int(prm.value)  # honoured from the next period
+                self.get_logger().info(f"watchdog: {self.wd.limit} periods")
         return SetParametersResult(successful=True)
 
     # ---- inputs -----------------------------------------------------------------------------------
@@ -229,15 +236,17 @@ class PlantNode(Node):
         return ", ".join(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos) or "none"
 
     def on_command(self, msg, info) -> None:
+        self.trace.event(CMD_IN, info)
         tau = self.valid_command(msg, info)
         if tau is not None:
-            self.last_cmd, self.missed, self.fresh = tau, 0, True
+            self.last_cmd, self.fresh = tau, True
+            self.wd.command()
         if self.sent_at is not None:
             self.wait_us.append((time.perf_counter() - self.sent_at) * 1e6)
             self.sent_at = None
         if self.mode == "lockstep" and self.awaiting:
             if tau is None:
-                self.missed += 1
+                self.wd.invalid()
             self.awaiting = False
             self.advance()
             self.publish_tick()
@@ -255,10 +264,10 @@ class PlantNode(Node):
     def command_for_period(self) -> np.ndarray | None:
         if self.guard.in_conflict(time.monotonic()):
             return None  # several commanding sources: torque off until one remains
-        if self.last_cmd is None or self.missed >= self.watchdog:
+        if self.last_cmd is None or self.wd.expired:
             if self.last_cmd is not None and self.started and self.enabled:
                 self.counts["watchdog_trips"] += 1
-                self.disable(f"watchdog: no valid command for {self.missed} periods (limit {self.watchdog})")
+                self.disable(f"watchdog: no valid command for {self.wd.missed} periods (limit {self.wd.limit})")
             if self.started:
                 self.counts["watchdog_off"] += 1
             return None
@@ -320,13 +329,14 @@ class PlantNode(Node):
             self.clock_pub.publish(ClockMsg(clock=stamp))
         s = self.plant.state()
         self.js_pub.publish(joint_state(stamp, s.q, s.qd, s.effort))
+        self.trace.event(STATE_OUT)
         pose = PoseStamped()
         pose.header.stamp, pose.header.frame_id = stamp, "par4_base"
         pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (float(v) for v in s.pose[:3])
         pose.pose.orientation.z, pose.pose.orientation.w = float(np.sin(s.pose[3] / 2)), float(np.cos(s.pose[3] / 2))
         self.pose_pub.publish(pose)
         self.awaiting = self.mode == "lockstep"
-        self.sent_at = time.perf_counter()
+        self.sent_at = self.state_out_at = time.perf_counter()
 
     def try_start(self) -> None:
         if self.started:
@@ -346,15 +356,29 @@ class PlantNode(Node):
         self.publish_tick()
 
     def on_realtime_tick(self) -> None:
-        self.missed += 1  # reset by every valid command that arrives before the next tick
-        if self.missed > 1 and self.last_cmd is not None:
-            self.counts["late_commands"] += 1  # no fresh command for the period just ended
+        self.trace.event(TICK)
+        self.take_pending_commands()
         wall = time.perf_counter()
+        if not self.fresh:  # no valid command for the period just ended
+            if self.last_cmd is not None:
+                self.counts["late_commands"] += 1
+            self.wd.silent_period(wall, self.state_out_at)  # counted, or excused after a host stall
         if self.last_tick_wall is not None:
             self.period_ms.append((wall - self.last_tick_wall) * 1e3)
         self.last_tick_wall = wall
         self.advance()
         self.publish_tick()
+
+    def take_pending_commands(self) -> None:
+        """Commands the middleware delivered before this tick count for the period that ended,
+        whichever order the executor would have run the tick and their callbacks in."""
+        sub = self.cmd_sub
+        while True:
+            with sub.handle:
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+            if taken is None:
+                return
+            self.on_command(*taken)
 
     # ---- ending -------------------------------------------------------------------------------------
     def safe_stop(self, why: str) -> None:
@@ -369,6 +393,7 @@ class PlantNode(Node):
 
     def destroy_node(self) -> None:
         self.safe_stop("destroyed")
+        self.trace.save()
         self.get_logger().info(
             f"stopping at t = {self.now():.3f} s after {self.counts['ticks']} ticks; step cost p50 "
             f"{np.percentile(self.step_us or [0.0], 50):.0f} us, command wait p50 "
@@ -380,7 +405,7 @@ class PlantNode(Node):
         st = DiagnosticStatus(name=DIAGNOSTIC_NAMES["plant"], hardware_id="par4_sim")
         now = time.monotonic()
         conflict = self.guard.in_conflict(now)
-        stale = self.last_cmd is None or self.missed >= self.watchdog
+        stale = self.last_cmd is None or self.wd.expired
         torque_off = conflict or stale or not self.enabled
         st.level = (DiagnosticStatus.ERROR if conflict or (self.disable_reason and self.disable_reason != NOT_ENABLED)
                     else DiagnosticStatus.WARN if torque_off else DiagnosticStatus.OK)
@@ -396,8 +421,9 @@ class PlantNode(Node):
             "disable_reason": self.disable_reason,
             "brakes": "engaged" if self.plant.brake_engaged else "released",
             "watchdog": "torque off" if stale else "ok",
-            "watchdog_periods": str(self.watchdog),
-            "missed_periods": str(self.missed),
+            "watchdog_periods": str(self.wd.limit),
+            "missed_periods": str(self.wd.missed),
+            "excused_periods": str(self.wd.excused_total),
             "faults_applied": str(self.plant.faults),
             "step_cost_us_p50": f"{np.percentile(cost, 50):.1f}",
             "step_cost_us_p99": f"{np.percentile(cost, 99):.1f}",

@@ -1,0 +1,54 @@
+"""Event traces of the real-time loop, for finding where a period went (off unless asked for).
+
+`PAR4_TRACE_DIR=DIR` makes each instrumented node keep, in preallocated arrays, one row per event:
+(event code, CLOCK_MONOTONIC ns at the event, DDS source timestamp ns, DDS received timestamp ns,
+sequence number). At exit the node writes `DIR/<node>.trace.npz`. Rows cost a few hundred ns and
+never allocate, so tracing does not change the timing it measures. The DDS timestamps are on the
+system clock; `clock_offset_ns` in the file (system - monotonic, read at start) maps them.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+# event codes
+TICK = 1  # a timer period began (plant: real-time tick; controller: its zero-torque timer)
+STATE_IN = 2  # a joint state callback ran (controller)
+CMD_OUT = 3  # a command was published (controller)
+CMD_IN = 4  # a command callback ran (plant)
+STATE_OUT = 5  # a joint state was published (plant)
+DISABLE = 6  # the drives were turned off (plant)
+CAPACITY = 1 << 20
+
+
+class Trace:
+    def __init__(self, name: str, directory: str | None = None) -> None:
+        directory = directory if directory is not None else os.environ.get("PAR4_TRACE_DIR")
+        self.path = Path(directory) / f"{name}.trace.npz" if directory else None
+        self.rows = np.zeros((CAPACITY if self.path else 0, 5), dtype=np.int64)
+        self.n = 0
+        self.offset = time.time_ns() - time.monotonic_ns()
+
+    def __bool__(self) -> bool:
+        return self.path is not None
+
+    def event(self, code: int, info: dict | None = None) -> None:
+        if self.path is None or self.n >= CAPACITY:
+            return
+        row = self.rows[self.n]
+        row[0], row[1] = code, time.monotonic_ns()
+        if info:
+            row[2] = info.get("source_timestamp", 0)
+            row[3] = info.get("received_timestamp", 0)
+            row[4] = info.get("publication_sequence_number", 0)
+        self.n += 1
+
+    def save(self) -> None:
+        if self.path is None:
+            return
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(self.path, rows=self.rows[: self.n], clock_offset_ns=self.offset)

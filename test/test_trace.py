@@ -1,0 +1,28 @@
+"""par4_msgs_py.trace: off unless asked for; when on, one row per event with the message info."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from par4_msgs_py.trace import CMD_IN, TICK, Trace
+
+
+def test_a_trace_is_off_without_a_directory(tmp_path, monkeypatch):
+    monkeypatch.delenv("PAR4_TRACE_DIR", raising=False)
+    t = Trace("plant")
+    assert not t
+    t.event(TICK)
+    t.save()
+    assert t.n == 0 and not list(tmp_path.iterdir())
+
+
+def test_events_and_message_info_are_saved(tmp_path):
+    t = Trace("plant", str(tmp_path))
+    t.event(TICK)
+    t.event(CMD_IN, {"source_timestamp": 5, "received_timestamp": 7, "publication_sequence_number": 3})
+    t.save()
+    data = np.load(tmp_path / "plant.trace.npz")
+    rows = data["rows"]
+    assert rows[:, 0].tolist() == [TICK, CMD_IN]
+    assert rows[1, 2:].tolist() == [5, 7, 3] and rows[1, 1] >= rows[0, 1] > 0
+    assert int(data["clock_offset_ns"]) > 0
