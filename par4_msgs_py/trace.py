@@ -2,9 +2,10 @@
 
 `PAR4_TRACE_DIR=DIR` makes each instrumented node keep, in preallocated arrays, one row per event:
 (event code, CLOCK_MONOTONIC ns at the event, DDS source timestamp ns, DDS received timestamp ns,
-sequence number). At exit the node writes `DIR/<node>.trace.npz`. Rows cost a few hundred ns and
-never allocate, so tracing does not change the timing it measures. The DDS timestamps are on the
-system clock; `clock_offset_ns` in the file (system - monotonic, read at start) maps them.
+sequence number). At exit the node writes `DIR/<node>.trace.npz`. A row costs about 2 µs and
+never allocates (1.7–2.6 µs measured on this machine under load, 0.3 µs when tracing is off), small
+against a 5 ms period. The DDS timestamps are on the system clock; `clock_offset_ns` in the file
+(system - monotonic, read at start) maps them.
 """
 
 from __future__ import annotations
