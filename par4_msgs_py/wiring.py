@@ -128,18 +128,52 @@ CONTROLLER_STATE_LAYOUT = Layout(
 CONTROLLER_TYPES: tuple[str, ...] = ("pd", "spd", "spd_tde")
 CONTROLLER_CODES = {name: float(i) for i, name in enumerate(CONTROLLER_TYPES)}
 
-# Fault state: the disturbances the plant must apply, as one vector of named fields.
-FAULT_FIELDS: tuple[str, ...] = (
-    "stamp",  # s, node-clock time from which this state is in force
-    "alpha_1", "alpha_2", "alpha_3", "alpha_4",  # motor efficiency (eq. 9), 1 = healthy
-    "payload_mass",  # kg on the platform, shared by its two bars
-    "force_x", "force_y", "force_z", "torque_z",  # external wrench on the platform, N and N·m
-    "mass_scale",  # modelling error: true link masses / nominal
-    "friction_scale",  # modelling error: true friction / nominal
-    "sensor_noise_std",  # rad, white noise on the reported joint positions
-    "encoder_dropout",  # probability per sample that a joint repeats its last reading
-    "command_delay_steps",  # extra periods between command and torque
+# Fault state: the disturbances the plant must apply, as one vector of named fields. Each field is
+# stated here once (name, unit, nominal value, valid range); par4_sim.faults.FaultState is built
+# from this table and holds the one validation every source of a fault state goes through (a
+# scenario file, a fault_state message, the offline simulator). Adding a field: a row here, its
+# effect in the plant (par4_sim.drives), its tests.
+MAX_FAULT_DELAY_STEPS = 100  # periods: the simulated drive keeps this much command history
+
+
+@dataclass(frozen=True)
+class FaultField:
+    """One field of the fault state: the range is what the plant can apply (see par4_sim.faults)."""
+
+    name: str
+    unit: str
+    nominal: float
+    lo: float  # lower end, included unless lo_open
+    hi: float  # upper end, included; inf = any finite value
+    doc: str
+    lo_open: bool = False
+    whole: bool = False  # a whole number
+    group: str = ""  # the vector (4 entries) it belongs to in FaultState: alpha, force
+
+    def describe_range(self) -> str:
+        return f"{'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}{')' if self.hi == float('inf') else ']'}"
+
+
+INF = float("inf")
+FAULT_SPEC: tuple[FaultField, ...] = (
+    *(FaultField(f"alpha_{i}", "-", 1.0, 0.0, 1.0, "motor efficiency (eq. 9), 1 = healthy; 0 would be no "
+                 "motor at all, a drive failure rather than a loss of efficiency", lo_open=True, group="alpha")
+      for i in range(1, N_JOINTS + 1)),
+    FaultField("payload_mass", "kg", 0.0, 0.0, INF, "on the platform, shared by its two bars"),
+    *(FaultField(name, unit, 0.0, -INF, INF, "external wrench on the platform at P (+fz pushes up); any "
+                 "finite value: the end stops keep the chain closable, beyond them the plant stops", group="force")
+      for name, unit in (("force_x", "N"), ("force_y", "N"), ("force_z", "N"), ("torque_z", "N·m"))),
+    FaultField("mass_scale", "-", 1.0, 0.0, INF, "modelling error: true link masses / nominal (0 would make M "
+               "singular)", lo_open=True),
+    FaultField("friction_scale", "-", 1.0, 0.0, INF, "modelling error: true friction / nominal"),
+    FaultField("sensor_noise_std", "rad", 0.0, 0.0, INF, "white noise on the reported joint positions"),
+    FaultField("encoder_dropout", "-", 0.0, 0.0, 1.0, "probability per sample that a joint repeats its last "
+               "reading"),
+    FaultField("command_delay_steps", "periods", 0.0, 0.0, float(MAX_FAULT_DELAY_STEPS),
+               "extra periods between command and torque (the drive's command history bounds it)", whole=True),
 )
+# "stamp" first: s, node-clock time from which this state is in force.
+FAULT_FIELDS: tuple[str, ...] = ("stamp", *(f.name for f in FAULT_SPEC))
 FAULT_LAYOUT = Layout(dims=(("field", len(FAULT_FIELDS)),), rows=FAULT_FIELDS)
 
 TOPICS: dict[str, Topic] = {

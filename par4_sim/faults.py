@@ -1,89 +1,123 @@
 """The fault state the plant applies: actuator faults, load, disturbance, modelling and sensor errors.
 
-One immutable value, validated on construction, that travels as a Float64MultiArray laid out by
-par4_msgs_py.wiring.FAULT_FIELDS (the wiring module is the only place that layout is written down;
-to_array/from_array map fields by name, so they follow it). FaultState() is the nominal robot.
+One immutable value with one validation, built from the table par4_msgs_py.wiring.FAULT_SPEC
+(each field's name, unit, nominal value and range, stated there once): the scenario loader, the
+plant node (every fault_state message) and the offline simulator all go through FaultState, so a
+value one of them accepts none of the others refuses. It travels as a Float64MultiArray laid out by
+wiring.FAULT_FIELDS (stamp first). FaultState() is the nominal robot.
+
+The ranges are the plant's: what the simulator can apply correctly (efficiency in (0, 1], masses
+and scales that keep M(q) regular, probabilities in [0, 1], a delay within the drive's command
+history), not plausibility bounds; a wrench is any finite value because the end stops keep the
+chain closable and the plant stops (SimulationError) where it cannot be.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
 
-from par4_msgs_py.wiring import FAULT_FIELDS
+from par4_msgs_py.wiring import FAULT_FIELDS, FAULT_SPEC, MAX_FAULT_DELAY_STEPS, FaultField
 
-MAX_DELAY_STEPS = 100  # periods; the drive keeps this much command history
+MAX_DELAY_STEPS = MAX_FAULT_DELAY_STEPS  # periods; the drive keeps this much command history
+SPEC: dict[str, FaultField] = {f.name: f for f in FAULT_SPEC}
+NAMES: tuple[str, ...] = tuple(SPEC)
+# The vectors (alpha, force): group name -> its fields, in order.
+GROUPS: dict[str, tuple[str, ...]] = {}
+for _f in FAULT_SPEC:
+    if _f.group:
+        GROUPS.setdefault(_f.group, ())
+        GROUPS[_f.group] += (_f.name,)
+_INDEX = {name: i for i, name in enumerate(NAMES)}
 
-_VECTORS = {"alpha": ("alpha_1", "alpha_2", "alpha_3", "alpha_4"),
-            "force": ("force_x", "force_y", "force_z", "torque_z")}
+
+def field_error(name: str, value: Any) -> str | None:
+    """Why `value` is not a valid `name` (None if it is): the one check of a fault field."""
+    spec = SPEC.get(name)
+    if spec is None:
+        return f"unknown fault field {name!r} (one of {', '.join(NAMES)})"
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        return f"{name} must be a finite number, got {value!r}"
+    v = float(value)
+    if not math.isfinite(v):
+        return f"{name} must be a finite number, got {value!r}"
+    if not ((spec.lo < v if spec.lo_open else spec.lo <= v) and v <= spec.hi):
+        return f"{name} = {v:g} outside {spec.describe_range()} {spec.unit}"
+    if spec.whole and v != round(v):
+        return f"{name} must be a whole number, got {v:g}"
+    return None
 
 
-@dataclass(frozen=True)
 class FaultState:
-    """What the plant must apply on top of the nominal model (SI units).
+    """What the plant must apply on top of the nominal model (SI units), see wiring.FAULT_SPEC.
 
-    alpha: motor efficiency per joint, (0, 1] (eq. 9; 1 = healthy)
-    payload_mass: kg on the upper bar
-    force: (fx, fy, fz, mz) N, N·m applied to the platform at P by the environment (+fz pushes up)
-    mass_scale: true link masses / nominal (> 0); friction_scale: true friction / nominal (>= 0)
-    sensor_noise_std: rad, white noise on the reported joint positions
-    encoder_dropout: probability per sample and joint of repeating the last reading
-    command_delay_steps: extra periods between command and torque, 0..MAX_DELAY_STEPS
+    Fields read as attributes (`payload_mass`, `command_delay_steps` as an int) and the vectors as
+    tuples: `alpha` (alpha_1..4, motor efficiency) and `force` (force_x, force_y, force_z,
+    torque_z: the wrench at P). Built from field or vector keywords, e.g.
+    FaultState(alpha=(0.85, 1, 1, 1), payload_mass=2.0); ValueError names any invalid value.
     """
 
-    alpha: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
-    payload_mass: float = 0.0
-    force: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
-    mass_scale: float = 1.0
-    friction_scale: float = 1.0
-    sensor_noise_std: float = 0.0
-    encoder_dropout: float = 0.0
-    command_delay_steps: int = 0
+    __slots__ = ("_values",)
 
-    def __post_init__(self) -> None:
-        for name in ("alpha", "force"):
-            value = tuple(float(v) for v in np.asarray(getattr(self, name), dtype=float).reshape(-1))
-            if len(value) != 4:
-                raise ValueError(f"{name} must have 4 entries, got {len(value)}")
-            object.__setattr__(self, name, value)
-        for name in ("payload_mass", "mass_scale", "friction_scale", "sensor_noise_std", "encoder_dropout"):
-            object.__setattr__(self, name, float(getattr(self, name)))
-        delay = float(self.command_delay_steps)
-        if not (math.isfinite(delay) and delay == round(delay)):
-            raise ValueError(f"command_delay_steps must be a whole number, got {self.command_delay_steps!r}")
-        object.__setattr__(self, "command_delay_steps", int(delay))
-        checks = [
-            (all(0.0 < a <= 1.0 for a in self.alpha), "alpha must lie in (0, 1]"),
-            (all(math.isfinite(f) for f in self.force), "force must be finite"),
-            (0.0 <= self.payload_mass < math.inf, "payload_mass must be finite and >= 0"),
-            (0.0 < self.mass_scale < math.inf, "mass_scale must be finite and > 0"),
-            (0.0 <= self.friction_scale < math.inf, "friction_scale must be finite and >= 0"),
-            (0.0 <= self.sensor_noise_std < math.inf, "sensor_noise_std must be finite and >= 0"),
-            (0.0 <= self.encoder_dropout <= 1.0, "encoder_dropout must lie in [0, 1]"),
-            (0 <= self.command_delay_steps <= MAX_DELAY_STEPS,
-             f"command_delay_steps must lie in [0, {MAX_DELAY_STEPS}]"),
-        ]
-        for ok, why in checks:
-            if not ok:  # NaN fails every comparison, so it lands here too
-                raise ValueError(f"{why}: {self}")
+    def __init__(self, **values: Any) -> None:
+        merged: dict[str, Any] = {f.name: f.nominal for f in FAULT_SPEC}
+        for key, value in values.items():
+            if key in GROUPS:
+                members = GROUPS[key]
+                arr = np.asarray(value, dtype=float).reshape(-1)
+                if arr.shape != (len(members),):
+                    raise ValueError(f"{key} must have {len(members)} entries, got {arr.size}")
+                merged.update(zip(members, arr.tolist(), strict=True))
+            elif key in SPEC:
+                merged[key] = value
+            else:
+                raise TypeError(f"unknown fault field {key!r} (one of {', '.join((*NAMES, *GROUPS))})")
+        for name, value in merged.items():
+            why = field_error(name, value)
+            if why:
+                raise ValueError(why)
+        object.__setattr__(self, "_values", tuple(float(merged[n]) for n in NAMES))
+
+    def __getattr__(self, name: str) -> Any:
+        if name in _INDEX:
+            value = self._values[_INDEX[name]]
+            return int(value) if SPEC[name].whole else value
+        if name in GROUPS:
+            return tuple(self._values[_INDEX[n]] for n in GROUPS[name])
+        raise AttributeError(name)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError("FaultState is immutable: use replace()")
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, FaultState) and other._values == self._values
+
+    def __hash__(self) -> int:
+        return hash(self._values)
+
+    def __repr__(self) -> str:
+        changed = [f"{f.name}={v:g}" for f, v in zip(FAULT_SPEC, self._values, strict=True) if v != f.nominal]
+        return f"FaultState({', '.join(changed) or 'nominal'})"
+
+    def __reduce__(self) -> tuple:  # copy / pickle: rebuilt (and validated) from its values
+        return FaultState.from_array, (self.to_array(0.0),)
+
+    def as_dict(self) -> dict[str, float]:
+        """Every field by name (no stamp)."""
+        return dict(zip(NAMES, self._values, strict=True))
+
+    def replace(self, **changes: Any) -> FaultState:
+        return FaultState(**{**self.as_dict(), **changes})
 
     @property
     def is_nominal(self) -> bool:
-        return self == FaultState()
+        return self == NOMINAL
 
     def to_array(self, stamp: float) -> np.ndarray:
         """The FAULT_FIELDS vector, stamp (s, sim time) first."""
-        values: dict[str, Any] = {"stamp": float(stamp)}
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if f.name in _VECTORS:
-                values.update(zip(_VECTORS[f.name], value, strict=True))
-            else:
-                values[f.name] = float(value)
-        return np.array([values[name] for name in FAULT_FIELDS], dtype=float)
+        return np.array([float(stamp), *self._values], dtype=float)
 
     @staticmethod
     def from_array(values: Any) -> FaultState:
@@ -91,11 +125,7 @@ class FaultState:
         arr = np.asarray(values, dtype=float).reshape(-1)
         if arr.shape != (len(FAULT_FIELDS),):
             raise ValueError(f"fault state needs {len(FAULT_FIELDS)} values, got {arr.size}")
-        named = dict(zip(FAULT_FIELDS, arr.tolist(), strict=True))
-        kwargs: dict[str, Any] = {}
-        for f in fields(FaultState):
-            if f.name in _VECTORS:
-                kwargs[f.name] = tuple(named[n] for n in _VECTORS[f.name])
-            else:
-                kwargs[f.name] = named[f.name]
-        return FaultState(**kwargs)
+        return FaultState(**dict(zip(NAMES, arr[1:].tolist(), strict=True)))
+
+
+NOMINAL = FaultState()

@@ -17,10 +17,8 @@ from par4_control.controllers import Controller, Gains
 from par4_control.kinematics import Robot, solve_ik
 from par4_control.reference import JointReference
 from par4_control.trajectory import check_rates, path_from_params, plan
-from par4_msgs_py.wiring import FAULT_FIELDS
 
 from . import scenario as scen
-from .faults import FaultState
 from .plant import Plant
 
 
@@ -45,17 +43,6 @@ class OfflineRun:
     tau: np.ndarray  # commanded (after the controller's saturation)
     pose: np.ndarray  # true platform pose (K, 4)
     reference_end: float
-
-
-def fault_schedule(scenario: scen.Scenario, t0: float) -> dict[float, FaultState]:
-    """What the fault injector publishes: the initial state at 0 and each change at t0 + t."""
-    def state(values: dict[str, float], stamp: float) -> FaultState:
-        return FaultState.from_array(np.array([stamp] + [values[n] for n in FAULT_FIELDS[1:]]))
-
-    out = {0.0: state(scenario.initial, 0.0)}
-    for t in scenario.change_times():
-        out[t0 + t] = state(scenario.state_at(t), t0 + t)
-    return out
 
 
 def run(controller_type: str | None = None, scenario_path: str | Path | None = None,
@@ -83,7 +70,7 @@ def run(controller_type: str | None = None, scenario_path: str | Path | None = N
     t_rel = np.array([duration_seconds(t) for t in tp.t])
     t0 = stamp_seconds(float(gen_p["start_delay"]))
     ref = JointReference(t0, t_rel, ik.q, ik.qd, ik.qdd)
-    schedule = fault_schedule(scen.load(scenario_path) if scenario_path else scen.Scenario(), t0)
+    schedule = dict((scen.load(scenario_path) if scenario_path else scen.Scenario()).schedule(t0))  # the injector's
     gains = Gains.from_params(ctrl_p)
     ctrl = Controller(gains, blend_ticks=max(0, int(round(float(ctrl_p["blend_time"]) / gains.sample_time))),
                       applied_tolerance=drive_resolution(params_file))

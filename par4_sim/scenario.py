@@ -11,9 +11,11 @@
             field: [alpha_1, alpha_3]
             value: [0.85, 0.8]
 
-Fields are par4_msgs_py.wiring.FAULT_FIELDS (without "stamp"). Times count from the start of the
-reference trajectory (its header stamp), so a scenario means the same thing in lockstep and in real
-time. A malformed file is refused with its path, line and reason.
+Fields are par4_msgs_py.wiring.FAULT_SPEC's, each value checked by par4_sim.faults.field_error (the
+one validation of the fault state, the plant's). Times count from the start of the reference
+trajectory (its header stamp), so a scenario means the same thing in lockstep and in real time. A
+malformed file is refused with its path, line and reason. Scenario.schedule is the one schedule
+builder: what the fault injector publishes and what the offline simulator applies.
 """
 
 from __future__ import annotations
@@ -26,21 +28,8 @@ import numpy as np
 import yaml
 
 from par4_control.config import ConfigError
-from par4_msgs_py.wiring import FAULT_FIELDS
 
-SETTABLE = FAULT_FIELDS[1:]
-NOMINAL: dict[str, float] = {
-    name: (1.0 if name.startswith("alpha_") or name.endswith("_scale") else 0.0) for name in SETTABLE
-}
-RANGES: dict[str, tuple[float, float]] = {
-    **{f"alpha_{i}": (1e-3, 1.0) for i in range(1, 5)},
-    "payload_mass": (0.0, 10.0),
-    "force_x": (-500.0, 500.0), "force_y": (-500.0, 500.0), "force_z": (-500.0, 500.0),
-    "torque_z": (-50.0, 50.0),
-    "mass_scale": (0.1, 10.0), "friction_scale": (0.0, 10.0),
-    "sensor_noise_std": (0.0, 0.1), "encoder_dropout": (0.0, 1.0),
-    "command_delay_steps": (0.0, 20.0),
-}
+from .faults import NOMINAL, FaultState, field_error
 
 
 class ScenarioError(ConfigError):
@@ -58,19 +47,27 @@ class Event:
 class Scenario:
     name: str = "nominal"
     description: str = "no faults"
-    initial: dict[str, float] = field(default_factory=lambda: dict(NOMINAL))
+    initial: FaultState = NOMINAL
     events: list[Event] = field(default_factory=list)
 
-    def state_at(self, t: float) -> dict[str, float]:
-        """Fault fields in force `t` seconds after the trajectory start."""
-        state = dict(self.initial)
-        for ev in self.events:
-            if ev.time <= t:
-                state[ev.field] = ev.value
-        return state
+    def state_at(self, t: float) -> FaultState:
+        """Fault state in force `t` seconds after the trajectory start."""
+        changes = {ev.field: ev.value for ev in self.events if ev.time <= t}  # events are sorted by time
+        return self.initial.replace(**changes) if changes else self.initial
 
     def change_times(self) -> list[float]:
         return sorted({ev.time for ev in self.events})
+
+    def in_force(self, t: float) -> tuple[float | None, FaultState]:
+        """(the change time `t` falls after, None before the first; the state in force), t from the start."""
+        due = [c for c in self.change_times() if c <= t]
+        return (due[-1] if due else None), self.state_at(t)
+
+    def schedule(self, t0: float) -> list[tuple[float, FaultState]]:
+        """(stamp, state) pairs: the initial state from 0, then each change from t0 + its time
+        (t0: the trajectory start on the clock the stamps count). The fault injector publishes
+        exactly these; the offline simulator applies them."""
+        return [(0.0, self.initial)] + [(t0 + t, self.state_at(t)) for t in self.change_times()]
 
 
 def _line(node: yaml.Node | None) -> int:
@@ -116,8 +113,12 @@ def load(path: str | Path) -> Scenario:
         raise fail(_child(body_node, sorted(unknown)[0]), f"unknown key {sorted(unknown)[0]!r}")
     scen = Scenario(name=str(body.get("name", path.stem)), description=str(body.get("description", "")))
     init_node = _child(body_node, "initial")
-    for key, value in (body.get("initial") or {}).items():
-        scen.initial[key] = _check(key, value, lambda r, k=key: fail(_child(init_node, k) or init_node, r))
+    initial = body.get("initial") or {}
+    if not isinstance(initial, dict):
+        raise fail(init_node, "initial must be a mapping of fault fields to values")
+    for key, value in initial.items():
+        _check(key, value, lambda r, k=key: fail(_child(init_node, k) or init_node, r))
+    scen.initial = FaultState(**{str(k): v for k, v in initial.items()})
     ev = body.get("events") or {}
     ev_node = _child(body_node, "events")
     if ev:
@@ -139,13 +140,7 @@ def load(path: str | Path) -> Scenario:
 
 
 def _check(key: str, value: Any, fail) -> float:
-    if key not in RANGES:
-        raise fail(f"unknown fault field {key!r} (one of {', '.join(SETTABLE)})")
-    if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
-        raise fail(f"{key} must be a finite number, got {value!r}")
-    lo, hi = RANGES[key]
-    if not lo <= value <= hi:
-        raise fail(f"{key} = {value} outside [{lo}, {hi}]")
-    if key == "command_delay_steps" and float(value) != int(value):
-        raise fail("command_delay_steps must be a whole number of periods")
+    why = field_error(key, value)
+    if why:
+        raise fail(why)
     return float(value)

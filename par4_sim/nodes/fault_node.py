@@ -10,22 +10,18 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.time import Time
 
 from par4_msgs_py.convert import pack
 from par4_msgs_py.runtime import declare_from_config, publisher, run_node, subscription
-from par4_msgs_py.wiring import FAULT_FIELDS, FAULT_LAYOUT
+from par4_msgs_py.wiring import FAULT_LAYOUT
 from par4_sim import scenario as scen
+from par4_sim.faults import FaultState
 from par4_sim.scenario import Scenario
 
 HAND_OVER = 2.0  # s at most, at the end, for the schedule's readers to have it (under launch's 5 s before SIGTERM)
-
-
-def fault_vector(stamp: float, state: dict[str, float]) -> np.ndarray:
-    return np.array([stamp] + [state[name] for name in FAULT_FIELDS[1:]])
 
 
 class FaultInjector(Node):
@@ -44,17 +40,18 @@ class FaultInjector(Node):
             f"scenario {self.scenario.name!r}: {self.scenario.description} ({len(self.scenario.events)} events)"
         )
 
-    def publish_state(self, stamp: float, state: dict[str, float]) -> None:
-        self.pub.publish(pack(FAULT_LAYOUT, fault_vector(stamp, state)))
+    def publish_state(self, stamp: float, state: FaultState) -> None:
+        self.pub.publish(pack(FAULT_LAYOUT, state.to_array(stamp)))
 
     def on_reference(self, msg) -> None:
         t0 = Time.from_msg(msg.header.stamp).nanoseconds * 1e-9
         if self.t0 == t0:
             return
         self.t0 = t0
-        for t in self.scenario.change_times():  # the schedule, ahead of time
-            self.publish_state(t0 + t, self.scenario.state_at(t))
-            self.get_logger().info(f"scheduled at t = {t0 + t:.3f} s: {self.describe(t)}")
+        changes = self.scenario.change_times()
+        for t, (stamp, state) in zip(changes, self.scenario.schedule(t0)[1:], strict=True):  # ahead of time
+            self.publish_state(stamp, state)
+            self.get_logger().info(f"scheduled at t = {stamp:.3f} s: {self.describe(t)}")
 
     def describe(self, t: float) -> str:
         return ", ".join(f"{e.field} = {e.value:g}" for e in self.scenario.events if e.time == t)
@@ -64,13 +61,12 @@ class FaultInjector(Node):
         if self.t0 is None:
             self.publish_state(0.0, self.scenario.initial)
             return
-        now = self.get_clock().now().nanoseconds * 1e-9 - self.t0
-        due = [t for t in self.scenario.change_times() if t <= now]
-        stamp = self.t0 + due[-1] if due else 0.0
+        since, state = self.scenario.in_force(self.get_clock().now().nanoseconds * 1e-9 - self.t0)
+        stamp = 0.0 if since is None else self.t0 + since
         if stamp != self.current:
-            self.get_logger().info(f"in force since t = {stamp:.3f} s: {self.describe(due[-1])}")
+            self.get_logger().info(f"in force since t = {stamp:.3f} s: {self.describe(since)}")
             self.current = stamp
-        self.publish_state(stamp, self.scenario.state_at(now))
+        self.publish_state(stamp, state)
 
     def destroy_node(self) -> None:
         """Before leaving, let every reader the graph expects (the plant, a recorder) have the
