@@ -18,8 +18,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from par4_control.config import load_node_params  # noqa: E402
 from par4_control.controllers import Gains  # noqa: E402
+from par4_control.dynamics import workspace_mass_matrices  # noqa: E402
 from par4_control.gain_check import validate  # noqa: E402
-from par4_sim.workspace import workspace_mass_matrices  # noqa: E402
 
 
 def main() -> int:

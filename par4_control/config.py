@@ -12,13 +12,14 @@ from typing import Any
 
 import yaml
 
+from par4_msgs_py.errors import ConfigError
+
+__all__ = ["CONFIG_DIR", "DEFAULT_PARAMS_FILE", "WILDCARD", "ConfigError", "find_params_file", "flatten",
+           "load_node_params", "subtree", "drive_resolution"]
+
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 DEFAULT_PARAMS_FILE = CONFIG_DIR / "par4.yaml"
 WILDCARD = "/**"
-
-
-class ConfigError(ValueError):
-    """A parameter file or value that cannot be used; the message names file and key."""
 
 
 def flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:

@@ -604,115 +604,145 @@ class FKResult:
     residual: np.ndarray  # (N,) max |closure| in m
 
 
-def solve_fk(
-    geo: Geometry, q: np.ndarray, guess: np.ndarray | None = None, tol: float = 1e-12,
-    max_iter: int = 30,
-) -> FKResult:
-    """Platform pose from joint angles by Newton on Phi(P, q) = 0, warm-started from `guess`.
+FK_TOL = 1e-12  # m² on sum |Phi_i| (Phi = |A - D|² - L2²), i.e. ~1e-12 m on the rod lengths
+FK_MAX_ITER = 30
 
-    Each step solves A dP = Phi with A = -2 [w_i, kappa_i] in closed form (_newton_terms) instead
-    of a batched LAPACK call; a single pose runs on Python floats, a batch on (4, N) rows.
+
+@dataclass(frozen=True)
+class ClosureConstants:
+    """A Geometry as plain floats for close_pose: L1, L2² and per arm (B_i x, y; u_i x, y; D_i - P
+    at theta = 0, x, y; the upper-bar lever h, 0 on the lower bar)."""
+
+    l1: float
+    l2sq: float
+    arms: tuple[tuple[float, float, float, float, float, float, float], ...]
+
+    @staticmethod
+    def of(geo: Geometry) -> ClosureConstants:
+        arms = tuple(
+            (float(b[0]), float(b[1]), math.cos(a), math.sin(a), float(o[0]), float(o[1]), float(u * geo.h))
+            for b, a, o, u in zip(geo.shoulders, ALPHA, geo.platform_offsets, ON_UPPER_BAR, strict=True)
+        )
+        return ClosureConstants(float(geo.l1), float(geo.l2) ** 2, arms)
+
+
+class Closure:
+    """close_pose's answer: the pose and, at it, what the simulator's model reuses (w_i = A_i - D_i,
+    dPhi/dpose rows, per-arm sin q, cos q, u_i, lever, and sin/cos theta)."""
+
+    __slots__ = ("converged", "pose", "sc", "w", "rows", "arms", "iterations")
+
+    def __init__(self, converged: bool, pose: list[float], sc: tuple[float, float], w: list, rows: list,
+                 arms: list, iterations: int) -> None:
+        self.converged, self.pose, self.sc, self.w, self.rows, self.arms = converged, pose, sc, w, rows, arms
+        self.iterations = iterations
+
+
+def close_pose(k: ClosureConstants, q: list[float], pose: list[float], tol: float = FK_TOL,
+               max_iter: int = FK_MAX_ITER) -> Closure:
+    """The closure equations solved for one pose: Newton on Phi_i = |A_i - D_i|² - L2² = 0 from
+    `pose` at joint angles q, on Python floats (no per-operation array overhead: ~10 us, which the
+    simulator's every sub-step can afford). Converged when sum |Phi_i| < tol (m²). This is the one
+    solver of the closure: solve_fk runs it per pose, the simulator's model (par4_control.dynamics)
+    on every configuration. ValueError for an infinite joint angle."""
+    l1, l2sq = k.l1, k.l2sq
+    elbows = []  # (A_i - offset_i of D_i, sin q_i, cos q_i, u_i, upper-bar lever)
+    for qi, (bx, by, ux, uy, ox, oy, uh) in zip(q, k.arms, strict=True):
+        c, s = math.cos(qi), math.sin(qi)
+        elbows.append((bx + l1 * c * ux - ox, by + l1 * c * uy - oy, -l1 * s, s, c, ux, uy, uh))
+    x, y, z, th = pose
+    st = ct = math.nan
+    rows: list[list[float]] = []
+    ws: list[tuple[float, float, float]] = []
+    for it in range(1, max_iter + 1):
+        st, ct = math.sin(th), math.cos(th)
+        rows, phi, ws, worst = [], [], [], 0.0
+        for ax, ay, az, _s, _c, _ux, _uy, uh in elbows:
+            wx, wy, wz = ax - x + uh * st, ay - y - uh * ct, az - z  # w = A_i - D_i
+            f = wx * wx + wy * wy + wz * wz - l2sq
+            worst += abs(f)  # a sum, so that NaN never passes the test below
+            ws.append((wx, wy, wz))
+            phi.append(f)
+            rows.append([-2.0 * wx, -2.0 * wy, -2.0 * wz, 2.0 * uh * (wx * ct + wy * st)])
+        if worst < tol:
+            return Closure(True, [x, y, z, th], (st, ct), ws, rows, elbows, it)
+        step = _solve4(rows, phi)
+        if step is None:
+            return Closure(False, [x, y, z, th], (st, ct), ws, rows, elbows, it)
+        x, y, z, th = x - step[0], y - step[1], z - step[2], th - step[3]
+    return Closure(False, [x, y, z, th], (st, ct), ws, rows, elbows, max_iter)
+
+
+def _solve4(a: list[list[float]], b: list[float]) -> list[float] | None:
+    """x with a x = b for a 4x4 `a` (rows), by Gauss elimination with partial pivoting.
+
+    Plain floats: for one 4x4 system numpy's call overhead is several times the arithmetic.
     """
+    m = [a[0] + [b[0]], a[1] + [b[1]], a[2] + [b[2]], a[3] + [b[3]]]
+    for col in range(4):
+        piv = col
+        for r in range(col + 1, 4):
+            if abs(m[r][col]) > abs(m[piv][col]):
+                piv = r
+        if not abs(m[piv][col]) > 1e-300:  # also refuses NaN
+            return None
+        m[col], m[piv] = m[piv], m[col]
+        pr = m[col]
+        for r in range(col + 1, 4):
+            row = m[r]
+            f = row[col] / pr[col]
+            for k in range(col + 1, 5):
+                row[k] -= f * pr[k]
+    x = [0.0, 0.0, 0.0, 0.0]
+    for r in range(3, -1, -1):
+        row = m[r]
+        acc = row[4]
+        for k in range(r + 1, 4):
+            acc -= row[k] * x[k]
+        x[r] = acc / row[r]
+    return x
+
+
+def solve_fk(
+    geo: Geometry, q: np.ndarray, guess: np.ndarray | None = None, tol: float = FK_TOL,
+    max_iter: int = FK_MAX_ITER,
+) -> FKResult:
+    """Platform pose from joint angles by Newton on Phi(P, q) = 0 (close_pose, pose by pose),
+    warm-started from `guess` (default HOME_GUESS); tol is close_pose's, on sum |Phi_i| (m²)."""
     q = np.atleast_2d(np.asarray(q, dtype=float))
     n = q.shape[0]
     pose = np.tile(HOME_GUESS, (n, 1)) if guess is None else np.atleast_2d(guess).astype(float).copy()
     if pose.shape[0] != n:
         pose = np.broadcast_to(pose, (n, 4)).copy()
-    k = _consts(geo)
-    if n == 1 and q.shape[1] == 4 and pose.shape[1] == 4:
-        try:
-            return _fk_one(k, q[0].tolist(), pose[0].tolist(), tol, max_iter)
-        except (ArithmeticError, ValueError):  # inf/NaN or a singular step: the array path copes
-            pass
-    cols = pose.T.copy()
-    x, y, z, th = cols  # views: updated in place by `cols -= step`
-    l2sq = k.l2 * k.l2
-    it = 0
-    with np.errstate(all="ignore"):  # non-finite joints end as "not converged", quietly
-        qa = q.T.copy()
-        c = np.cos(qa)
-        # A_i - B_i = L1 (c u_i, -s): w = A_i - D_i = (B_i - D_i) + (A_i - B_i)
-        ax, ay, az = k.l1ca * c, k.l1sa * c, -k.l1 * np.sin(qa)
-        while it < max_iter:
-            it += 1
-            sth, cth = np.sin(th), np.cos(th)
-            wx, wy = _bd(k, x, y, sth, cth)
-            wx += ax
-            wy += ay
-            wz = az - z
-            phi = wx * wx + wy * wy + wz * wz - l2sq
-            k1, k2 = -k.h * (wx[:2] * cth + wy[:2] * sth)
-            step = np.array(_newton_terms(wx, wy, wz, k1, k2, phi))
-            cols -= step
-            if np.max(np.abs(step)) < tol:
-                break
-        pose = np.ascontiguousarray(cols.T)
-        residual = np.abs(closure(geo, pose, q)).max(axis=1)
-    converged = np.isfinite(residual) & (residual < 1e-9)
-    return FKResult(pose=pose, converged=converged, iterations=it, residual=residual)
+    k = _closure_constants(geo)
+    l2 = math.sqrt(k.l2sq)
+    out = np.empty((n, 4))
+    residual = np.full(n, np.inf)
+    iterations = 0
+    for i in range(n):
+        qi = q[i].tolist()
+        if not all(math.isfinite(v) for v in qi):  # nonsense joints: not converged, quietly
+            out[i] = np.nan
+            continue
+        c = close_pose(k, qi, pose[i].tolist(), tol, max_iter)
+        out[i] = c.pose  # where Newton stopped, when it did not converge
+        iterations = max(iterations, c.iterations)
+        if c.converged:  # w_i at the returned pose: |w_i| - L2 is the closure residual
+            residual[i] = max(abs(math.sqrt(wx * wx + wy * wy + wz * wz) - l2) for wx, wy, wz in c.w)
+    converged = residual < 1e-9
+    if not converged.all():  # how far from closed the others stopped (NaN for nonsense joints)
+        with np.errstate(all="ignore"):
+            residual[~converged] = np.abs(closure(geo, out[~converged], q[~converged])).max(axis=1)
+    return FKResult(pose=out, converged=converged, iterations=iterations, residual=residual)
 
 
-def _fk_one(k: _Consts, q: list[float], pose: list[float], tol: float, max_iter: int) -> FKResult:
-    """solve_fk for one pose on Python floats (no per-operation array overhead)."""
-    l1, h, l2sq = k.l1, k.h, k.l2 * k.l2
-    kx, ky, ca, sa = k.kx[:, 0].tolist(), k.ky[:, 0].tolist(), k.ca[:, 0].tolist(), k.sa[:, 0].tolist()
-    cq = [math.cos(v) for v in q]
-    ax = [l1 * ca[i] * cq[i] + kx[i] for i in range(4)]  # (A_i - B_i) + (B_i - D_i at P = 0)
-    ay = [l1 * sa[i] * cq[i] + ky[i] for i in range(4)]
-    az = [-l1 * math.sin(v) for v in q]
-    x, y, z, th = pose
-
-    def arms(x: float, y: float, z: float, th: float):
-        s, c = math.sin(th), math.cos(th)
-        hs, hc = h * s, h * c
-        wx = [ax[0] - x + hs, ax[1] - x + hs, ax[2] - x, ax[3] - x]
-        wy = [ay[0] - y - hc, ay[1] - y - hc, ay[2] - y, ay[3] - y]
-        wz = [az[i] - z for i in range(4)]
-        sq = [wx[i] * wx[i] + wy[i] * wy[i] + wz[i] * wz[i] for i in range(4)]
-        return wx, wy, wz, sq, s, c
-
-    it = 0
-    while it < max_iter:
-        it += 1
-        wx, wy, wz, sq, s, c = arms(x, y, z, th)
-        phi = [v - l2sq for v in sq]
-        k1, k2 = -h * (wx[0] * c + wy[0] * s), -h * (wx[1] * c + wy[1] * s)
-        dx, dy, dz, dth = _newton_terms(wx, wy, wz, k1, k2, phi)
-        x, y, z, th = x - dx, y - dy, z - dz, th - dth
-        if abs(dx) < tol and abs(dy) < tol and abs(dz) < tol and abs(dth) < tol:
-            break
-    sq = arms(x, y, z, th)[3]
-    residual = np.array([max(abs(math.sqrt(v) - k.l2) for v in sq)])
-    if not all(math.isfinite(v) for v in (x, y, z, th)):
-        raise ValueError("non-finite pose")  # the array path reports it as not converged
-    return FKResult(
-        pose=np.array([[x, y, z, th]]), converged=residual < 1e-9, iterations=it, residual=residual,
-    )
+@lru_cache(maxsize=16)
+def _closure_constants_cached(geo: Geometry) -> ClosureConstants:
+    return ClosureConstants.of(geo)
 
 
-def _newton_terms(wx, wy, wz, k1, k2, phi):
-    """The Newton step A^-1 Phi for A = -2 [w_i, kappa_i] (kappa_3 = kappa_4 = 0).
-
-    Arguments are sequences of 4 per-arm values (floats or arrays) and kappa_1, kappa_2. With
-    p_i = w_i, n = p_3 x p_4, m = p_1 x p_2, v = kappa_2 p_1 - kappa_1 p_2, det = v . n (the
-    determinant of [p_i, kappa_i]), Cramer's rule through the adjugate gives
-    dP_xyz = ((kappa_2 Phi_1 - kappa_1 Phi_2) n + (Phi_3 p_4 - Phi_4 p_3) x v) / (-2 det) and
-    dtheta = (n . (Phi_2 p_1 - Phi_1 p_2) + m . (Phi_4 p_3 - Phi_3 p_4)) / (-2 det).
-    """
-    x1, x2, x3, x4 = wx
-    y1, y2, y3, y4 = wy
-    z1, z2, z3, z4 = wz
-    f1, f2, f3, f4 = phi
-    nx, ny, nz = y3 * z4 - z3 * y4, z3 * x4 - x3 * z4, x3 * y4 - y3 * x4
-    vx, vy, vz = k2 * x1 - k1 * x2, k2 * y1 - k1 * y2, k2 * z1 - k1 * z2
-    scale = -0.5 / (vx * nx + vy * ny + vz * nz)
-    a = k2 * f1 - k1 * f2
-    rx, ry, rz = f3 * x4 - f4 * x3, f3 * y4 - f4 * y3, f3 * z4 - f4 * z3  # Phi_3 p_4 - Phi_4 p_3
-    sx, sy, sz = f2 * x1 - f1 * x2, f2 * y1 - f1 * y2, f2 * z1 - f1 * z2  # Phi_2 p_1 - Phi_1 p_2
-    mx, my, mz = y1 * z2 - z1 * y2, z1 * x2 - x1 * z2, x1 * y2 - y1 * x2
-    return (
-        (a * nx + ry * vz - rz * vy) * scale,
-        (a * ny + rz * vx - rx * vz) * scale,
-        (a * nz + rx * vy - ry * vx) * scale,
-        (nx * sx + ny * sy + nz * sz - (mx * rx + my * ry + mz * rz)) * scale,
-    )
+def _closure_constants(geo: Geometry) -> ClosureConstants:
+    try:
+        return _closure_constants_cached(geo)
+    except TypeError:  # a Geometry built with lists is not hashable
+        return ClosureConstants.of(geo)

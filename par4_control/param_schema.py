@@ -1,7 +1,7 @@
 """The parameter schema (config/parameter_schema.yaml): what every parameter is, in one place.
 
 Pure (no ROS): the nodes turn a `Spec` into a ParameterDescriptor and an on-set check
-(par4_msgs_py.runtime.declare_from_config), tools/update_readme.py into the README's table, and
+(par4_control.nodes.parameters.declare_from_config), tools/update_readme.py into the README's table, and
 test/test_param_schema.py holds config/par4.yaml to it.
 
     schema = load()                                  # the installed / source-tree schema

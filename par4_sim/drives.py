@@ -56,10 +56,11 @@ from typing import Any
 import numpy as np
 
 from par4_control.config import ConfigError, subtree
+from par4_control.dynamics import N_ACT, ClosedChainModel
 from par4_control.kinematics import solve_ik
 
 from .faults import MAX_DELAY_STEPS, FaultState
-from .model import N_ACT, ClosedChainModel, Integrator
+from .model import Integrator
 
 
 @dataclass(frozen=True)

@@ -19,11 +19,11 @@ from typing import Any
 import numpy as np
 
 from par4_control.config import ConfigError, load_node_params
+from par4_control.dynamics import ClosedChainModel, PhysicalParams
 from par4_control.kinematics import Robot
 
 from .drives import DriveBackend, DriveParams, SimBackend
 from .faults import FaultState
-from .model import ClosedChainModel, PhysicalParams
 
 
 @dataclass(frozen=True)

@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 
 from par4_control.config import load_node_params
+from par4_control.dynamics import ClosedChainModel, PhysicalParams
 from par4_control.kinematics import Robot
 from par4_msgs_py.wiring import FAULT_FIELDS
 from par4_sim.drives import DriveBackend, DriveParams, SimBackend, condition_command
 from par4_sim.faults import MAX_DELAY_STEPS, FaultState
-from par4_sim.model import ClosedChainModel, Integrator, PhysicalParams, SimulationError
+from par4_sim.model import Integrator, SimulationError
 from par4_sim.plant import Plant
 
 PARAMS = load_node_params("plant")

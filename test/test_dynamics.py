@@ -9,8 +9,9 @@ import pytest
 
 from par4_control import kinematics as K
 from par4_control.config import load_node_params
+from par4_control.dynamics import ClosedChainModel, PhysicalParams
 from par4_sim.faults import FaultState
-from par4_sim.model import ClosedChainModel, Integrator, PhysicalParams
+from par4_sim.model import Integrator
 from par4_sim.plant import Plant
 
 PARAMS = load_node_params("plant")
@@ -216,3 +217,16 @@ def test_integrator_is_deterministic() -> None:
         runs.append(np.concatenate([s.q_true, s.qd_true, s.pose]))
     assert np.array_equal(runs[0], runs[1])
     assert np.allclose(runs[0], runs[2], rtol=0, atol=1e-12)  # re-closed from its own pose: round-off
+
+
+def test_the_simulator_and_solve_fk_solve_the_closure_with_one_solver(model: ClosedChainModel) -> None:
+    """The model's configuration and kinematics.solve_fk are the same Newton (kinematics.close_pose):
+    from the same start they land on the same pose to the bit, wherever the start is."""
+    rng = np.random.default_rng(11)
+    for pose in _workspace(3)[::5]:
+        q = _ik(pose)
+        start = pose + rng.normal(scale=2e-3, size=4)
+        assert model.close_from(q.tolist(), start.tolist())
+        fk = K.solve_fk(GEO, q, guess=start)
+        assert fk.converged[0]
+        assert model.pose.tolist() == fk.pose[0].tolist()

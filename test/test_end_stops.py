@@ -13,9 +13,9 @@ import pytest
 
 from par4_control import kinematics as K
 from par4_control.config import ConfigError, load_node_params
+from par4_control.dynamics import ClosedChainModel, PhysicalParams
 from par4_sim.drives import DriveParams
 from par4_sim.faults import FaultState
-from par4_sim.model import ClosedChainModel, PhysicalParams
 from par4_sim.plant import Plant
 
 PARAMS = load_node_params("plant")
@@ -189,14 +189,14 @@ ADVERSARIAL = {
 def test_no_drive_input_ends_the_simulation(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
     seconds, faults, command = ADVERSARIAL[name]
     peak = [0.0, 0.0]  # deepest joint and theta penetration over every evaluated sub-step
-    dynamics = ClosedChainModel._dynamics
+    dynamics = ClosedChainModel.accelerations
 
     def watched(self: ClosedChainModel, *args: object) -> list[float]:
         peak[0] = max(peak[0], max(abs(x) - s for x, s in zip(self._key, Q_STOP, strict=True)))
         peak[1] = max(peak[1], abs(self._pose[3]) - TH_STOP)
         return dynamics(self, *args)
 
-    monkeypatch.setattr(ClosedChainModel, "_dynamics", watched)
+    monkeypatch.setattr(ClosedChainModel, "accelerations", watched)
     plant = Plant(PARAMS, seed=0)
     plant.set_faults(faults)
     plant.reset()

@@ -171,7 +171,7 @@ def test_schema_check_runs_before_the_nodes_own_callback():
     declare_from_config must still never see a value the schema refuses."""
     from rcl_interfaces.msg import SetParametersResult
 
-    from par4_msgs_py.runtime import declare_from_config
+    from par4_control.nodes.parameters import declare_from_config
 
     ctx = rclpy.Context()  # the module's client holds the default context
     rclpy.init(context=ctx)

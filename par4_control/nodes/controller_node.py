@@ -44,11 +44,13 @@ from std_srvs.srv import SetBool
 
 from par4_control.config import ConfigError, drive_resolution
 from par4_control.controllers import GAIN_NAMES, Controller, Gains
+from par4_control.dynamics import workspace_mass_matrices
 from par4_control.gain_check import validate
+from par4_control.nodes.parameters import declare_from_config
 from par4_control.reference import JointReference, Reentry
 from par4_msgs_py.aux_thread import AuxThread
 from par4_msgs_py.convert import LayoutError, joint_arrays, pack
-from par4_msgs_py.runtime import declare_from_config, publisher, realtime_scheduling, run_node, subscription
+from par4_msgs_py.runtime import publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
 from par4_msgs_py.trace import CMD_OUT, STATE_IN, TICK, Trace
 from par4_msgs_py.wiring import (
@@ -84,7 +86,7 @@ class ControllerNode(Node):
         params = declare_from_config(self, "controller")
         self.params = params
         self.gains = Gains.from_params(params)
-        self.masses, self.damping = workspace_model(params)
+        self.masses, self.damping = workspace_mass_matrices(params)
         verdict = validate(self.gains, self.masses, self.damping)
         if not verdict.ok:
             raise ConfigError(f"configured gains refused: {verdict}")
@@ -460,13 +462,6 @@ def reference_from_msg(msg) -> JointReference:
     if np.any(np.diff(t) <= 0):
         raise ValueError("time_from_start must increase")
     return JointReference(stamp_seconds(msg.header.stamp), t, q, qd, qdd)
-
-
-def workspace_model(params) -> tuple[list[np.ndarray], np.ndarray]:
-    """M(q) of the plant model at sample poses over the workspace, and the joint damping."""
-    from par4_sim.workspace import workspace_mass_matrices
-
-    return workspace_mass_matrices(params)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -19,7 +19,8 @@ from rclpy.node import Node
 from trajectory_msgs.msg import JointTrajectory
 
 from par4_control.kinematics import Robot, solve_ik
-from par4_msgs_py.runtime import declare_from_config, run_node
+from par4_control.nodes.parameters import declare_from_config
+from par4_msgs_py.runtime import run_node
 from par4_msgs_py.wiring import BASE_FRAME, JOINT_NAMES, POSE_NAMES, SERVICES
 
 

@@ -19,8 +19,9 @@ from rclpy.time import Time
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from par4_control.config import ConfigError
+from par4_control.nodes.parameters import declare_from_config
 from par4_control.trajectory import check_rates, path_from_params, plan
-from par4_msgs_py.runtime import declare_from_config, publisher, run_node, subscription
+from par4_msgs_py.runtime import publisher, run_node, subscription
 from par4_msgs_py.wiring import BASE_FRAME, JOINT_NAMES, POSE_NAMES, SERVICES
 
 IK_RETRY = 10.0  # s of wall time without an IK answer before the request is sent again

@@ -14,8 +14,9 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.time import Time
 
+from par4_control.nodes.parameters import declare_from_config
 from par4_msgs_py.convert import pack
-from par4_msgs_py.runtime import declare_from_config, publisher, run_node, subscription
+from par4_msgs_py.runtime import publisher, run_node, subscription
 from par4_msgs_py.wiring import FAULT_LAYOUT
 from par4_sim import scenario as scen
 from par4_sim.faults import FaultState

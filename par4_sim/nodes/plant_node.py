@@ -49,8 +49,9 @@ from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
 
 from par4_control.config import ConfigError
+from par4_control.nodes.parameters import declare_from_config
 from par4_msgs_py.convert import LayoutError, joint_state, unpack
-from par4_msgs_py.runtime import declare_from_config, publisher, realtime_scheduling, run_node, subscription
+from par4_msgs_py.runtime import publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
 from par4_msgs_py.trace import CMD_IN, DISABLE, STATE_OUT, TICK, Trace
 from par4_msgs_py.wiring import COMMAND_LAYOUT, DIAGNOSTIC_NAMES, FAULT_LAYOUT, JOINT_NAMES, SERVICES, TOPICS
@@ -196,7 +197,7 @@ class PlantNode(Node):
 
     def on_set_parameters(self, changes) -> SetParametersResult:
         """The one live parameter, honoured from the next period (its range is the schema's, checked
-        before this runs: runtime.add_schema_check)."""
+        before this runs: parameters.add_schema_check)."""
         for prm in changes:
             if prm.name == "watchdog_periods":
                 self.wd.limit = int(prm.value)  # honoured from the next period
