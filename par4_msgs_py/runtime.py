@@ -10,7 +10,7 @@ import gc
 import os
 import signal
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 
 import rclpy
@@ -97,19 +97,27 @@ def stop_on_signals() -> Iterator[list[int]]:
                 signal.signal(sig, handler)
 
 
-def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
+def run_node(factory: Callable[[], Node], args: list[str] | None = None,
+             refused: Mapping[type[Exception], int] | None = None) -> int:
     """Jazzy demo shape: init, spin, Ctrl-C / external shutdown, destroy, try_shutdown.
 
     SIGINT and SIGTERM end the spin between callbacks, never inside one, so a node's last tick
     is published whole (rclpy's own handler would shut the context down mid-callback). The node
     may set `exit_code` (int) and call `rclpy.try_shutdown()` to stop with that status.
+
+    A node with its own loop (a recorder polling its readers, a player pacing a bag) defines
+    `run(executor, stopped)`, which replaces the spin and must return once `stopped()` is true.
+    An exception of a type in `refused` (or a ConfigError, status 2) is printed, not raised, and
+    ends the process with its status; the node is still destroyed first (a recorder closes its
+    bag in destroy_node).
     """
     rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
+    name = os.path.basename((args or sys.argv or ["par4"])[0]) or "par4"
     with stop_on_signals() as stop:
-        return _spin(factory, stop)
+        return _spin(factory, stop, {ConfigError: 2, **(refused or {})}, name)
 
 
-def _spin(factory: Callable[[], Node], stop: list[int]) -> int:
+def _spin(factory: Callable[[], Node], stop: list[int], refused: Mapping[type[Exception], int], name: str) -> int:
     node = None
     code = 0
     why = "shutdown"
@@ -121,15 +129,24 @@ def _spin(factory: Callable[[], Node], stop: list[int]) -> int:
         gc.set_threshold(50_000, 20, 100)
         executor = make_executor(bool(getattr(node, "MESSAGE_INFO", False)))
         executor.add_node(node)
-        while not stop and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+        own_loop = getattr(node, "run", None)
+        if own_loop is not None:
+            own_loop(executor, lambda: bool(stop) or not rclpy.ok())
+        else:
+            while not stop and rclpy.ok():
+                executor.spin_once(timeout_sec=0.1)
         if stop:
             why = f"signal {signal.Signals(stop[0]).name}"
     except (KeyboardInterrupt, ExternalShutdownException):
         why = "interrupted"
-    except ConfigError as exc:
-        print(f"[par4] configuration refused: {exc}", file=sys.stderr)
-        code = 2
+    except Exception as exc:
+        status = next((refused[t] for t in type(exc).__mro__ if t in refused), None)
+        if status is None:
+            why = f"exception {exc!r}"
+            raise
+        text = f"configuration refused: {exc}" if isinstance(exc, ConfigError) else str(exc)
+        print(f"[{'par4' if isinstance(exc, ConfigError) else name}] {text}", file=sys.stderr)
+        code = status
     except BaseException as exc:
         why = f"exception {exc!r}"
         raise

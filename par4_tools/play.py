@@ -24,19 +24,17 @@ import os
 import sys
 import time
 from collections.abc import Callable
-from contextlib import ExitStack
+from functools import partial
 from pathlib import Path
 
-import rclpy
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.publisher import Publisher
-from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
 
 from par4_msgs_py.convert import qos_profile
-from par4_msgs_py.runtime import stop_on_signals
+from par4_msgs_py.runtime import run_node
 from par4_msgs_py.wiring import TOPICS
 
 from .bag import BagError, connection_qos, iter_raw, needs_repair
@@ -241,44 +239,38 @@ class Player:
             p.wait_for_all_acked(Duration(seconds=timeout))
 
 
+class PlayNode(Node):
+    """The player as a node under runtime.run_node: refuse a live graph, then play (run)."""
+
+    def __init__(self, ns: argparse.Namespace) -> None:
+        super().__init__(f"par4_play_{os.getpid()}")  # unique: a second player is another node to refuse for
+        self.ns = ns
+
+    def run(self, executor, stopped: Callable[[], bool]) -> None:
+        ns = self.ns
+        topics, _ = bag_topics(ns)
+        if not ns.prefix and not ns.allow_live:
+            refuse_if_live(self, topics + ([CLOCK_TOPIC] if ns.clock else []), ns.discovery_wait, stopped)
+        player = Player(self, ns, stopped)
+        if ns.wait_for_subscribers > 0 and not player.wait_for_subscribers(ns.wait_for_subscribers):
+            self.get_logger().warning("not every topic has a subscriber; playing anyway")
+        deadline = time.monotonic() + ns.delay
+        while not stopped() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        while not stopped():
+            player.play_once()
+            if not ns.loop or player.published == 0:
+                break
+        if not stopped():
+            player.finish()
+        self.get_logger().info(f"published {player.published} messages")
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = ["play", *argv]
     ns = parse_args(remove_ros_args(args)[1:])
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    signals = ExitStack()
-    stop = signals.enter_context(stop_on_signals())
-    node = Node(f"par4_play_{os.getpid()}")  # unique: a second player is another node to refuse for
-    code = 0
-    stopped = lambda: bool(stop)  # noqa: E731
-    try:
-        topics, _ = bag_topics(ns)
-        if not ns.prefix and not ns.allow_live:
-            refuse_if_live(node, topics + ([CLOCK_TOPIC] if ns.clock else []), ns.discovery_wait, stopped)
-        player = Player(node, ns, stopped)
-        if ns.wait_for_subscribers > 0 and not player.wait_for_subscribers(ns.wait_for_subscribers):
-            node.get_logger().warning("not every topic has a subscriber; playing anyway")
-        deadline = time.monotonic() + ns.delay
-        while not stop and time.monotonic() < deadline:
-            time.sleep(0.05)
-        while not stop:
-            player.play_once()
-            if not ns.loop or player.published == 0:
-                break
-        if not stop:
-            player.finish()
-        node.get_logger().info(f"published {player.published} messages")
-    except LiveGraph as exc:
-        print(f"[play] {exc}", file=sys.stderr)
-        code = REFUSED
-    except BagError as exc:
-        print(f"[play] {exc}", file=sys.stderr)
-        code = 2
-    finally:
-        node.destroy_node()
-        signals.close()
-        rclpy.try_shutdown()
-    return code
+    return run_node(partial(PlayNode, ns), args, refused={LiveGraph: REFUSED, BagError: 2})
 
 
 if __name__ == "__main__":

@@ -47,23 +47,20 @@ import json
 import struct
 import sys
 import time
-from collections.abc import Iterable
-from contextlib import ExitStack
+from collections.abc import Callable, Iterable
 from dataclasses import replace
 from functools import partial
 
 import rclpy
 from rclpy.exceptions import InvalidHandle
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy
-from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 from rclpy.utilities import remove_ros_args
 
 from par4_msgs_py.convert import msg_class, qos_profile
-from par4_msgs_py.runtime import stop_on_signals
+from par4_msgs_py.runtime import run_node
 from par4_msgs_py.wiring import RECORDED, TOPICS
 
 from .bag import DEFAULT_CHUNK_BYTES, BagError, BagWriter, deserialize, git_revision
@@ -100,6 +97,8 @@ def _received(info: dict) -> int:
 
 
 class Recorder(Node):
+    MESSAGE_INFO = True  # its callbacks take the message info: the classic executor (runtime.make_executor)
+
     def __init__(self, **kwargs) -> None:
         super().__init__("recorder", **kwargs)
         bag_path = str(self.declare_parameter("bag_path", "").value)
@@ -141,6 +140,23 @@ class Recorder(Node):
         # Taken /clock last: see sweep.
         self._take_order = sorted(self._subs.items(), key=lambda item: item[0] == CLOCK_TOPIC)
         self.get_logger().info(f"recording {len(RECORDED)} topics to {bag_path}")
+
+    def run(self, executor, stopped: Callable[[], bool]) -> None:
+        """The node's loop under runtime.run_node. Poll: one wake-up per period takes every sample
+        that arrived meanwhile (~20 us each), where an executor wake-up per sample costs ~300 us.
+        spin_once(0) serves parameters."""
+        while not stopped():
+            time.sleep(self.poll_period)
+            self.sweep()
+            executor.spin_once(timeout_sec=0.0)
+            self.maybe_flush()
+
+    def destroy_node(self) -> None:
+        """On every way out: take what the middleware still holds, then close the bag."""
+        if rclpy.ok():
+            drain(self)
+        self.close()
+        super().destroy_node()
 
     def _on_message(self, topic: str, data: bytes, info: dict) -> None:
         """Executor callback (rare: the poll loop usually takes first); then take everything else."""
@@ -286,41 +302,10 @@ def main(argv: list[str] | None = None) -> int:
         argv = argv[1:]
     args = ["recorder", *argv]
     overrides = _overrides(remove_ros_args(args)[1:])
-    # Our own handlers instead of rclpy's: rclpy shuts the context down on SIGINT/SIGTERM, after
+    # run_node's signal handling, not rclpy's: rclpy shuts the context down on SIGINT/SIGTERM, after
     # which the samples already received by DDS can no longer be taken. Here a signal only ends the
-    # spin loop; we drain, then close the bag.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    signals = ExitStack()
-    stop = signals.enter_context(stop_on_signals())
-    rec: Recorder | None = None
-    executor = SingleThreadedExecutor()
-    code = 0
-    try:
-        rec = Recorder(parameter_overrides=overrides)
-        executor.add_node(rec)
-        while not stop and rclpy.ok():
-            # Poll: one wake-up per period takes every sample that arrived meanwhile (~20 us each),
-            # where an executor wake-up per sample costs ~300 us. spin_once(0) serves parameters.
-            time.sleep(rec.poll_period)
-            rec.sweep()
-            executor.spin_once(timeout_sec=0.0)
-            rec.maybe_flush()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except BagError as exc:
-        print(f"[recorder] {exc}", file=sys.stderr)
-        code = 2
-    finally:
-        if rec is not None:
-            if rclpy.ok():
-                drain(rec)
-            rec.close()
-            executor.remove_node(rec)
-            rec.destroy_node()
-        executor.shutdown()
-        signals.close()
-        rclpy.try_shutdown()
-    return code
+    # poll loop (Recorder.run); destroy_node drains, then closes the bag.
+    return run_node(partial(Recorder, parameter_overrides=overrides), args, refused={BagError: 2})
 
 
 if __name__ == "__main__":
