@@ -33,6 +33,7 @@ from geometry_msgs.msg import PoseStamped  # noqa: E402
 from rclpy.duration import Duration  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 
+from par4_control.config import sample_time  # noqa: E402
 from par4_msgs_py import wiring  # noqa: E402
 from par4_msgs_py.convert import joint_state, msg_class, pack, qos_profile  # noqa: E402
 from par4_tools import bag  # noqa: E402
@@ -68,7 +69,7 @@ def run(node, ticks: int, rtf: float, canonical: bool, workdir: Path) -> dict[st
         pubs["torque_command"].publish(pack(wiring.COMMAND_LAYOUT, q))
         pubs["controller_state"].publish(pack(wiring.CONTROLLER_STATE_LAYOUT, rng.normal(size=40)))
         if rtf > 0:
-            lag = t0 + (k + 1) * wiring.SAMPLE_TIME / rtf - time.perf_counter()
+            lag = t0 + (k + 1) * sample_time() / rtf - time.perf_counter()
             if lag > 0:
                 time.sleep(lag)
     wall = time.perf_counter() - t0
@@ -99,7 +100,7 @@ def main() -> int:
     node = rclpy.create_node("bench_recorder_pub")
     with tempfile.TemporaryDirectory() as tmp:
         base = run(node, 0, 0, not ns.no_canonical, Path(tmp))
-        ticks = int(ns.seconds * wiring.CONTROL_RATE_HZ)
+        ticks = int(round(ns.seconds / sample_time()))
         r = run(node, ticks, ns.rtf, not ns.no_canonical, Path(tmp))
     node.destroy_node()
     rclpy.shutdown()

@@ -5,6 +5,7 @@
 # through par4_control.config (the same file, the same merge rules).
 /**:
   ros__parameters:
+    sample_time: 0.005          # s, the control period: the plant steps, the controller ticks and the plan is sampled at it
     geometry:                   # paper Table 1, mm -> m
       l1: 0.181                 # upper (active) arm |B_i A_i|
       l2: 0.498                 # lower (passive) arm |A_i D_i|
@@ -84,7 +85,6 @@ trajectory_generator:
       segment_duration: 1.5
     approach_speed: 0.05        # m/s for the approach from the current pose to the path start
     start_delay: 0.0            # s between planning time and the path start
-    sample_time: 0.005          # s, one control period
     max_joint_velocity: 3.0     # rad/s, drive limit: faster paths are refused
     max_joint_acceleration: 60.0  # rad/s²
     wait_for_subscribers: 1     # readers of the plan (controller [+ recorder]) that have it before the node exits
@@ -104,7 +104,6 @@ controller:
     delay_steps: 1              # L in samples (L = 5 ms)
     accel_filter_hz: 0.0        # low-pass on the measured q̈ for the TDE; 0 = off (paper)
     torque_limit: [95.0, 95.0, 95.0, 95.0]       # N·m at the joint (3.8 N·m x 25)
-    sample_time: 0.005          # s (read-only)
     state_timeout: 0.05         # s: joint state older than this at a tick -> zero torque
     reference_timeout: 0.0      # s after the plan's end until the reference counts as stale; 0 = hold the end
     blend_time: 0.1             # s over which a gain or law change blends from the old output (bumpless)
@@ -112,6 +111,10 @@ controller:
     wait_for_subscribers: 1     # lockstep: command subscribers (plant, recorder) before the first command
     realtime_priority: 50       # real time: SCHED_FIFO priority of every thread (0 = off; falls back to nice -10)
     auto_enable: true           # ask the drive bridge to enable (/par4/enable) once, when first active with a plan
+    gain_check:                 # poses (theta = 0) where the gain check evaluates the model's M(q): a grid
+      grid_x: [-0.12, 0.0, 0.12]    # around the paper's working circle (z = -0.5 m, radius 0.1 m)
+      grid_y: [-0.12, 0.0, 0.12]
+      grid_z: [-0.55, -0.5, -0.45]
 
 fault_injector:
   ros__parameters:
@@ -123,7 +126,6 @@ plant:
   ros__parameters:
     clock_mode: lockstep        # lockstep | realtime (read-only)
     backend: sim                # sim | (a real drive bridge)
-    sample_time: 0.005          # s, control period
     internal_steps: 5           # integration sub-steps per period (1 kHz; 2nd-order scheme, par4_sim.model)
     initial_pose: [0.1, 0.0, -0.5, 0.0]   # x, y, z, theta: start at rest on the circle's start
     watchdog_periods: 3         # periods without a valid command -> torque off, brakes on, latched (live, 1..20)

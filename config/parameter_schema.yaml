@@ -15,7 +15,8 @@
 #                inclusive "[" "]" or exclusive "(" ")" bounds; bounds are numbers, inf, pi, or the name of
 #                a `derived:` quantity. Doubles must always be finite, whatever the range.
 #   length       arrays: an exact length, or an interval such as "[8, inf)"; length_multiple_of: rows
-#   choices      strings: the accepted values
+#   choices      strings: the accepted values (choices_from: the name of a par4_msgs_py.wiring tuple,
+#                for a choice the wiring also encodes, so it is written once)
 #
 # Adding a parameter = its key in par4.yaml + one entry here.
 
@@ -26,6 +27,8 @@ derived:  # bounds computed from par4.yaml, so no number is written twice
     description: the drives' peak joint torque
 
 /**:
+  sample_time: {type: double, unit: s, range: "(0, inf)", read_only: true,
+                description: "the control period: the plant steps, the controller ticks and the plan is sampled at it"}
   geometry.l1: {type: double, unit: m, range: "(0, inf)", read_only: true,
                 description: "upper (active) arm length |B_i A_i| (paper Table 1)"}
   geometry.l2: {type: double, unit: m, range: "(0, inf)", read_only: true,
@@ -128,8 +131,6 @@ trajectory_generator:
                    description: "speed of the approach from the current pose to the path start"}
   start_delay: {type: double, unit: s, range: "[0, inf)", read_only: true,
                 description: "time between planning and the path start"}
-  sample_time: {type: double, unit: s, range: "(0, inf)", read_only: true,
-                description: "sampling of the published reference, one control period"}
   max_joint_velocity: {type: double, unit: rad/s, range: "(0, inf)", read_only: true,
                        description: "drive limit: a path needing faster joints is refused"}
   max_joint_acceleration: {type: double, unit: rad/s², range: "(0, inf)", read_only: true,
@@ -139,7 +140,7 @@ trajectory_generator:
 
 controller:
   # Live parameters are validated as a set (par4_control.gain_check) on top of these per-value specs.
-  controller_type: {type: string, unit: "-", choices: [pd, spd, spd_tde], read_only: false,
+  controller_type: {type: string, unit: "-", choices_from: CONTROLLER_TYPES, read_only: false,
                     description: "control law: PD, synchronous PD (eq. 17) or SPD with time-delay estimation (eq. 23)"}
   kp: {type: double_array, unit: N·m/rad, length: 4, range: "(0, inf)", read_only: false,
        description: "PD/SPD proportional gain per joint (paper Table 2 in volts x drive.torque_per_volt)"}
@@ -163,8 +164,6 @@ controller:
                     description: "first-order low-pass on the measured joint acceleration for the TDE; 0 = off (paper)"}
   torque_limit: {type: double_array, unit: N·m, length: 4, range: "(0, drive_peak_torque]", read_only: false,
                  description: "saturation of each joint command; at most {drive_peak_torque}"}
-  sample_time: {type: double, unit: s, range: "(0, inf)", read_only: true,
-                description: "control period; must equal the plant's"}
   state_timeout: {type: double, unit: s, range: "[0, inf)", read_only: false,
                   description: "a joint state older than this at a tick gives zero torque"}
   reference_timeout: {type: double, unit: s, range: "[0, inf)", read_only: false,
@@ -179,6 +178,12 @@ controller:
                  description: "after the drives were off, the path resumes from rest, its time ramping up to full speed over this"}
   realtime_priority: {type: integer, unit: "-", range: "[0, 99]", read_only: true,
                       description: "real time: SCHED_FIFO priority of the loop's threads (0 = off; falls back to nice -10)"}
+  gain_check.grid_x: {type: double_array, unit: m, length: "[1, inf)", read_only: true,
+                      description: "x of the poses (a grid, theta = 0) where the gain check evaluates M(q)"}
+  gain_check.grid_y: {type: double_array, unit: m, length: "[1, inf)", read_only: true,
+                      description: "y of the gain check's grid of poses"}
+  gain_check.grid_z: {type: double_array, unit: m, length: "[1, inf)", read_only: true,
+                      description: "z of the gain check's grid of poses"}
 
 fault_injector:
   # The scenario is loaded once at start: every parameter is read-only.
@@ -194,8 +199,6 @@ plant:
                description: "lockstep: the plant owns /clock and steps on each command; realtime: wall-clock loop"}
   backend: {type: string, unit: "-", choices: [sim], read_only: true,
             description: "what the bridge drives: the simulator (a real drive bridge would add a choice)"}
-  sample_time: {type: double, unit: s, range: "(0, inf)", read_only: true,
-                description: "control period"}
   internal_steps: {type: integer, unit: steps, range: "[1, 100]", read_only: true,
                    description: "integration sub-steps per control period"}
   initial_pose: {type: double_array, unit: "m, m, m, rad", length: 4, read_only: true,

@@ -15,7 +15,7 @@ import yaml
 from par4_msgs_py.errors import ConfigError
 
 __all__ = ["CONFIG_DIR", "DEFAULT_PARAMS_FILE", "WILDCARD", "ConfigError", "find_params_file", "flatten",
-           "load_node_params", "subtree", "drive_resolution"]
+           "load_node_params", "subtree", "drive_resolution", "sample_time"]
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 DEFAULT_PARAMS_FILE = CONFIG_DIR / "par4.yaml"
@@ -79,3 +79,11 @@ def drive_resolution(params_file: str | Path | None = None) -> float:
             float(d["drive.torque_per_volt"])
     except KeyError as exc:
         raise ConfigError(f"plant drive parameter missing: {exc}") from exc
+
+
+def sample_time(params_file: str | Path | None = None) -> float:
+    """The control period (s): the shared (`/**`) sample_time every node reads, stated once."""
+    try:
+        return float(load_node_params(WILDCARD, params_file)["sample_time"])
+    except KeyError as exc:
+        raise ConfigError("sample_time missing from the /** section") from exc

@@ -26,18 +26,15 @@ switch of law or gains is blended over `blend_ticks` ticks from the old output t
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
 
 from .config import ConfigError
+from .metrics import SYNC_T as T_SYNC  # eq. 12, built from wiring.SYNC_PAIRS
 
 N = 4
-# Eq. 12: adjacent-pair differences, closing the ring 4 -> 1.
-T_SYNC = np.array([[1, -1, 0, 0], [0, 1, -1, 0], [0, 0, 1, -1], [-1, 0, 0, 1]], dtype=float)
-TYPES = ("pd", "spd", "spd_tde")
-GAIN_NAMES = ("kp", "kd", "beta", "kp_star", "kd_star", "m_bar", "torque_limit")
 
 
 @dataclass(frozen=True)
@@ -92,6 +89,13 @@ class Gains:
         if self.controller_type == "pd":
             return np.eye(N)
         return np.eye(N) + np.diag(self.beta) @ T_SYNC
+
+
+# Derived from Gains, so a gain is declared once (its field; its value and spec live in config/):
+# the vector gains (diagonals of the paper's matrices), and every parameter of a gain set, which the
+# controller validates as a whole and takes live (sample_time is the shared, read-only period).
+GAIN_NAMES: tuple[str, ...] = tuple(f.name for f in fields(Gains) if f.type == "np.ndarray")
+GAIN_SET: tuple[str, ...] = tuple(f.name for f in fields(Gains) if f.name != "sample_time")
 
 
 @dataclass

@@ -558,11 +558,17 @@ def workspace_mass_matrices(params: dict[str, Any]) -> tuple[list[np.ndarray], n
     robot = Robot.from_params(params)
     phys = PhysicalParams.from_params(params)
     model = ClosedChainModel(robot, phys)
-    ik = solve_ik(robot, GRID)
-    masses = [model.mass_matrix(q, pose_hint=p) for q, p in zip(ik.q[ik.ok], GRID[ik.ok], strict=True)]
+    grid = gain_check_grid(params)
+    ik = solve_ik(robot, grid)
+    masses = [model.mass_matrix(q, pose_hint=p) for q, p in zip(ik.q[ik.ok], grid[ik.ok], strict=True)]
     return masses, np.asarray(phys.viscous_friction, dtype=float)
 
 
-# A 3 x 3 x 3 grid around the paper's working circle (z = -0.5 m, radius 0.1 m), theta = 0.
-GRID = np.array([(x, y, z, 0.0) for x in (-0.12, 0.0, 0.12) for y in (-0.12, 0.0, 0.12)
-                 for z in (-0.55, -0.5, -0.45)])
+def gain_check_grid(params: dict[str, Any]) -> np.ndarray:
+    """The poses (N, 4), theta = 0, of the grid `gain_check.grid_x/y/z` (x outermost, z innermost)."""
+    try:
+        g = subtree(params, "gain_check")
+        xs, ys, zs = ([float(v) for v in g[k]] for k in ("grid_x", "grid_y", "grid_z"))
+    except KeyError as exc:
+        raise ConfigError(f"missing parameter gain_check.{exc.args[0]}") from exc
+    return np.array([(x, y, z, 0.0) for x in xs for y in ys for z in zs])

@@ -17,7 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controllers import TYPES, Gains
+from par4_msgs_py.wiring import CONTROLLER_TYPES as TYPES
+
+from .controllers import Gains
 
 N = 4
 _GAIN = "(the paper's gain matrices are positive definite)"

@@ -26,7 +26,7 @@ what eq. 2 needs. The elbow-out root of eq. 3 is the paper's minus sign.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import IntEnum
 from functools import lru_cache
 from typing import Any
@@ -54,15 +54,15 @@ class PoseStatus(IntEnum):
 
 @dataclass(frozen=True)
 class Geometry:
-    """Table 1 in metres."""
+    """Table 1 in metres; the numbers are config/par4.yaml's `geometry.*` (Robot.from_params)."""
 
-    l1: float = 0.181
-    l2: float = 0.498
-    r: float = 0.1365
-    d: float = 0.080
-    h: float = 0.080
-    d_i: tuple[float, ...] = (0.0207,) * 4
-    h_i: tuple[float, ...] = (0.0207,) * 4
+    l1: float
+    l2: float
+    r: float
+    d: float
+    h: float
+    d_i: tuple[float, ...]
+    h_i: tuple[float, ...]
 
     @property
     def shoulders(self) -> np.ndarray:
@@ -85,21 +85,22 @@ class Geometry:
 
 @dataclass(frozen=True)
 class Limits:
-    """Joint and workspace limits (rad) and the largest accepted cond(J)."""
+    """Joint and workspace limits (rad) and the largest accepted cond(J), from config/par4.yaml's
+    `limits.*` (Robot.from_params)."""
 
-    q_min: tuple[float, ...] = (-np.pi / 4,) * 4
-    q_max: tuple[float, ...] = (np.pi / 4,) * 4
-    theta_min: float = -np.pi / 4
-    theta_max: float = np.pi / 4
-    cond_max: float = 200.0
+    q_min: tuple[float, ...]
+    q_max: tuple[float, ...]
+    theta_min: float
+    theta_max: float
+    cond_max: float
 
 
 @dataclass(frozen=True)
 class Robot:
     """Geometry plus limits: what every kinematic call needs."""
 
-    geometry: Geometry = field(default_factory=Geometry)
-    limits: Limits = field(default_factory=Limits)
+    geometry: Geometry
+    limits: Limits
 
     @staticmethod
     def from_params(params: dict[str, Any]) -> Robot:

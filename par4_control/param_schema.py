@@ -19,13 +19,15 @@ from typing import Any
 
 import yaml
 
+from par4_msgs_py import wiring
+
 from .config import WILDCARD, ConfigError, find_params_file, flatten, load_node_params
 
 SCHEMA_NAME = "parameter_schema.yaml"
 SCALAR_TYPES = ("bool", "integer", "double", "string")
 ARRAY_TYPES = ("double_array", "integer_array")
 REQUIRED = ("type", "unit", "description", "read_only")
-OPTIONAL = ("range", "length", "length_multiple_of", "choices")
+OPTIONAL = ("range", "length", "length_multiple_of", "choices", "choices_from")
 _WORD = {"bool": "a bool", "integer": "an integer", "double": "a double", "string": "a string"}
 
 
@@ -289,8 +291,13 @@ def _spec(where: str, name: str, body: Any, values: dict[str, float], derived: d
         raise SchemaError(f"{where}: a range needs a numeric type")
     if ("length" in body or "length_multiple_of" in body) and kind not in ARRAY_TYPES:
         raise SchemaError(f"{where}: length is for arrays")
-    if "choices" in body and kind != "string":
+    if ("choices" in body or "choices_from" in body) and kind != "string":
         raise SchemaError(f"{where}: choices are for strings")
+    choices = body.get("choices", ())
+    if "choices_from" in body:  # a tuple of the wiring's (the controller types it encodes as codes)
+        choices = getattr(wiring, str(body["choices_from"]), None)
+        if not isinstance(choices, tuple):
+            raise SchemaError(f"{where}: choices_from {body['choices_from']!r} is no tuple of par4_msgs_py.wiring")
     length = body.get("length")
     description = str(body["description"])
     for d in derived.values():
@@ -304,7 +311,7 @@ def _spec(where: str, name: str, body: Any, values: dict[str, float], derived: d
             length=Interval(length, length, True, True, str(length), str(length)) if isinstance(length, int)
             else Interval.parse(length) if length is not None else None,
             length_multiple_of=int(body.get("length_multiple_of", 1)),
-            choices=tuple(str(c) for c in body.get("choices", ())),
+            choices=tuple(str(c) for c in choices),
         )
     except SchemaError as exc:
         raise SchemaError(f"{where}: {exc}") from exc

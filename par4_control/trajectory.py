@@ -29,11 +29,12 @@ class Path(Protocol):
 class Circle:
     """Paper eq. 38: P = c + R (cos wt, sin wt, 0), theta constant."""
 
-    center: tuple[float, float, float] = (0.0, 0.0, -0.5)
-    radius: float = 0.1
-    omega: float = 0.2 * np.pi
-    theta: float = 0.0
-    duration: float = 40.0
+    # No defaults: the paper's circle is config/par4.yaml's `circle.*` (path_from_params).
+    center: tuple[float, float, float]
+    radius: float
+    omega: float
+    theta: float
+    duration: float
 
     def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         t = np.asarray(t, dtype=float)
@@ -111,26 +112,32 @@ def approach(current: np.ndarray, target: np.ndarray, speed: float, angular_spee
 
 def path_from_params(params: dict[str, Any], current: np.ndarray | None = None) -> Any:
     """The configured path (`path` and its section) as a Path object."""
-    kind = params.get("path", "circle")
+    try:
+        return _path(params, current)
+    except KeyError as exc:  # every number comes from the parameter file: none is made up here
+        raise ConfigError(f"missing trajectory parameter {exc.args[0]}") from exc
+
+
+def _path(params: dict[str, Any], current: np.ndarray | None) -> Any:
+    kind = params["path"]
     if kind == "circle":
         c = subtree(params, "circle")
-        center = tuple(float(v) for v in c.get("center", (0.0, 0.0, -0.5)))
+        center = tuple(float(v) for v in c["center"])
         if len(center) != 3:
             raise ConfigError("circle.center must be [x, y, z]")
-        return Circle(center, float(c.get("radius", 0.1)), float(c.get("omega", 0.2 * np.pi)),
-                      float(c.get("theta", 0.0)), float(c.get("duration", 40.0)))
+        return Circle(center, float(c["radius"]), float(c["omega"]), float(c["theta"]), float(c["duration"]))
     if kind == "point_to_point":
         c = subtree(params, "point_to_point")
         goal = tuple(float(v) for v in c["goal"])
         start = tuple(np.asarray(current if current is not None else goal, float))
-        return Quintic(start, goal, float(c.get("duration", 2.0)))
+        return Quintic(start, goal, float(c["duration"]))
     if kind == "waypoints":
         c = subtree(params, "waypoints")
         flat = np.asarray(c["poses"], dtype=float)
         if flat.size < 8 or flat.size % 4:
             raise ConfigError("waypoints.poses must hold two or more [x, y, z, theta] rows")
         rows = flat.reshape(-1, 4)
-        seg = float(c.get("segment_duration", 1.5))
+        seg = float(c["segment_duration"])
         return Sequence(tuple(Quintic(tuple(a), tuple(b), seg) for a, b in zip(rows[:-1], rows[1:], strict=True)))
     raise ConfigError(f"unknown path {kind!r} (circle | point_to_point | waypoints)")
 

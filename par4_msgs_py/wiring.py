@@ -20,9 +20,6 @@ POSE_NAMES: tuple[str, ...] = ("x", "y", "z", "theta")
 BASE_FRAME = "par4_base"  # frame_id of the platform poses (REP 103: x forward, z up)
 SYNC_PAIRS: tuple[tuple[int, int], ...] = ((0, 1), (1, 2), (2, 3), (3, 0))
 
-CONTROL_RATE_HZ = 200.0
-SAMPLE_TIME = 1.0 / CONTROL_RATE_HZ
-
 # Executables (console scripts); the same names serve `ros2 run par4 <exe>` and `par4 node <exe>`.
 EXECUTABLES: dict[str, str] = {
     "trajectory_generator": "par4_control.nodes.trajectory_node:main",

@@ -6,14 +6,14 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 from par4_control.config import CONFIG_DIR, load_node_params
-from par4_msgs_py.wiring import TOPICS
+from par4_msgs_py.wiring import CONTROLLER_TYPES, TOPICS
 
+from .bag import git_revision
 from .graph import GraphConfig, run_metadata
 from .launch import run_graph
 
@@ -22,18 +22,7 @@ CASES = {
     "2": "case2_payload",
     "3": "case3_efficiency_loss",
 }
-CONTROLLERS = ("pd", "spd", "spd_tde")
-
-
-def git_revision() -> str:
-    try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                             cwd=Path(__file__).resolve().parent, timeout=10)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                               text=True, cwd=Path(__file__).resolve().parent, timeout=10).stdout.strip()
-        return (out.stdout.strip() + ("-dirty" if dirty else "")) or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
+CONTROLLERS = CONTROLLER_TYPES
 
 
 class ClockProgress:

@@ -10,6 +10,7 @@ from pathlib import Path
 import yaml
 
 from par4_control.config import find_params_file, load_node_params
+from par4_control.controllers import GAIN_SET
 from par4_msgs_py.wiring import EXECUTABLES, GRAPH_NODES
 
 MODES = ("lockstep", "realtime")
@@ -69,7 +70,6 @@ class GraphConfig:
     metadata: dict[str, str] = field(default_factory=dict)
 
 
-GAIN_KEYS = ("controller_type", "kp", "kd", "beta", "kp_star", "kd_star", "m_bar", "delay_steps")
 
 
 def run_metadata(cfg: GraphConfig, **extra: str) -> dict[str, str]:
@@ -79,7 +79,7 @@ def run_metadata(cfg: GraphConfig, **extra: str) -> dict[str, str]:
     if cfg.controller:
         params["controller_type"] = cfg.controller
     return {"scenario": cfg.scenario or "nominal", "controller": str(params["controller_type"]),
-            "gains": json.dumps({k: params[k] for k in GAIN_KEYS}), "mode": cfg.mode, **extra}
+            "gains": json.dumps({k: params[k] for k in GAIN_SET}), "mode": cfg.mode, **extra}
 
 
 def build(cfg: GraphConfig) -> list[NodeSpec]:

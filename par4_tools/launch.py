@@ -28,6 +28,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from par4_msgs_py.wiring import CONTROLLER_TYPES
+
 from .graph import MODES, GraphConfig, NodeSpec, build, run_metadata
 
 STOP_GRACE = 10.0  # s a node gets to exit after SIGINT before SIGTERM, then SIGKILL
@@ -173,7 +175,7 @@ def _raise_interrupt(signum, frame) -> None:
 
 def add_graph_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", help="scenario YAML (config/scenarios/*.yaml); default nominal")
-    parser.add_argument("--controller", choices=("pd", "spd", "spd_tde"), help="override controller_type")
+    parser.add_argument("--controller", choices=CONTROLLER_TYPES, help="override controller_type")
     parser.add_argument("--mode", choices=MODES, default="lockstep")
     parser.add_argument("--params", help="parameter file (default config/par4.yaml)")
     parser.add_argument("--duration", type=float, help="circle duration in s (default: the params file's)")

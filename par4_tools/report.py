@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from par4_control import metrics as M
+from par4_control.config import sample_time
 from par4_msgs_py.wiring import (
     CONTROLLER_STATE_LAYOUT,
     CONTROLLER_STATE_ROWS,
@@ -37,7 +38,6 @@ from par4_msgs_py.wiring import (
     FAULT_FIELDS,
     JOINT_NAMES,
     N_JOINTS,
-    SAMPLE_TIME,
     SYNC_PAIRS,
     TOPICS,
 )
@@ -549,7 +549,7 @@ def draw_timing(r: RunMetrics, fig_dir: Path) -> Path:
     ax_lat.set_ylabel("state -> command (ms)")
     ax_lat.legend(fontsize=7, loc="upper right")
     ax_per.plot(t.period_t, t.period, ".", ms=2, color="black")
-    ax_per.axhline(1e3 * SAMPLE_TIME, color="grey", ls="--", lw=0.8)
+    ax_per.axhline(1e3 * sample_time(), color="grey", ls="--", lw=0.8)
     ax_per.set_ylabel("control period (ms)")
     ax_per.set_xlabel("time since the first state in the bag (s)")
     for ax in (ax_lat, ax_per):

@@ -26,7 +26,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from par4_msgs_py.wiring import CONTROLLER_STATE_LAYOUT, CONTROLLER_STATE_ROWS, SAMPLE_TIME, TOPICS
+from par4_control.config import sample_time
+from par4_msgs_py.wiring import CONTROLLER_STATE_LAYOUT, CONTROLLER_STATE_ROWS, TOPICS
 
 from . import bag
 
@@ -184,9 +185,10 @@ def _pair(cmds: list[bag.RawMessage], states: list[bag.RawMessage]) -> list[tupl
     cmd_pub = np.array([c.publish_time_ns for c in cmds], np.int64)
     cmd_pub.sort()
     out = []
+    period_ns = sample_time() * 1e9
     for _, pub, tick in ticks:
         i = int(np.searchsorted(cmd_pub, pub, side="right")) - 1
-        if i >= 0 and pub - cmd_pub[i] < SAMPLE_TIME * 1e9:
+        if i >= 0 and pub - cmd_pub[i] < period_ns:
             out.append((int(cmd_pub[i]), tick))
     return out
 

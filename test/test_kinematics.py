@@ -8,6 +8,7 @@ library against itself through independent routes (FK by Newton, finite differen
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -266,7 +267,7 @@ def test_near_singular_decision_is_exact_cond_of_j():
     poses, q = ok_grid_poses()
     cond = np.linalg.cond(jacobian(GEO, poses, q))
     cut = float(np.median(cond))
-    robot = Robot(GEO, Limits(cond_max=cut))
+    robot = Robot(GEO, replace(ROBOT.limits, cond_max=cut))
     res = solve_ik(robot, poses)
     np.testing.assert_array_equal(res.status == PoseStatus.NEAR_SINGULAR, cond > cut)
     assert 0 < np.count_nonzero(res.ok) < len(poses)
@@ -275,7 +276,7 @@ def test_near_singular_decision_is_exact_cond_of_j():
     # a hair either side of one pose's own cond(J)
     i = int(np.argmax(cond))
     for factor, expect in ((1 - 1e-9, PoseStatus.NEAR_SINGULAR), (1 + 1e-9, PoseStatus.OK)):
-        r = solve_ik(Robot(GEO, Limits(cond_max=cond[i] * factor)), poses[i : i + 1])
+        r = solve_ik(Robot(GEO, replace(ROBOT.limits, cond_max=cond[i] * factor)), poses[i : i + 1])
         assert r.status[0] == expect
 
 
@@ -460,7 +461,8 @@ def test_circle_start_matches_appendix_a():
 
 
 def test_from_params_reads_the_yaml():
-    assert ROBOT.geometry == Geometry()
+    table_1 = Geometry(l1=0.181, l2=0.498, r=0.1365, d=0.080, h=0.080, d_i=(0.0207,) * 4, h_i=(0.0207,) * 4)
+    assert ROBOT.geometry == table_1  # the paper's Table 1, in metres
     assert ROBOT.limits.cond_max == PARAMS["limits.cond_max"]
     assert ROBOT.limits.q_max == tuple(PARAMS["limits.q_max"])
 

@@ -13,8 +13,9 @@ import yaml
 
 from par4_control import param_schema as ps
 from par4_control.config import DEFAULT_PARAMS_FILE, load_node_params
-from par4_control.controllers import TYPES, Gains
+from par4_control.controllers import Gains
 from par4_control.gain_check import validate
+from par4_msgs_py.wiring import CONTROLLER_TYPES as TYPES
 
 REPO = Path(__file__).resolve().parent.parent
 README = REPO / "README.md"

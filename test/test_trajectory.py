@@ -28,7 +28,7 @@ def test_quintic_is_rest_to_rest():
 
 
 def test_plan_without_and_with_approach():
-    c = Circle(duration=2.0)
+    c = Circle((0.0, 0.0, -0.5), 0.1, 0.2 * np.pi, 0.0, 2.0)  # the paper's circle, 2 s
     p = plan(c, np.array([0.1, 0.0, -0.5, 0.0]), 0.005, 0.05)
     assert p.approach_duration == 0 and len(p.t) == 401 and np.allclose(np.diff(p.t), 0.005)
     p = plan(c, np.array([0.0, 0.0, -0.45, 0.0]), 0.005, 0.05)

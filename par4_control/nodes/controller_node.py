@@ -43,7 +43,7 @@ from rclpy.time import Time
 from std_srvs.srv import SetBool
 
 from par4_control.config import ConfigError, drive_resolution
-from par4_control.controllers import GAIN_NAMES, Controller, Gains
+from par4_control.controllers import GAIN_SET, Controller, Gains
 from par4_control.dynamics import workspace_mass_matrices
 from par4_control.gain_check import validate
 from par4_control.nodes.parameters import declare_from_config
@@ -64,7 +64,7 @@ from par4_msgs_py.wiring import (
     TOPICS,
 )
 
-LIVE = set(GAIN_NAMES) | {"controller_type", "delay_steps", "accel_filter_hz"}
+LIVE = set(GAIN_SET)  # validated as one set (gain_check) and handed over whole
 # auto_enable asks only once the loop has run this many ticks in a row with a plan and a fresh state,
 # so the bridge is not enabled in the middle of the plan's arrival (a burst of CPU on every node).
 ENABLE_AFTER_TICKS = 40
