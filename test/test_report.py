@@ -247,3 +247,32 @@ def test_without_controller_state_q_d_comes_from_the_reference(tmp_path):
     assert any("no controller_state" in w for w in run.warnings)
     e_rec = run.data.e
     np.testing.assert_allclose(e_rec, e, atol=1e-12)
+
+
+# sha256 of report.md and metrics.csv from the bags above, made by the report before its split into
+# decode / align / compute / tables / plots (main 874bd14): the split changed no byte of either.
+BEFORE_SPLIT = {"report.md": "be98ada9cfe0f4c85516767bf10ed43c235776cb5dad40d4d2ff6ca45b35a99a",
+                "metrics.csv": "7c2895cbb48a645bfd7af68127730c7fefcb4bebdd9db4a55d1564069414ee82"}
+
+
+def test_report_is_byte_identical_to_before_the_split(bags, tmp_path):
+    import hashlib
+
+    out = tmp_path / "out"
+    assert report.main([str(bags), "--out", str(out)]) == 0
+    got = {name: hashlib.sha256((out / name).read_bytes()).hexdigest() for name in BEFORE_SPLIT}
+    assert got == BEFORE_SPLIT
+
+
+def test_report_is_split_by_concern_and_decodes_joint_states_through_convert():
+    """Small modules, one concern each; joint states go through convert.joint_arrays (the nodes' own
+    mapping of names to JOINT_NAMES order), not a copy of it."""
+    import inspect
+
+    from par4_msgs_py import convert
+    from par4_tools.report import align, compute, decode, model, plots, tables
+
+    for module in (align, compute, decode, model, plots, tables):
+        assert len(inspect.getsource(module).splitlines()) <= 200, module.__name__
+    assert align.joint_arrays is convert.joint_arrays
+    assert set(decode.DECODERS) | {decode.TOPIC["joint_states"]} == set(decode.READ_TOPICS)
