@@ -119,9 +119,9 @@ def test_contact_pushes_out_and_never_pulls(model: ClosedChainModel) -> None:
     assert np.allclose(model.stop_torque(qt, np.zeros(4)), want, rtol=1e-12, atol=0)
 
 
-def _digest(faults: FaultState) -> str:
+def _digest(faults: FaultState, params: dict = PARAMS) -> str:
     """Every measured and true state of a 1.5 s PD run over the working circle, hashed."""
-    plant = Plant(PARAMS, seed=3)
+    plant = Plant(params, seed=3)
     plant.set_faults(faults)
     s = plant.reset()
     t = np.arange(1, 301) * plant.sample_time
@@ -135,11 +135,15 @@ def _digest(faults: FaultState) -> str:
     return h.hexdigest()
 
 
-def test_runs_inside_the_stops_are_bit_identical_to_before_them() -> None:
-    """Digests recorded with the code before the stops (commit 5381c48), same machine and wheels."""
-    assert _digest(FaultState()) == "5c19d1c22e91c522e3fa2a9b5c93707b2dd8973876984b0f0ae62f2e8629ca91"
+def test_runs_inside_the_stops_are_bit_identical_to_runs_without_them() -> None:
+    """A plant without stops (stiffness and damping 0: the model then has none) stands for the plant
+    before them: a run that never touches them must not differ in one bit. (Compared in the same
+    process: digests stored on another machine differ with its BLAS kernels.)"""
+    none = dict(PARAMS) | {"model.end_stop_stiffness": 0.0, "model.end_stop_damping": 0.0,
+                           "model.theta_stop_stiffness": 0.0, "model.theta_stop_damping": 0.0}
     faulted = FaultState(sensor_noise_std=1e-4, encoder_dropout=0.1, payload_mass=2.0, force=(1.0, -2.0, 3.0, 0.1))
-    assert _digest(faulted) == "9d805ef0f5f2b30b1240f3fdd97e76d14c612b76a9d486ba6eec82628f4d405a"
+    for faults in (FaultState(), faulted):
+        assert _digest(faults) == _digest(faults, none)
 
 
 Command = Callable[[int], np.ndarray | None]

@@ -266,7 +266,12 @@ def test_near_singular_decision_is_exact_cond_of_j():
     """The cheap screen on cond(J) must decide exactly as cond(J) itself, on both sides of cond_max."""
     poses, q = ok_grid_poses()
     cond = np.linalg.cond(jacobian(GEO, poses, q))
-    cut = float(np.median(cond))
+    # The cut halfway into a real gap near the median: the grid is symmetric, so equal values pair
+    # up, and a cut on one of them would be decided by rounding (which differs between machines).
+    c = np.sort(cond)
+    gaps = np.flatnonzero(np.diff(c) > 1e-6 * c[1:])
+    i = gaps[np.argmin(np.abs(gaps - len(c) // 2))]
+    cut = float((c[i] + c[i + 1]) / 2)
     robot = Robot(GEO, replace(ROBOT.limits, cond_max=cut))
     res = solve_ik(robot, poses)
     np.testing.assert_array_equal(res.status == PoseStatus.NEAR_SINGULAR, cond > cut)
