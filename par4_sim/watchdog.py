@@ -3,11 +3,13 @@
 A period counts against the commander when it ends without a valid command. Two refinements keep
 it from turning the host's own hiccups into a trip while a dead commander still trips in time:
 - the bridge takes what the middleware already delivered before it judges (see the plant node);
-- after the bridge itself stalled (on a VM the host stops every process now and then: 10–20 ms
-  measured, `bench/bench_safety.py`), its overdue tick comes moments after the state it sent, and
-  nobody could have answered that state yet. Such a short period (less than `fair` periods from
-  the state to the tick) is excused, once per silence: a bridge that is slow every period still
-  trips after `limit` counted periods, at most one short period later.
+- after the bridge itself stalled inside a tick (on a VM the host stops every process now and
+  then: 10–50 ms measured, `bench/bench_safety.py`), the state of that tick goes out more than a
+  period after the tick began, its overdue next tick comes moments later, and nobody could have
+  answered that state yet. Such a period (its tick overran a whole period, and less than `fair`
+  periods passed from its state to the next tick) is excused, once per silence. The excuse costs
+  at most `fair` periods of extra hold, and only after the bridge itself was frozen; a bridge that
+  is merely slow (ticks shorter than a period) never gets one.
 """
 
 from __future__ import annotations
@@ -34,10 +36,11 @@ class Watchdog:
         """Lockstep: the period's one command was refused, so the period ended without one."""
         self.missed += 1
 
-    def silent_period(self, tick_at: float, state_out_at: float | None) -> None:
+    def silent_period(self, tick_at: float, began_at: float | None, state_out_at: float | None) -> None:
         """Real time: the period that ends at `tick_at` (s, monotonic) had no valid command; its
-        state went out at `state_out_at`."""
-        short = state_out_at is not None and tick_at - state_out_at < self.fair * self.period
+        tick began at `began_at` and sent its state at `state_out_at`."""
+        short = (began_at is not None and state_out_at is not None
+                 and state_out_at - began_at > self.period and tick_at - state_out_at < self.fair * self.period)
         if short and not self.excused:
             self.excused = True
             self.excused_total += 1

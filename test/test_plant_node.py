@@ -19,11 +19,13 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
 
+from par4_control.config import drive_resolution
 from par4_msgs_py.convert import msg_class, pack, qos_profile
 from par4_msgs_py.wiring import COMMAND_LAYOUT, FAULT_LAYOUT, SERVICES, TOPICS
 
 REPO = Path(__file__).resolve().parent.parent
 WAIT = 30.0  # s: generous bound for discovery and start-up, never a timing assertion
+CODE = drive_resolution()  # N·m per DAC code
 
 
 def start_plant(env, *params: str) -> subprocess.Popen:
@@ -52,6 +54,7 @@ class Probe:
         self.answer: list[float] | None = None  # when set, every state is answered with this command
         self.answered = 0
         self.skip = 0  # states left to leave unanswered (a commander silent for that many periods)
+        self.cycle = 0.0  # N·m: when set, the n-th answer is answer + (n mod 4 - 1.5) x cycle
 
     def on_state(self, msg: JointState) -> None:
         self.states.append(msg)
@@ -59,7 +62,8 @@ class Probe:
             self.skip -= 1
             return
         if self.answer is not None:
-            self.cmd.publish(pack(COMMAND_LAYOUT, self.answer))
+            offset = (self.answered % 4 - 1.5) * self.cycle
+            self.cmd.publish(pack(COMMAND_LAYOUT, np.asarray(self.answer) + offset))
             self.answered += 1
 
     def enable(self, on: bool = True, tries: int = 10) -> SetBool.Response:
@@ -179,6 +183,19 @@ def holding() -> list[float]:
     return plant.holding_torque().tolist()
 
 
+def last_command_periods(states: list[JointState]) -> int:
+    """Periods in which the commander's last command drove the joints: the final run of equal
+    non-zero efforts before torque off. The probe answers with values CYCLE apart (see Probe.cycle)
+    so two commands in a row never look alike, however late the probe itself was."""
+    eff = [np.asarray(m.effort) for m in states]
+    end = max(i for i, e in enumerate(eff) if np.any(e != 0.0))
+    assert all(np.all(e == 0.0) for e in eff[end + 1:]), "torque came back"
+    start = end
+    while start > 0 and np.array_equal(eff[start - 1], eff[end]):
+        start -= 1
+    return end - start + 1
+
+
 def diag_int(probe: Probe, key: str) -> int:
     return int(probe.plant_diag().get(key, 0))
 
@@ -202,12 +219,14 @@ def test_realtime_bridge_holds_until_enabled_then_watchdog_trips_within_three_pe
         assert probe.spin_until(lambda: probe.plant_diag().get("brakes") == "released")
         set_watchdog(probe, 3)
         # The commanding side dies: torque off within 3 periods of the last command's period.
+        probe.cycle = 2 * CODE  # from here two answers in a row differ by 2 DAC codes
+        k = probe.answered
+        assert probe.spin_until(lambda: probe.answered >= k + 8)
         probe.answer = None
         n = len(probe.states)
         assert probe.spin_until(lambda: len(probe.states) >= n + 20)
-        tail = [np.any(np.abs(m.effort) > 0) for m in probe.states[n:]]
-        held = int(np.argmin(tail)) if not all(tail) else len(tail)
-        assert held <= 3 and not any(tail[held:]), tail
+        held = last_command_periods(probe.states)
+        assert 3 <= held <= 4, held  # its own period and 2 more; 1 more only after the bridge froze
         assert probe.spin_until(lambda: probe.plant_diag().get("enabled") == "false")
         assert "watchdog" in probe.plant_diag()["disable_reason"] and diag_int(probe, "watchdog_trips") == 1
         # Latched: commands again do not re-enable by themselves.
@@ -281,12 +300,14 @@ def test_a_changed_watchdog_is_honoured(probe, ros_env):
         assert probe.spin_until(lambda: probe.answered >= 20)
         assert probe.enable().success
         assert probe.spin_until(lambda: np.allclose(probe.states[-1].effort, 0.3, atol=0.05))
+        probe.cycle = 2 * CODE  # from here two answers in a row differ by 2 DAC codes
+        k = probe.answered
+        assert probe.spin_until(lambda: probe.answered >= k + 8)
         probe.answer = None
         n = len(probe.states)
         assert probe.spin_until(lambda: len(probe.states) >= n + 30)
-        tail = [np.any(np.abs(m.effort) > 0) for m in probe.states[n:]]
-        held = int(np.argmin(tail))
-        assert 6 <= held <= 8 and not any(tail[held:]), tail  # 8 periods now, not the default 3
+        held = last_command_periods(probe.states)
+        assert 8 <= held <= 9, held  # 8 periods now, not the default 3
         assert probe.plant_diag().get("watchdog_periods") == "8" or probe.spin_until(
             lambda: probe.plant_diag().get("watchdog_periods") == "8")
     finally:

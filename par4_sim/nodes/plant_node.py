@@ -363,7 +363,7 @@ class PlantNode(Node):
         if not self.fresh:  # no valid command for the period just ended
             if self.last_cmd is not None:
                 self.counts["late_commands"] += 1
-            self.wd.silent_period(wall, self.state_out_at)  # counted, or excused after a host stall
+            self.wd.silent_period(wall, self.last_tick_wall, self.state_out_at)  # counted, or excused after a stall
         if self.last_tick_wall is not None:
             self.period_ms.append((wall - self.last_tick_wall) * 1e3)
         self.last_tick_wall = wall
