@@ -24,6 +24,10 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>pinocchio</exec_depend>
+  <!-- par4_can (backend can, cell_emulator): python3-can is a rosdep key; cantools has none in
+       rosdep (pip: cantools==45.1.0, requirements.txt), nor has msgpack for udp_multicast: python3-msgpack -->
+  <exec_depend>python3-can</exec_depend>
+  <exec_depend>python3-msgpack</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

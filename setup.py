@@ -11,7 +11,7 @@ package_name = "par4"
 setup(
     name=package_name,
     version="0.1.0",
-    packages=find_packages(include=["par4_control*", "par4_sim*", "par4_msgs_py*", "par4_tools*"]),
+    packages=find_packages(include=["par4_control*", "par4_sim*", "par4_can*", "par4_msgs_py*", "par4_tools*"]),
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),

@@ -125,7 +125,7 @@ fault_injector:
 plant:
   ros__parameters:
     clock_mode: lockstep        # lockstep | realtime (read-only)
-    backend: sim                # sim | (a real drive bridge)
+    backend: sim                # sim (the simulator) | can (the cell's boards on a CAN bus: can.* below)
     internal_steps: 5           # integration sub-steps per period (1 kHz; 2nd-order scheme, par4_sim.model)
     initial_pose: [0.1, 0.0, -0.5, 0.0]   # x, y, z, theta: start at rest on the circle's start
     watchdog_periods: 3         # periods without a valid command -> torque off, brakes on, latched (live, 1..20)
@@ -143,3 +143,11 @@ plant:
       # Above the largest watchdog_periods (20), the plant node's own (primary) guard, so a watchdog
       # setting is always what acts while the node lives: 25 periods = 125 ms.
       command_timeout_periods: 25
+    can:                        # backend can: the drive bridge to the cell's two STM32 boards (README, decisions: CAN)
+      interface: socketcan      # python-can interface: socketcan on the cell; udp_multicast (host only) for the emulated cell
+      channel: can0             # socketcan: the link; udp_multicast: "GROUP[:PORT]"
+      bitrate: 1000000          # bit/s (socketcan: the link's own setting; used for the bus-load figures)
+      dbc: ""                   # frame layout; "" = config/par4_cell.dbc
+      response_timeout: 1.0     # s (wall clock): lockstep waits this long for a board's sample before it is lost
+      max_lost_periods: 3       # consecutive periods without a board's sample that are tolerated; one more: torque off
+      emulated: false           # the cell is par4's emulator: it gets the fault state (EMU_FAULT) and sends the true pose (EMU_POSE)

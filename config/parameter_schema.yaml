@@ -197,8 +197,8 @@ fault_injector:
 plant:
   clock_mode: {type: string, unit: "-", choices: [lockstep, realtime], read_only: true,
                description: "lockstep: the plant owns /clock and steps on each command; realtime: wall-clock loop"}
-  backend: {type: string, unit: "-", choices: [sim], read_only: true,
-            description: "what the bridge drives: the simulator (a real drive bridge would add a choice)"}
+  backend: {type: string, unit: "-", choices: [sim, can], read_only: true,
+            description: "what the bridge drives: the simulator, or the cell's boards over CAN (can.*)"}
   internal_steps: {type: integer, unit: steps, range: "[1, 100]", read_only: true,
                    description: "integration sub-steps per control period"}
   initial_pose: {type: double_array, unit: "m, m, m, rad", length: 4, read_only: true,
@@ -223,3 +223,17 @@ plant:
                                 description: "periods between a command and its torque"}
   drive.command_timeout_periods: {type: integer, unit: periods, range: "[1, 100]", read_only: true,
                                   description: "the drives' own timeout: a latched command drives at most this many periods without a fresh one (above watchdog_periods)"}
+  can.interface: {type: string, unit: "-", choices: [socketcan, udp_multicast, virtual, slcan, pcan, kvaser], read_only: true,
+                  description: "python-can interface of the cell's bus (socketcan on the cell; udp_multicast, host only, for the emulated cell)"}
+  can.channel: {type: string, unit: "-", read_only: true,
+                description: "bus channel: socketcan link (can0) or udp_multicast GROUP[:PORT]"}
+  can.bitrate: {type: integer, unit: bit/s, range: "[10000, 1000000]", read_only: true,
+                description: "CAN bit rate (socketcan: the link's own; the bus-load figures use it)"}
+  can.dbc: {type: string, unit: "-", read_only: true,
+            description: "the cell's frame layout (DBC); empty = config/par4_cell.dbc"}
+  can.response_timeout: {type: double, unit: s, range: "(0, 10]", read_only: true,
+                         description: "lockstep: wall time to wait for a board's sample before it counts as lost"}
+  can.max_lost_periods: {type: integer, unit: periods, range: "[0, 20]", read_only: true,
+                         description: "consecutive periods without a board's sample that are tolerated; one more turns torque off (latched)"}
+  can.emulated: {type: bool, unit: "-", read_only: true,
+                 description: "the cell is par4's emulator: fault state sent to it (EMU_FAULT), platform pose from it (EMU_POSE) instead of FK"}

@@ -28,6 +28,9 @@ EXECUTABLES: dict[str, str] = {
     "fault_injector": "par4_sim.nodes.fault_node:main",
     "plant": "par4_sim.nodes.plant_node:main",
     "recorder": "par4_tools.recorder_node:main",
+    # The emulated cell (two boards, four drives, the robot) on a CAN bus; no ROS node: `par4
+    # launch --drives can` starts it beside the plant's can backend.
+    "cell_emulator": "par4_can.emulator:main",
 }
 # The five nodes of the control graph, in start order (the recorder joins when a bag is asked for).
 GRAPH_NODES: tuple[str, ...] = ("plant", "fault_injector", "ik_service", "controller", "trajectory_generator")

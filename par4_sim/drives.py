@@ -141,12 +141,25 @@ def _condition(tau: np.ndarray, drive: DriveParams) -> tuple[np.ndarray, np.ndar
     Plain floats for four values (numpy's per-call cost is larger than the work); round() is
     round-half-even like np.round.
     """
+    codes, clipped = dac_codes(tau, drive)
+    return code_torque(codes, drive), np.array(clipped)
+
+
+def dac_codes(tau: np.ndarray, drive: DriveParams) -> tuple[list[int], list[bool]]:
+    """The DAC code per joint of a torque command (N·m), and whether it was clipped: the integers
+    a drive bridge puts on the bus (par4_can), computed exactly as the simulator conditions."""
     half, fs, step, tpv = 2 ** (drive.command_bits - 1), drive.command_full_scale, drive.dac_step, \
         drive.torque_per_volt
     values = tau.tolist()
     codes = [min(max(round(min(max(t / tpv, -fs), fs) / step), -half), half - 1) for t in values]
     lo, hi = -half * step * tpv, (half - 1) * step * tpv
-    return np.array([c * step * tpv for c in codes]), np.array([t < lo or t > hi for t in values])
+    return codes, [t < lo or t > hi for t in values]
+
+
+def code_torque(codes: list[int], drive: DriveParams) -> np.ndarray:
+    """N·m of DAC codes (the drive's output torque for them): the one expression for it."""
+    step, tpv = drive.dac_step, drive.torque_per_volt
+    return np.array([c * step * tpv for c in codes])
 
 
 _ZERO = np.zeros(N_ACT)  # shared, never written: SimBackend hands out copies
@@ -230,6 +243,19 @@ class DriveBackend(ABC):
         r = self.read()
         return r.q, r.qd
 
+    @property
+    def fault(self) -> str:
+        """A problem of the drives' link that must turn the torque off ("" = none): the plant node
+        disables (latched) while it is set and refuses to enable. The simulator has none."""
+        return ""
+
+    def status(self) -> dict[str, str]:
+        """Backend-specific /diagnostics values (link counters and the like)."""
+        return {}
+
+    def close(self) -> None:  # noqa: B027 - optional: the simulator holds nothing
+        """Release the link (after the node's safe stop has sent torque off)."""
+
 
 class SimBackend(DriveBackend):
     """The simulated robot: drive signal chain + encoder model around model.Integrator."""
@@ -275,6 +301,12 @@ class SimBackend(DriveBackend):
 
     def apply(self, tau_cmd: np.ndarray) -> None:
         self._cmd, self._clipped = _condition(validate_command(tau_cmd), self.drive)
+        self._stale = 0
+
+    def apply_codes(self, codes: list[int], clipped: list[bool]) -> None:
+        """Latch DAC codes as they arrive from a bus (the emulated cell): apply() without the
+        conditioning, which the bridge did (`clipped` is its report of it)."""
+        self._cmd, self._clipped = code_torque(codes, self.drive), np.array(clipped, dtype=bool)
         self._stale = 0
 
     def torque_off(self) -> None:

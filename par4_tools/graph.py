@@ -4,6 +4,7 @@ ROS launch file (launch/par4.launch.py), so the two cannot drift apart."""
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -68,6 +69,10 @@ class GraphConfig:
     params_file: str | None = None
     duration: float | None = None  # override the circle's duration (s)
     metadata: dict[str, str] = field(default_factory=dict)
+    # sim: the simulated drives; can: the plant's can backend and the emulated cell on a host-only
+    # bus (udp_multicast, TTL 0); cell: the can backend on the params file's can.* link, no emulator.
+    drives: str = "sim"
+    can_channel: str = ""  # drives=can: "GROUP:PORT" ("" = one derived from this process's id)
 
 
 
@@ -109,6 +114,16 @@ def build(cfg: GraphConfig) -> list[NodeSpec]:
     }
     if cfg.controller:
         per_node["controller"]["controller_type"] = cfg.controller
+    emulator = None
+    if cfg.drives in ("can", "cell"):
+        per_node["plant"]["backend"] = "can"
+    if cfg.drives == "can":
+        link = {"can.interface": "udp_multicast", "can.emulated": True,
+                "can.channel": cfg.can_channel or f"239.74.163.2:{43200 + os.getpid() % 2000}"}
+        per_node["plant"].update(link)
+        emulator = NodeSpec("cell_emulator", {"clock_mode": cfg.mode, **link}, [params_file])
+    elif cfg.drives != "sim":
+        raise ValueError(f"drives must be sim, can or cell, got {cfg.drives!r}")
     if cfg.duration is not None:
         per_node["trajectory_generator"]["circle.duration"] = float(cfg.duration)
     specs = []
@@ -119,4 +134,6 @@ def build(cfg: GraphConfig) -> list[NodeSpec]:
         }))
     for name in GRAPH_NODES:
         specs.append(NodeSpec(name, per_node[name], [params_file]))
+    if emulator is not None:  # after the graph: it stops after the plant (the bridge waits for it at start)
+        specs.append(emulator)
     return specs

@@ -179,6 +179,9 @@ def add_graph_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mode", choices=MODES, default="lockstep")
     parser.add_argument("--params", help="parameter file (default config/par4.yaml)")
     parser.add_argument("--duration", type=float, help="circle duration in s (default: the params file's)")
+    parser.add_argument("--drives", choices=("sim", "can", "cell"), default="sim",
+                        help="sim: simulated drives; can: CAN bridge + emulated cell (host-only bus); "
+                             "cell: CAN bridge on the params file's can.* link (a real cell)")
 
 
 def main(argv: list[str]) -> int:
@@ -188,7 +191,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--log-dir", default=None, help="node logs (default: <bag>/logs or out/logs)")
     parser.add_argument("--timeout", type=float, default=1800.0, help="wall-clock limit in s")
     args = parser.parse_args(argv)
-    cfg = GraphConfig(args.controller, args.scenario, args.mode, args.bag, args.params, args.duration)
+    cfg = GraphConfig(args.controller, args.scenario, args.mode, args.bag, args.params, args.duration,
+                      drives=args.drives)
     cfg.metadata = run_metadata(cfg)
     default_logs = Path(args.bag).parent / (Path(args.bag).name + "_logs") if args.bag else Path("out/logs")
     log_dir = Path(args.log_dir) if args.log_dir else default_logs

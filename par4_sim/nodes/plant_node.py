@@ -78,14 +78,19 @@ class PlantNode(Node):
         self.mode = str(params["clock_mode"])
         if self.mode not in ("lockstep", "realtime"):
             raise ConfigError(f"clock_mode must be lockstep or realtime, got {self.mode!r}")
-        if params["backend"] != "sim":
-            raise ConfigError(f"backend {params['backend']!r} is not available here (only 'sim')")
+        if params["backend"] not in ("sim", "can"):
+            raise ConfigError(f"backend must be sim or can, got {params['backend']!r}")
         self.period = float(params["sample_time"])
         self.wait_for = [int(v) for v in params["wait_for_subscribers"]]
         self.wait_for_faults = bool(params["wait_for_faults"])
         self.q_min = np.asarray(params["limits.q_min"], dtype=float)
         self.q_max = np.asarray(params["limits.q_max"], dtype=float)
-        self.plant = Plant(params, seed=int(self.get_parameter("seed").value))
+        backend = None
+        if params["backend"] == "can":  # the cell's boards on a CAN bus; every rule below stays here
+            from par4_can.backend import CanBackend
+
+            backend = CanBackend(params, lockstep=self.mode == "lockstep")
+        self.plant = Plant(params, seed=int(self.get_parameter("seed").value), backend=backend)
         self.plant.reset()
 
         # Only lockstep owns /clock; in real time the wall clock is the clock, and an advertised
@@ -109,7 +114,7 @@ class PlantNode(Node):
         self.guard = SourceGuard(grace=20 * self.period, hold=1.0)
         self.counts = {"ticks": 0, "rejected": 0, "watchdog_off": 0, "watchdog_trips": 0, "refused_source": 0,
                        "source_conflicts": 0, "late_commands": 0, "saturated_ticks": 0, "soft_limit_trips": 0,
-                       "soft_limit_cuts": 0, "simulation_faults": 0, "estops": 0}
+                       "soft_limit_cuts": 0, "simulation_faults": 0, "estops": 0, "link_faults": 0}
         self.saturated_s = np.zeros(len(JOINT_NAMES))
         # Real time starts disabled (servo brakes hold the platform) until /par4/enable.
         self.enabled = self.mode == "lockstep"
@@ -127,6 +132,7 @@ class PlantNode(Node):
         self.sent_at: float | None = None  # state out, until the first command in
         self.state_out_at: float | None = None  # realtime: when the current period's state went out
         self.last_tick_wall: float | None = None
+        self.hardware_id = "par4_sim" if backend is None else f"par4_cell ({backend.link})"
         self.started = False
         self.awaiting = False
         self.stopped = False
@@ -186,6 +192,8 @@ class PlantNode(Node):
         return response
 
     def command_stream_problem(self) -> str:
+        if self.plant.backend.fault:
+            return f"drive link: {self.plant.backend.fault}"
         if self.guard.in_conflict(time.monotonic()):
             return "commands come from more than one publisher"
         if self.last_cmd is None or self.wd.missed > 0:
@@ -295,11 +303,19 @@ class PlantNode(Node):
             self.disable(f"simulation fault: {exc}")
             s = self.plant.step(None)
         self.step_us.append((time.perf_counter() - t0) * 1e6)
+        self.check_link()
         self.counts["ticks"] += 1
         if np.any(s.saturated):  # the drive clipped the command at its range over this period
             self.counts["saturated_ticks"] += 1
             self.saturated_s += s.saturated * self.period
         self.check_soft_limits(s.q, s.qd)
+
+    def check_link(self) -> None:
+        """The backend's link fault (a silent board, bus-off, a failed send): torque off, latched."""
+        problem = self.plant.backend.fault
+        if problem and self.enabled:
+            self.counts["link_faults"] += 1
+            self.disable(f"drive link: {problem}")
 
     @property
     def last_q(self) -> np.ndarray:
@@ -350,6 +366,7 @@ class PlantNode(Node):
         self.started = True
         self.start_timer.cancel()
         self.get_logger().info("subscribers and fault state present: tick 0")
+        self.check_link()
         if self.mode == "realtime":
             self.scheduling = realtime_scheduling(int(self.get_parameter("realtime_priority").value))
             self.get_logger().info(f"scheduling: {self.scheduling}")
@@ -399,11 +416,12 @@ class PlantNode(Node):
             f"stopping at t = {self.now():.3f} s after {self.counts['ticks']} ticks; step cost p50 "
             f"{np.percentile(self.step_us or [0.0], 50):.0f} us, command wait p50 "
             f"{np.percentile(self.wait_us or [0.0], 50):.0f} us")
+        self.plant.backend.close()  # after the safe stop's torque off went out
         super().destroy_node()
 
     # ---- diagnostics ------------------------------------------------------------------------------
     def publish_diagnostics(self) -> None:
-        st = DiagnosticStatus(name=DIAGNOSTIC_NAMES["plant"], hardware_id="par4_sim")
+        st = DiagnosticStatus(name=DIAGNOSTIC_NAMES["plant"], hardware_id=self.hardware_id)
         now = time.monotonic()
         conflict = self.guard.in_conflict(now)
         stale = self.last_cmd is None or self.wd.expired
@@ -437,6 +455,7 @@ class PlantNode(Node):
             "saturation_s": ", ".join(f"{n}={v:.3f}" for n, v in zip(JOINT_NAMES, self.saturated_s, strict=True)),
             "outside_soft_limits": ", ".join(n for n, o in zip(JOINT_NAMES, self.outside, strict=True) if o),
             **{k: str(v) for k, v in self.counts.items()},
+            **self.plant.backend.status(),
         }
         st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         msg = DiagnosticArray(status=[st])

@@ -1,0 +1,352 @@
+"""CanBackend: the drive bridge's `can` backend, a par4_sim.drives.DriveBackend on a python-can bus.
+
+The plant node keeps every safety rule (single source, watchdog, soft limits, enable / e-stop,
+torque off on every exit) and reaches the drives only through the DriveBackend calls, so this
+backend cannot skip one; what it adds is the link's own checks, reported through `fault` (the
+node disables, latched, while it is set, and refuses to enable) and `status()` (/diagnostics).
+
+Per control period (frames: config/par4_cell.dbc, par4_can.codec):
+- apply(tau): the DAC codes of par4_sim.drives.dac_codes (the simulator's arithmetic, so the
+  integer on the bus is the one the simulated DAC takes) go out at once in CMD_B1 / CMD_B2, tagged
+  with the sample they answer (PERIOD) and a rolling COUNTER; torque_off() sends TORQUE_OFF.
+- set_brake(b): CELL_CTRL (BRAKE 1 = servo off + brakes; 0 = servo on = the enable sequence).
+- advance(): lockstep: SYNC k, then wait (can.response_timeout, wall clock) for both boards'
+  STATE and MOTION of sample k + 1. Real time: the boards run on their own clock; take the newest
+  complete sample each board sent since the last period, without waiting.
+- A board's sample that does not arrive in its period is lost: its joints hold their last reading
+  (as an encoder dropout) and, after can.max_lost_periods consecutive lost periods, `fault` says
+  the board is silent. Late (older PERIOD), repeated (same PERIOD) frames, wrong DLCs and unknown
+  IDs are dropped and counted; a send that fails (bus-off, no buffer) is a fault at once (then
+  the boards' own watchdog, drive.command_timeout_periods, cuts the torque). A board that reports
+  its servo off while enabled (bus-off recovery, its own fault) is a fault too.
+- pose: kinematics.solve_fk of the measured angles (a cell has no pose sensor), or
+- pose with can.emulated: the emulator's true platform pose (EMU_POSE frames after STATE_B1), as
+  the simulated backend publishes it (FK of the quantised angles differs by up to ~3e-6 rad in
+  theta, enough to change a plan's approach); a sample is complete only with them.
+- set_faults(): sent to an emulated cell as EMU_FAULT frames (can.emulated); a real cell takes
+  none (non-nominal states are counted as refused in /diagnostics).
+"""
+
+from __future__ import annotations
+
+import queue
+import time
+from collections import defaultdict
+from typing import Any
+
+import can
+import numpy as np
+
+from par4_control.config import ConfigError
+from par4_control.kinematics import Robot, solve_fk, solve_ik
+from par4_sim.drives import DriveBackend, DriveParams, JointReading, code_torque, dac_codes, validate_command
+from par4_sim.faults import FaultState
+
+from .codec import BOARDS, COUNTER_MOD, FAULT_NAMES, CellCodec, FrameError, open_bus
+
+START_TIMEOUT = 10.0  # s reset() waits for the boards' first answer (the emulator loads Pinocchio)
+AT_REST_TOLERANCE = 0.05  # rad: the boards' angles at start against the configured initial pose
+
+
+class _Receiver(can.Listener):
+    """python-can Notifier thread -> queue: frames are read as they arrive, never lost to a full
+    socket buffer while the node does something else."""
+
+    def __init__(self) -> None:
+        self.q: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.q.put(msg)
+
+
+class CanBackend(DriveBackend):
+    def __init__(self, params: dict[str, Any], bus: can.BusABC | None = None, lockstep: bool = True) -> None:
+        self.drive = DriveParams.from_params(params)
+        self.sample_time = float(params["sample_time"])
+        self.internal_steps = int(params["internal_steps"])
+        self.h = self.sample_time / self.internal_steps
+        self.robot = Robot.from_params(params)
+        self.lockstep = lockstep
+        try:
+            self.response_timeout = float(params["can.response_timeout"])
+            self.max_lost = int(params["can.max_lost_periods"])
+            self.emulated = bool(params["can.emulated"])
+            self.codec = CellCodec(str(params["can.dbc"]))
+            iface, channel = str(params["can.interface"]), str(params["can.channel"])
+            bitrate = int(params["can.bitrate"])
+        except KeyError as exc:
+            raise ConfigError(f"missing parameter {exc}") from exc
+        self.codec.check_against(self.drive.dac_step, self.drive.encoder_step, self.drive.encoder_step / self.h,
+                                 self.drive.command_bits)
+        self.link = f"{iface}:{channel}"
+        self.bus = bus if bus is not None else open_bus(iface, channel, bitrate)
+        self.rx = _Receiver()
+        self.notifier = can.Notifier(self.bus, [self.rx], timeout=0.05)
+        self.counts: dict[str, int] = defaultdict(int)
+        self.cmd_counter = 0
+        self.ctrl_counter = 0
+        self._brake = False
+        self._faults = FaultState()
+        self._send_error = ""  # kept until a period whose sends all succeeded
+        self._send_failed = False
+        self._lost = {b: 0 for b in BOARDS}  # consecutive periods without the board's sample
+        self._sample: dict[int, int | None] = {b: None for b in BOARDS}  # board's sample counter (PERIOD)
+        self._flags: dict[int, dict[str, Any]] = {b: {} for b in BOARDS}
+        self._servo_off_periods = {b: 0 for b in BOARDS}
+        self._tick = 0
+        self._q = np.zeros(4)
+        self._qd = np.zeros(4)
+        self._effort = np.zeros(4)
+        self._sat = np.zeros(4, dtype=bool)
+        self._pose = np.zeros(4)
+        self._pose_q: np.ndarray | None = None
+        self._start_problem = ""
+        self._fault_reported = ""
+
+    # ---- frames -----------------------------------------------------------------------------------
+    def _send(self, msg: can.Message) -> None:
+        try:
+            self.bus.send(msg, timeout=0.01)
+            self.counts["tx"] += 1
+        except (can.CanError, OSError) as exc:
+            self.counts["tx_errors"] += 1
+            self._send_error, self._send_failed = f"CAN send failed (bus-off?): {exc}", True
+
+    def _ctrl(self, report: bool = False) -> None:
+        self.ctrl_counter = (self.ctrl_counter + 1) % COUNTER_MOD
+        self._send(self.codec.encode_ctrl(self._brake, report, self.ctrl_counter))
+
+    def _cmd(self, codes: list[int], clipped: list[bool], torque_off: bool) -> None:
+        answer = self._answering()
+        for b in BOARDS:
+            j = 2 * (b - 1)
+            self.cmd_counter = (self.cmd_counter + 1) % COUNTER_MOD
+            self._send(self.codec.encode_cmd(b, (codes[j], codes[j + 1]), (clipped[j], clipped[j + 1]),
+                                             torque_off, answer, self.cmd_counter))
+
+    def _answering(self) -> int:
+        """The sample a command answers: the newest the bridge has (the board refuses older ones)."""
+        have = [s for s in self._sample.values() if s is not None]
+        return have[0] if have else self._tick % COUNTER_MOD
+
+    def _drain(self, until: float | None, want: int | None) -> dict[int, dict[str, dict[str, Any]]]:
+        """Frames received so far (until the deadline, in lockstep: until every board's sample
+        `want` is complete): per board, per period, the STATE / MOTION values seen."""
+        got: dict[int, dict[int, dict[str, Any]]] = {b: {} for b in BOARDS}
+
+        def complete() -> bool:
+            return want is not None and all(self._complete(got[b].get(want, {}), b) for b in BOARDS)
+
+        pose_period: int | None = None  # EMU_POSE belongs to the STATE_B1 just before it
+
+        while True:
+            try:
+                if until is None:
+                    msg = self.rx.q.get_nowait()
+                else:
+                    left = until - time.monotonic()
+                    if left <= 0:
+                        break
+                    msg = self.rx.q.get(timeout=left)
+            except queue.Empty:
+                break
+            if msg.arbitration_id in self.codec.bridge_ids:
+                continue  # our own frames, echoed by the bus
+            try:
+                f = self.codec.decode(msg)
+            except FrameError as exc:
+                self.counts[exc.kind] += 1
+                continue
+            if f.kind == "EMU_POSE":
+                if pose_period is None:
+                    self.counts["orphan_pose"] += 1
+                    continue
+                kind, board, period = f"POSE{f.board}", 1, pose_period
+            elif f.kind in ("STATE", "MOTION"):
+                kind, board, period = f.kind, f.board, int(f.values["PERIOD"])
+                if f.kind == "STATE" and f.board == 1:
+                    pose_period = period
+            else:
+                self.counts["unexpected"] += 1
+                continue
+            slot = got[board].setdefault(period, {})
+            if kind in slot:
+                self.counts["repeated"] += 1
+                continue
+            slot[kind] = f.values
+            if complete():
+                break
+        return got
+
+    def _complete(self, slot: dict[str, Any], board: int) -> bool:
+        need = ("STATE", "MOTION", *((f"POSE{i}" for i in range(1, 5)) if self.emulated and board == 1 else ()))
+        return all(k in slot for k in need)
+
+    def _accept(self, got: dict[int, dict[int, dict[str, Any]]], want: int | None) -> None:
+        """Take each board's sample for this period (lockstep: `want`; real time: the newest
+        complete one newer than the last); a board without one has lost the period."""
+        step, fresh = self.drive.encoder_step, []
+        for b in BOARDS:
+            last = self._sample[b]
+            candidates = []
+            for period, slot in got[b].items():
+                if not self._complete(slot, b):
+                    self.counts["incomplete"] += 1
+                    continue
+                ahead = (period - last) % COUNTER_MOD if last is not None else 1
+                if want is not None and period != want:
+                    self.counts["late"] += 1
+                elif ahead == 0 or ahead >= COUNTER_MOD // 2:
+                    self.counts["late" if ahead else "repeated"] += 1
+                else:
+                    candidates.append((ahead, period, slot))
+            if not candidates:
+                self._lost[b] += 1
+                self.counts["lost_periods"] += 1
+                continue
+            ahead, period, slot = max(candidates, key=lambda c: c[0])
+            if want is None and last is not None and ahead > 1:
+                self.counts["lost_frames"] += ahead - 1  # the board's samples we never saw
+            self._lost[b] = 0
+            self._sample[b] = period
+            st, mo = slot["STATE"], slot["MOTION"]
+            j = 2 * (b - 1)
+            # The simulator's arithmetic on the same integers (SimBackend._sense, code_torque).
+            self._q[j:j + 2] = [int(st["POS_A"]) * step, int(st["POS_B"]) * step]
+            self._qd[j:j + 2] = [int(mo["VEL_A"]) * step / self.h, int(mo["VEL_B"]) * step / self.h]
+            self._effort[j:j + 2] = code_torque([int(mo["EFF_A"]), int(mo["EFF_B"])], self.drive)
+            self._sat[j:j + 2] = [bool(st["SAT_A"]), bool(st["SAT_B"])]
+            self._flags[b] = st
+            if self.emulated and b == 1:
+                self._pose = np.array([float(next(iter(slot[f"POSE{i}"].values()))) for i in range(1, 5)])
+            if st["RX_ERROR"]:
+                self.counts[f"board_{b}_rx_errors"] += 1
+            off = not st["ENABLED"] and not self._brake
+            self._servo_off_periods[b] = self._servo_off_periods[b] + 1 if off else 0
+            fresh.append(b)
+
+    # ---- DriveBackend -------------------------------------------------------------------------------
+    def reset(self, pose: np.ndarray | None = None) -> None:
+        """Ask the boards for their sample (CELL_CTRL REPORT) and take it as t = 0; the robot
+        cannot be moved from here: a cell far from `pose` is refused (ValueError); a cell that does
+        not answer leaves `fault` set (the node starts disabled and says why)."""
+        self._tick = 0
+        self._sample = {b: None for b in BOARDS}
+        deadline = time.monotonic() + START_TIMEOUT
+        got: dict[int, dict[int, dict[str, Any]]] = {b: {} for b in BOARDS}
+        while time.monotonic() < deadline:
+            self._ctrl(report=True)
+            more = self._drain(time.monotonic() + 0.2, None)
+            for b in BOARDS:
+                for p, slot in more[b].items():
+                    got[b].setdefault(p, {}).update(slot)
+            if all(any(self._complete(s, b) for s in got[b].values()) for b in BOARDS):
+                break
+        newest = {b: max((p for p, s in got[b].items() if self._complete(s, b)), default=None) for b in BOARDS}
+        for b in BOARDS:
+            if newest[b] is not None:
+                self._accept({c: ({newest[b]: got[b][newest[b]]} if c == b else {}) for c in BOARDS}, newest[b])
+        self._lost = {b: 0 for b in BOARDS}
+        self.counts["lost_periods"] = 0
+        missing = [b for b in BOARDS if self._sample[b] is None]
+        if missing:
+            self._start_problem = f"no answer from board(s) {missing} within {START_TIMEOUT:.0f} s"
+            return
+        self._start_problem = ""
+        if pose is not None:
+            ik = solve_ik(self.robot, np.asarray(pose, dtype=float))
+            if ik.ok[0] and np.max(np.abs(self._q - ik.q[0])) > AT_REST_TOLERANCE:
+                raise ValueError(f"the cell is at q = {np.round(self._q, 3).tolist()} rad, not at the configured "
+                                 f"initial pose {list(pose)}: move it there first")
+        self._pose_q = None
+
+    def apply(self, tau_cmd: np.ndarray) -> None:
+        codes, clipped = dac_codes(validate_command(tau_cmd), self.drive)
+        self._cmd(codes, clipped, False)
+
+    def torque_off(self) -> None:
+        self._cmd([0, 0, 0, 0], [False] * 4, True)
+
+    def set_brake(self, engaged: bool) -> None:
+        self._brake = bool(engaged)
+        self._ctrl()
+
+    @property
+    def brake_engaged(self) -> bool:
+        return self._brake
+
+    @property
+    def timed_out(self) -> bool:
+        return any(bool(self._flags[b].get("TIMED_OUT")) for b in BOARDS)
+
+    def advance(self) -> None:
+        if self.lockstep:
+            self._send(self.codec.encode_sync(self._tick))
+            self._tick += 1
+            want = self._tick % COUNTER_MOD
+            self._accept(self._drain(time.monotonic() + self.response_timeout, want), want)
+        else:
+            self._tick += 1
+            self._accept(self._drain(None, None), None)
+        if not self._send_failed:
+            self._send_error = ""
+        self._send_failed = False
+
+    def read(self) -> JointReading:
+        return JointReading(self._q.copy(), self._qd.copy(), self._effort.copy(), self._sat.copy())
+
+    @property
+    def pose(self) -> np.ndarray:
+        if self.emulated:
+            return self._pose.copy()
+        if self._pose_q is None or not np.array_equal(self._pose_q, self._q):
+            guess = self._pose if self._pose_q is not None else None
+            fk = solve_fk(self.robot.geometry, self._q, guess=guess)
+            self._pose = np.asarray(fk.pose[0], dtype=float)
+            self._pose_q = self._q.copy()
+        return self._pose.copy()
+
+    def set_faults(self, faults: FaultState) -> None:
+        self._faults = faults
+        if not self.emulated:
+            if not faults.is_nominal:
+                self.counts["faults_refused"] += 1
+            return
+        values = faults.to_array(0.0).tolist()
+        for i in range(1, len(FAULT_NAMES) + 1):
+            self._send(self.codec.encode_fault(i, values[i]))
+
+    @property
+    def time(self) -> float:
+        return self._tick * self.sample_time
+
+    @property
+    def tick(self) -> int:
+        return self._tick
+
+    @property
+    def fault(self) -> str:
+        problems = []
+        if self._start_problem:
+            problems.append(self._start_problem)
+        if self._send_error:
+            problems.append(self._send_error)
+        silent = [b for b in BOARDS if self._lost[b] > self.max_lost]
+        if silent:
+            problems.append(f"board(s) {silent} silent for {max(self._lost[b] for b in silent)} periods "
+                            f"(limit {self.max_lost})")
+        off = [b for b in BOARDS if self._servo_off_periods[b] > 1]
+        if off:
+            why = " after bus-off" if any(self._flags[b].get("RECOVERED") for b in off) else ""
+            problems.append(f"board(s) {off} report servo off{why} while enabled")
+        return "; ".join(problems)
+
+    def status(self) -> dict[str, str]:
+        out = {"can_link": self.link, "can_dbc": self.codec.path.name, "can_fault": self.fault or "none"}
+        out.update({f"can_{k}": str(v) for k, v in sorted(self.counts.items())})
+        out.update({f"can_board_{b}_lost": str(self._lost[b]) for b in BOARDS})
+        return out
+
+    def close(self) -> None:
+        self.notifier.stop(timeout=1.0)
+        self.bus.shutdown()
