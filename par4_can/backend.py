@@ -45,6 +45,7 @@ from par4_sim.faults import FaultState
 from .codec import BOARDS, COUNTER_MOD, FAULT_NAMES, CellCodec, FrameError, open_bus
 
 START_TIMEOUT = 10.0  # s reset() waits for the boards' first answer (the emulator loads Pinocchio)
+SILENT_WAIT = 0.05  # s lockstep waits per period for a board already found silent
 AT_REST_TOLERANCE = 0.05  # rad: the boards' angles at start against the configured initial pose
 
 
@@ -100,6 +101,8 @@ class CanBackend(DriveBackend):
         self._sat = np.zeros(4, dtype=bool)
         self._pose = np.zeros(4)
         self._pose_q: np.ndarray | None = None
+        self._pending: dict[int, dict[int, dict[str, Any]]] = {b: {} for b in BOARDS}
+        self._pose_period: int | None = None  # of the last STATE_B1: the EMU_POSE frames after it are its
         self._start_problem = ""
         self._fault_reported = ""
 
@@ -117,29 +120,28 @@ class CanBackend(DriveBackend):
         self._send(self.codec.encode_ctrl(self._brake, report, self.ctrl_counter))
 
     def _cmd(self, codes: list[int], clipped: list[bool], torque_off: bool) -> None:
-        answer = self._answering()
         for b in BOARDS:
             j = 2 * (b - 1)
             self.cmd_counter = (self.cmd_counter + 1) % COUNTER_MOD
             self._send(self.codec.encode_cmd(b, (codes[j], codes[j + 1]), (clipped[j], clipped[j + 1]),
-                                             torque_off, answer, self.cmd_counter))
+                                             torque_off, self._answering(b), self.cmd_counter))
 
-    def _answering(self) -> int:
-        """The sample a command answers: the newest the bridge has (the board refuses older ones)."""
-        have = [s for s in self._sample.values() if s is not None]
-        return have[0] if have else self._tick % COUNTER_MOD
+    def _answering(self, board: int) -> int:
+        """PERIOD of a command: lockstep, the period it is for (the board's too, by the SYNC);
+        real time, the board's sample it answers (the board refuses one too old: MAX_COMMAND_AGE)."""
+        sample = self._sample[board]
+        return self._tick % COUNTER_MOD if self.lockstep or sample is None else sample
 
-    def _drain(self, until: float | None, want: int | None) -> dict[int, dict[str, dict[str, Any]]]:
-        """Frames received so far (until the deadline, in lockstep: until every board's sample
-        `want` is complete): per board, per period, the STATE / MOTION values seen."""
-        got: dict[int, dict[int, dict[str, Any]]] = {b: {} for b in BOARDS}
+    def _drain(self, until: float | None, want: int | None) -> None:
+        """Sort the frames received so far (until the deadline; in lockstep until every board's
+        sample `want` is complete) into self._pending: per board, per sample, the STATE / MOTION
+        (/ EMU_POSE) values. A sample may straddle two drains in real time: it stays pending."""
+        got = self._pending
 
         def complete() -> bool:
             return want is not None and all(self._complete(got[b].get(want, {}), b) for b in BOARDS)
 
-        pose_period: int | None = None  # EMU_POSE belongs to the STATE_B1 just before it
-
-        while True:
+        while not complete():
             try:
                 if until is None:
                     msg = self.rx.q.get_nowait()
@@ -157,15 +159,15 @@ class CanBackend(DriveBackend):
             except FrameError as exc:
                 self.counts[exc.kind] += 1
                 continue
-            if f.kind == "EMU_POSE":
-                if pose_period is None:
+            if f.kind == "EMU_POSE":  # belongs to the STATE_B1 just before it
+                if self._pose_period is None:
                     self.counts["orphan_pose"] += 1
                     continue
-                kind, board, period = f"POSE{f.board}", 1, pose_period
+                kind, board, period = f"POSE{f.board}", 1, self._pose_period
             elif f.kind in ("STATE", "MOTION"):
                 kind, board, period = f.kind, f.board, int(f.values["PERIOD"])
                 if f.kind == "STATE" and f.board == 1:
-                    pose_period = period
+                    self._pose_period = period
             else:
                 self.counts["unexpected"] += 1
                 continue
@@ -174,37 +176,39 @@ class CanBackend(DriveBackend):
                 self.counts["repeated"] += 1
                 continue
             slot[kind] = f.values
-            if complete():
-                break
-        return got
 
     def _complete(self, slot: dict[str, Any], board: int) -> bool:
         need = ("STATE", "MOTION", *((f"POSE{i}" for i in range(1, 5)) if self.emulated and board == 1 else ()))
         return all(k in slot for k in need)
 
-    def _accept(self, got: dict[int, dict[int, dict[str, Any]]], want: int | None) -> None:
+    def _accept(self, want: int | None) -> None:
         """Take each board's sample for this period (lockstep: `want`; real time: the newest
         complete one newer than the last); a board without one has lost the period."""
-        step, fresh = self.drive.encoder_step, []
+        step = self.drive.encoder_step
         for b in BOARDS:
-            last = self._sample[b]
-            candidates = []
-            for period, slot in got[b].items():
-                if not self._complete(slot, b):
-                    self.counts["incomplete"] += 1
-                    continue
+            last, pending, best = self._sample[b], self._pending[b], None
+            for period, slot in list(pending.items()):
                 ahead = (period - last) % COUNTER_MOD if last is not None else 1
-                if want is not None and period != want:
-                    self.counts["late"] += 1
-                elif ahead == 0 or ahead >= COUNTER_MOD // 2:
-                    self.counts["late" if ahead else "repeated"] += 1
+                if ahead == 0:
+                    self.counts["repeated"] += 1  # the sample already taken, again
+                elif (want is not None and period != want) or ahead >= COUNTER_MOD // 2:
+                    self.counts["late" if self._complete(slot, b) else "incomplete"] += 1  # older than due
+                elif self._complete(slot, b):
+                    if best is None or ahead > best[0]:
+                        best = (ahead, period, slot)
+                    continue
                 else:
-                    candidates.append((ahead, period, slot))
-            if not candidates:
+                    continue  # may complete in a later drain
+                del pending[period]
+            if best is None:
                 self._lost[b] += 1
                 self.counts["lost_periods"] += 1
                 continue
-            ahead, period, slot = max(candidates, key=lambda c: c[0])
+            ahead, period, slot = best
+            for p in [p for p in pending if (p - period) % COUNTER_MOD == 0 or (p - period) % COUNTER_MOD >= 128]:
+                if p != period and not self._complete(pending[p], b):
+                    self.counts["incomplete"] += 1
+                del pending[p]  # the taken sample and every older one
             if want is None and last is not None and ahead > 1:
                 self.counts["lost_frames"] += ahead - 1  # the board's samples we never saw
             self._lost[b] = 0
@@ -223,29 +227,22 @@ class CanBackend(DriveBackend):
                 self.counts[f"board_{b}_rx_errors"] += 1
             off = not st["ENABLED"] and not self._brake
             self._servo_off_periods[b] = self._servo_off_periods[b] + 1 if off else 0
-            fresh.append(b)
 
     # ---- DriveBackend -------------------------------------------------------------------------------
     def reset(self, pose: np.ndarray | None = None) -> None:
-        """Ask the boards for their sample (CELL_CTRL REPORT) and take it as t = 0; the robot
-        cannot be moved from here: a cell far from `pose` is refused (ValueError); a cell that does
-        not answer leaves `fault` set (the node starts disabled and says why)."""
+        """Ask the boards for their sample (CELL_CTRL REPORT) and take it as t = 0. The robot
+        cannot be moved from here: a cell far from `pose`, or one that does not answer, leaves
+        `fault` set (the node starts disabled, says why, and refuses to enable)."""
         self._tick = 0
         self._sample = {b: None for b in BOARDS}
+        self._pending = {b: {} for b in BOARDS}
         deadline = time.monotonic() + START_TIMEOUT
-        got: dict[int, dict[int, dict[str, Any]]] = {b: {} for b in BOARDS}
         while time.monotonic() < deadline:
             self._ctrl(report=True)
-            more = self._drain(time.monotonic() + 0.2, None)
-            for b in BOARDS:
-                for p, slot in more[b].items():
-                    got[b].setdefault(p, {}).update(slot)
-            if all(any(self._complete(s, b) for s in got[b].values()) for b in BOARDS):
+            self._drain(time.monotonic() + 0.2, None)
+            if all(any(self._complete(s, b) for s in self._pending[b].values()) for b in BOARDS):
                 break
-        newest = {b: max((p for p, s in got[b].items() if self._complete(s, b)), default=None) for b in BOARDS}
-        for b in BOARDS:
-            if newest[b] is not None:
-                self._accept({c: ({newest[b]: got[b][newest[b]]} if c == b else {}) for c in BOARDS}, newest[b])
+        self._accept(None)
         self._lost = {b: 0 for b in BOARDS}
         self.counts["lost_periods"] = 0
         missing = [b for b in BOARDS if self._sample[b] is None]
@@ -256,8 +253,8 @@ class CanBackend(DriveBackend):
         if pose is not None:
             ik = solve_ik(self.robot, np.asarray(pose, dtype=float))
             if ik.ok[0] and np.max(np.abs(self._q - ik.q[0])) > AT_REST_TOLERANCE:
-                raise ValueError(f"the cell is at q = {np.round(self._q, 3).tolist()} rad, not at the configured "
-                                 f"initial pose {list(pose)}: move it there first")
+                self._start_problem = (f"the cell is at q = {np.round(self._q, 3).tolist()} rad, not at the "
+                                       f"configured initial pose {np.round(pose, 4).tolist()}: move it there first")
         self._pose_q = None
 
     def apply(self, tau_cmd: np.ndarray) -> None:
@@ -284,10 +281,16 @@ class CanBackend(DriveBackend):
             self._send(self.codec.encode_sync(self._tick))
             self._tick += 1
             want = self._tick % COUNTER_MOD
-            self._accept(self._drain(time.monotonic() + self.response_timeout, want), want)
+            # A board already found silent gets SILENT_WAIT, not the full timeout: the node must go on
+            # serving (torque off is sent, /diagnostics says why) rather than stall on it.
+            silent = any(n > self.max_lost for n in self._lost.values())
+            wait = min(SILENT_WAIT, self.response_timeout) if silent else self.response_timeout
+            self._drain(time.monotonic() + wait, want)
+            self._accept(want)
         else:
             self._tick += 1
-            self._accept(self._drain(None, None), None)
+            self._drain(None, None)
+            self._accept(None)
         if not self._send_failed:
             self._send_error = ""
         self._send_failed = False

@@ -10,19 +10,23 @@ cannot tell it from the cell except by the physics. Board behaviour:
 - board watchdog: the drives' own command timeout (drive.command_timeout_periods) cuts the torque
   when no command comes (SimBackend's, the same code as the simulated backend).
 - CELL_CTRL: BRAKE 1 = servo off and brakes, 0 = servo on (the enable sequence); REPORT = send the
-  current STATE / MOTION at once. The boards start as the simulator does (released) until the
-  bridge's first CELL_CTRL, which the bridge sends at start.
+  current STATE / MOTION at once. In real time the boards start braked, as at power-up (their
+  clock runs from the start); in lockstep nothing moves before the first SYNC and they start as
+  the simulator does (released), so the two backends start from the same bits.
 - DAC and encoder resolution are the plant's drive parameters; the frames carry the integers.
 - lockstep (`--clock-mode lockstep`): SYNC k runs sample period k (a missed SYNC is caught up:
   the board runs the periods it missed on its latched command, as its own clock would); the
   answer is STATE / MOTION for sample k + 1. realtime: the boards run on their own 200 Hz clock.
-- bus-off (injected): the board neither sends nor receives; the cell goes to its safe state at
-  once (torque off, brakes: the emulated cell has one brake line for both boards), recovers
-  after the given periods with RECOVERED set and the servo off until the next enable.
+- bus-off (injected): the boards neither send nor receive (the emulated cell's two boards share
+  one bus-off: one transceiver, one brake line); the cell goes to its safe state at once (torque
+  off, brakes), recovers after the given periods with RECOVERED set and the servo off until the
+  next enable (CELL_CTRL BRAKE 0). In lockstep the SYNCs still pace the cell's time meanwhile (the
+  robot's time runs on; only the boards are deaf and mute).
 - EMU_FAULT_<nn> (emulated cell only): the fault state's fields, applied when the last arrives;
   EMU_POSE_<x|y|z|theta>: the simulated platform pose, sent after STATE_B1.
 
-Faults for tests are injected with `--inject KIND:BOARD:TICK[:N]` (repeatable): drop (board's
+Faults for tests are injected with `--inject KIND:BOARD:TICK[:N]` (repeatable; or the parameter
+`inject`, a list of the same strings, as `par4 launch` passes GraphConfig.can_inject): drop (board's
 frames of N samples from TICK are not sent), repeat (sent twice), late (sent one sample late), dlc
 (STATE with a wrong DLC), unknown (an extra frame with an ID the DBC lacks), silent (board stops
 sending from TICK), busoff (N periods).
@@ -34,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import time
@@ -84,6 +89,8 @@ class CellEmulator:
         self.plant = Plant(params, seed=seed)
         self.plant.reset()
         self.sim = self.plant.backend
+        if not lockstep:  # a board powers up with servo off and brakes on: its clock runs from now
+            self.sim.set_brake(True)
         self.drive = self.sim.drive
         self.h = self.plant.sample_time / self.plant.internal_steps
         codec.check_against(self.drive.dac_step, self.drive.encoder_step, self.drive.encoder_step / self.h,
@@ -113,15 +120,15 @@ class CellEmulator:
     def handle(self, msg: can.Message) -> None:
         if msg.arbitration_id in self.codec.board_ids:
             return  # our own frames, echoed by the bus
-        if self.bus_off_until is not None:
-            self.counts["rx_while_bus_off"] += 1
-            return
         try:
             f = self.codec.decode(msg)
         except FrameError as exc:
             self.counts[exc.kind] += 1
             for b in BOARDS:
                 self.rx_error[b] = True
+            return
+        if self.bus_off_until is not None and f.kind != "SYNC":  # lockstep: SYNC stays the cell's clock
+            self.counts["rx_while_bus_off"] += 1
             return
         if f.kind == "CMD":
             self.on_cmd(f.board, f.values)
@@ -277,15 +284,18 @@ class CellEmulator:
                     self.handle(msg)
             return
         period = self.plant.sample_time
-        start = time.monotonic()
+        start = time.monotonic() - self.tick * period
         while self.running:
             deadline = start + (self.tick + 1) * period
-            while True:
-                left = deadline - time.monotonic()
-                msg = self.bus.recv(max(left, 0.0)) if left > 0 else None
+            while True:  # every frame that is there, even when late: a board never stops listening
+                msg = self.bus.recv(max(deadline - time.monotonic(), 0.0))
                 if msg is None:
                     break
                 self.handle(msg)
+            late = time.monotonic() - deadline
+            if late > MAX_CATCH_UP * period:  # starved: slip the clock rather than burst through samples
+                start += late
+                self.counts["clock_slips"] += 1
             self.period()
 
     def stats(self) -> dict[str, Any]:
@@ -299,16 +309,30 @@ class CellEmulator:
                 "silent_to_torque_off_ms": silent}
 
 
-def load_params(files: list[str], overrides: dict[str, Any]) -> dict[str, Any]:
-    """The plant section as the bridge reads it from the same files, then cell_emulator's."""
+def load_params(files: list[str | None], overrides: dict[str, Any]) -> dict[str, Any]:
+    """The plant section as the bridge reads it from the same files, then the files' own
+    `cell_emulator` sections (launchers put the emulator's overrides there), then -p overrides."""
+    import yaml
+
     params: dict[str, Any] = {}
     for f in files:
         params.update(load_node_params("plant", f))
     for f in files:
-        own = load_node_params("cell_emulator", f)
-        params.update({k: v for k, v in own.items() if k not in load_node_params("__none__", f)})
+        if f:
+            own = (yaml.safe_load(Path(f).read_text()) or {}).get("cell_emulator", {}).get("ros__parameters", {})
+            params.update(_flat(own))
     params.update(overrides)
     return params
+
+
+def _flat(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in tree.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
 
 
 def parse_ros_args(argv: list[str]) -> tuple[list[str], dict[str, Any], list[str]]:
@@ -324,9 +348,9 @@ def parse_ros_args(argv: list[str]) -> tuple[list[str], dict[str, Any], list[str
         elif inside and a == "--params-file":
             files.append(next(it))
         elif inside and a in ("-p", "--param"):
-            k, _, v = next(it).partition(":=")
             import yaml
 
+            k, _, v = next(it).partition(":=")
             overrides[k] = yaml.safe_load(v)
         elif inside and a.startswith("-"):
             continue
@@ -345,10 +369,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stats", help="write the emulator's counters and timings here (JSON) at exit")
     args = ap.parse_args(rest)
     try:
-        if not files:
-            files = [""]
-        params = load_params([f for f in files if f] or [None], overrides)  # type: ignore[list-item]
-        injections = [Injection.parse(t) for t in args.inject]
+        params = load_params(list(files) or [None], overrides)
+        injections = [Injection.parse(t) for t in [*params.pop("inject", []), *args.inject]]
         codec = CellCodec(str(params.get("can.dbc", "")))
         bus = open_bus(str(params["can.interface"]), str(params["can.channel"]), int(params["can.bitrate"]))
     except (ConfigError, ValueError, KeyError) as exc:
@@ -360,6 +382,13 @@ def main(argv: list[str] | None = None) -> int:
     def stop(signum, frame) -> None:
         emu.running = False
 
+    if not lockstep:  # the boards are hardware with their own CPU: do not let the graph starve them
+        try:
+            prio = min(max(int(params.get("realtime_priority", 0)), 0), 99)
+            if prio:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+        except (OSError, AttributeError) as exc:
+            print(f"cell_emulator: SCHED_FIFO refused ({exc}); running at default priority", flush=True)
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
     print(f"cell_emulator: {'lockstep' if lockstep else 'realtime'} on {params['can.interface']}:"

@@ -73,6 +73,7 @@ class GraphConfig:
     # bus (udp_multicast, TTL 0); cell: the can backend on the params file's can.* link, no emulator.
     drives: str = "sim"
     can_channel: str = ""  # drives=can: "GROUP:PORT" ("" = one derived from this process's id)
+    can_inject: tuple[str, ...] = ()  # drives=can: bus faults the emulator injects (par4_can.emulator)
 
 
 
@@ -121,7 +122,8 @@ def build(cfg: GraphConfig) -> list[NodeSpec]:
         link = {"can.interface": "udp_multicast", "can.emulated": True,
                 "can.channel": cfg.can_channel or f"239.74.163.2:{43200 + os.getpid() % 2000}"}
         per_node["plant"].update(link)
-        emulator = NodeSpec("cell_emulator", {"clock_mode": cfg.mode, **link}, [params_file])
+        emulator = NodeSpec("cell_emulator", {"clock_mode": cfg.mode, "inject": list(cfg.can_inject), **link},
+                            [params_file])
     elif cfg.drives != "sim":
         raise ValueError(f"drives must be sim, can or cell, got {cfg.drives!r}")
     if cfg.duration is not None:
