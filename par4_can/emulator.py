@@ -108,8 +108,8 @@ class CellEmulator:
         # state -> command latency at the board: sample frames sent -> first command for that sample
         self.sent_at: dict[int, float] = {}
         self.latency_us: list[float] = []
-        self.torque_off_at: float | None = None  # first TORQUE_OFF received, wall time (silent-board timing)
-        self.silent_since: float | None = None
+        self.silent_since: float | None = None  # a board's first sample not sent (injected silence)
+        self.torque_off_at: float | None = None  # first TORQUE_OFF received after that, wall time
         self.running = True
 
     @property
@@ -156,8 +156,8 @@ class CellEmulator:
             self.latency_us.append((time.perf_counter() - sent) * 1e6)
         j = 2 * (b - 1)
         if v["TORQUE_OFF"]:
-            if self.torque_off_at is None:
-                self.torque_off_at = time.perf_counter()
+            if self.torque_off_at is None and self.silent_since is not None:
+                self.torque_off_at = time.perf_counter()  # the bridge's answer to a silent board
             self.counts["torque_off"] += 1
             self.sim.torque_off()
             return
@@ -300,9 +300,7 @@ class CellEmulator:
 
     def stats(self) -> dict[str, Any]:
         lat = np.array(self.latency_us) if self.latency_us else np.zeros(1)
-        silent = (self.torque_off_at - self.silent_since) * 1e3 if (
-            self.torque_off_at is not None and self.silent_since is not None
-            and self.torque_off_at > self.silent_since) else None
+        silent = (self.torque_off_at - self.silent_since) * 1e3 if self.torque_off_at is not None else None
         return {"ticks": self.tick, "counts": dict(self.counts),
                 "state_to_command_us_p50": float(np.percentile(lat, 50)),
                 "state_to_command_us_p99": float(np.percentile(lat, 99)), "latency_samples": len(self.latency_us),

@@ -65,6 +65,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--controllers", default=",".join(CONTROLLERS))
     parser.add_argument("--duration", type=float, help="circle duration in s (paper: 40)")
     parser.add_argument("--timeout", type=float, default=1800.0, help="wall-clock limit per run, s")
+    parser.add_argument("--drives", choices=("sim", "can"), default="sim",
+                        help="can: every run over the CAN bridge and the emulated cell (par4 launch --drives can)")
     args = parser.parse_args(argv)
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     ctrls = [c.strip() for c in args.controllers.split(",") if c.strip()]
@@ -85,7 +87,7 @@ def main(argv: list[str]) -> int:
             shutil.rmtree(bag)
         shutil.rmtree(out / "bags" / f"{name}_logs", ignore_errors=True)
         cfg = GraphConfig(ctrl, str(CONFIG_DIR / "scenarios" / f"{CASES[case]}.yaml"), "lockstep", str(bag), None,
-                          args.duration)
+                          args.duration, drives=args.drives)
         cfg.metadata = run_metadata(cfg, case=CASES[case], git_revision=revision)
         print(f"[{i}/{len(runs)}] {name}", file=sys.stderr)
         progress = ClockProgress(name, duration)

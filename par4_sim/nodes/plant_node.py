@@ -1,5 +1,10 @@
 """plant: the simulated robot and its drives (or, through the backend interface, real drives).
 
+`backend` (read-only): sim = par4_sim.drives.SimBackend; can = par4_can.backend.CanBackend, the
+cell's boards on a CAN bus. Every rule below is this node's and reaches the drives only through
+the DriveBackend calls, so both backends get all of them; a backend's link fault (a silent board,
+bus-off) is one more reason to disable (check_link).
+
 Publishes /par4/joint_states and /par4/platform_pose every control period and applies
 /par4/torque_command through the drive model. Two clock modes (read-only `clock_mode`):
 
