@@ -26,7 +26,9 @@ SimBackend reproduces the testbench's signal chain, per control period T:
     every period whatever the faults, so runs are bit-for-bit repeatable.
 
 A real drive bridge implements the same interface, so no other node changes. On the testbench
-it would be a CAN client of the STM32 boards that drive the MR-JE-40A amplifiers in torque mode:
+it is a CAN client of the STM32 boards that drive the MR-JE-40A amplifiers in torque mode
+(par4_can.backend.CanBackend; where it differs from this sketch its docstring says so: a cell
+not at `pose`, or not answering, is its `fault`, not a ValueError):
     reset(pose)   servo-on check, read the encoders once, refuse (ValueError) if the robot is not at
                   rest near `pose`; it cannot move the robot there by itself
     apply(tau)    validate_command, then condition_command's DAC code (the same arithmetic, so
