@@ -87,11 +87,15 @@ def latency(base: Path, seconds: float) -> None:
         b50, b99 = emu.get("state_to_command_us_p50", float("nan")), emu.get("state_to_command_us_p99", float("nan"))
         print(f"  {mode}: sim backend, node (state published -> command in): p50 {s50:.0f} us, p99 {s99:.0f} us; "
               f"step {float(sim['step_cost_us_p50']):.0f} us")
+        step = ("step (SYNC -> both samples in, the cell's physics included)" if mode == "lockstep"
+                else "step (take the newest samples, send the command)")
         print(f"  {mode}: can backend, node (state published -> command in): p50 "
-              f"{float(can['state_to_command_us_p50']):.0f} us; step (SYNC -> both samples in, lockstep: the "
-              f"cell's physics too) p50 {float(can['step_cost_us_p50']):.0f} us")
+              f"{float(can['state_to_command_us_p50']):.0f} us; {step} p50 {float(can['step_cost_us_p50']):.0f} us")
         print(f"  {mode}: can backend, board (STATE sent -> CMD for it in): p50 {b50:.0f} us, p99 {b99:.0f} us "
               f"-> added by the CAN path: p50 {b50 - s50:+.0f} us, p99 {b99 - s99:+.0f} us")
+        if mode == "realtime":
+            print("  realtime: (the board's figure includes the wait for the bridge's next tick plus the phase of the "
+                  "two clocks; the sim backend waits for its next tick too, which its node-side figure does not count)")
         lost = {k: v for k, v in can.items() if k.startswith("can_") and k not in ("can_link", "can_dbc")}
         print(f"  {mode}: can link counters {lost}")
 
