@@ -163,7 +163,8 @@ class CellEmulator:
             return
         # One SimBackend for the four drives: board b's codes replace its two joints' of the latch.
         codes = self.codes()
-        clipped = list(self.sim._clipped) if self.sim._cmd is not None else [False] * 4  # noqa: SLF001
+        latched = self.sim.latched
+        clipped = latched[1].tolist() if latched is not None else [False] * 4
         codes[j], codes[j + 1] = int(v["DAC_A"]), int(v["DAC_B"])
         clipped[j], clipped[j + 1] = bool(v["CLIP_A"]), bool(v["CLIP_B"])
         self.sim.apply_codes(codes, clipped)
@@ -171,11 +172,11 @@ class CellEmulator:
 
     def codes(self) -> list[int]:
         """The latched DAC codes (0 where torque is off)."""
-        cmd = self.sim._cmd  # noqa: SLF001 - the emulator is the drives' own firmware
-        if cmd is None:
+        latched = self.sim.latched
+        if latched is None:
             return [0, 0, 0, 0]
         k = self.drive.dac_step * self.drive.torque_per_volt
-        return [round(t / k) for t in cmd.tolist()]
+        return [round(t / k) for t in latched[0].tolist()]
 
     def on_ctrl(self, v: dict[str, Any]) -> None:
         counter = int(v["COUNTER"])

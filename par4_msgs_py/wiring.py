@@ -32,6 +32,9 @@ EXECUTABLES: dict[str, str] = {
     # launch --drives can` starts it beside the plant's can backend.
     "cell_emulator": "par4_can.emulator:main",
 }
+# Drive backends of the plant node beyond the built-in simulator, as "module:class" (resolved at
+# start, like EXECUTABLES): the node, in par4_sim, must not import the layer above it (par4_can).
+DRIVE_BACKENDS: dict[str, str] = {"can": "par4_can.backend:CanBackend"}
 # The five nodes of the control graph, in start order (the recorder joins when a bag is asked for).
 GRAPH_NODES: tuple[str, ...] = ("plant", "fault_injector", "ik_service", "controller", "trajectory_generator")
 

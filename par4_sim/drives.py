@@ -311,6 +311,12 @@ class SimBackend(DriveBackend):
         self._cmd, self._clipped = code_torque(codes, self.drive), np.array(clipped, dtype=bool)
         self._stale = 0
 
+    @property
+    def latched(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The latched conditioned command (N·m) and its clip flags; None while torque is off:
+        what the boards' DACs hold (the emulated cell reads it back)."""
+        return None if self._cmd is None else (self._cmd.copy(), self._clipped.copy())
+
     def torque_off(self) -> None:
         self._cmd = None
         self._history.clear()

@@ -11,12 +11,13 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 ROS = ("rclpy", "std_msgs", "sensor_msgs", "geometry_msgs", "trajectory_msgs", "diagnostic_msgs", "rosgraph_msgs",
        "rcl_interfaces", "builtin_interfaces", "par4_msgs.")
-PACKAGES = ("par4_msgs_py", "par4_control", "par4_sim", "par4_tools")
+PACKAGES = ("par4_msgs_py", "par4_control", "par4_sim", "par4_can", "par4_tools")
 # Which of our packages each may import: one direction, bottom (par4_msgs_py) to top (par4_tools).
 ALLOWED = {
     "par4_msgs_py": {"par4_msgs_py"},
     "par4_control": {"par4_control", "par4_msgs_py"},
     "par4_sim": {"par4_sim", "par4_control", "par4_msgs_py"},
+    "par4_can": {"par4_can", "par4_sim", "par4_control", "par4_msgs_py"},  # the plant finds it by name (wiring)
     "par4_tools": set(PACKAGES),
 }
 
@@ -74,7 +75,8 @@ def closure(graph: dict[str, set[str]], start: str) -> set[str]:
 
 
 def test_core_modules_do_not_import_ros():
-    core = sorted((REPO / "par4_control").glob("*.py")) + sorted((REPO / "par4_sim").glob("*.py"))
+    core = sorted((REPO / "par4_control").glob("*.py")) + sorted((REPO / "par4_sim").glob("*.py")) + \
+        sorted((REPO / "par4_can").glob("*.py"))
     assert len(core) > 10
     for path in core:
         bad = {n for n in imported(path) if n.startswith(ROS) or n == "par4_msgs"}

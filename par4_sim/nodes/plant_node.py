@@ -1,9 +1,10 @@
 """plant: the simulated robot and its drives (or, through the backend interface, real drives).
 
 `backend` (read-only): sim = par4_sim.drives.SimBackend; can = par4_can.backend.CanBackend, the
-cell's boards on a CAN bus. Every rule below is this node's and reaches the drives only through
-the DriveBackend calls, so both backends get all of them; a backend's link fault (a silent board,
-bus-off) is one more reason to disable (check_link).
+cell's boards on a CAN bus (named in wiring.DRIVE_BACKENDS, so this layer does not import that
+one). Every rule below is this node's and reaches the drives only through the DriveBackend calls,
+so both backends get all of them; a backend's link fault (a silent board, bus-off) is one more
+reason to disable (check_link).
 
 Publishes /par4/joint_states and /par4/platform_pose every control period and applies
 /par4/torque_command through the drive model. Two clock modes (read-only `clock_mode`):
@@ -39,6 +40,7 @@ Safety lives here, whatever the rest of the graph does:
 
 from __future__ import annotations
 
+import importlib
 import time
 from collections import deque
 
@@ -55,6 +57,7 @@ from std_srvs.srv import SetBool
 
 from par4_control.config import ConfigError
 from par4_control.nodes.parameters import declare_from_config
+from par4_msgs_py import wiring
 from par4_msgs_py.convert import LayoutError, joint_state, unpack
 from par4_msgs_py.runtime import publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
@@ -83,18 +86,18 @@ class PlantNode(Node):
         self.mode = str(params["clock_mode"])
         if self.mode not in ("lockstep", "realtime"):
             raise ConfigError(f"clock_mode must be lockstep or realtime, got {self.mode!r}")
-        if params["backend"] not in ("sim", "can"):
-            raise ConfigError(f"backend must be sim or can, got {params['backend']!r}")
+        if params["backend"] != "sim" and params["backend"] not in wiring.DRIVE_BACKENDS:
+            raise ConfigError(f"backend must be sim or one of {sorted(wiring.DRIVE_BACKENDS)}, "
+                              f"got {params['backend']!r}")
         self.period = float(params["sample_time"])
         self.wait_for = [int(v) for v in params["wait_for_subscribers"]]
         self.wait_for_faults = bool(params["wait_for_faults"])
         self.q_min = np.asarray(params["limits.q_min"], dtype=float)
         self.q_max = np.asarray(params["limits.q_max"], dtype=float)
         backend = None
-        if params["backend"] == "can":  # the cell's boards on a CAN bus; every rule below stays here
-            from par4_can.backend import CanBackend
-
-            backend = CanBackend(params, lockstep=self.mode == "lockstep")
+        if params["backend"] != "sim":  # e.g. can: the cell's boards on a CAN bus; every rule below stays here
+            module, _, cls = wiring.DRIVE_BACKENDS[params["backend"]].partition(":")
+            backend = getattr(importlib.import_module(module), cls)(params, lockstep=self.mode == "lockstep")
         self.plant = Plant(params, seed=int(self.get_parameter("seed").value), backend=backend)
         self.plant.reset()
 
@@ -137,7 +140,8 @@ class PlantNode(Node):
         self.sent_at: float | None = None  # state out, until the first command in
         self.state_out_at: float | None = None  # realtime: when the current period's state went out
         self.last_tick_wall: float | None = None
-        self.hardware_id = "par4_sim" if backend is None else f"par4_cell ({backend.link})"
+        link = getattr(backend, "link", params["backend"])
+        self.hardware_id = "par4_sim" if backend is None else f"par4_cell ({link})"
         self.started = False
         self.awaiting = False
         self.stopped = False
