@@ -42,7 +42,7 @@ from par4_control.kinematics import Robot, solve_fk, solve_ik
 from par4_sim.drives import DriveBackend, DriveParams, JointReading, code_torque, dac_codes, validate_command
 from par4_sim.faults import FaultState
 
-from .codec import BOARDS, COUNTER_MOD, FAULT_NAMES, CellCodec, FrameError, open_bus
+from .codec import BOARDS, COUNTER_MOD, FAULT_NAMES, CellCodec, open_bus
 
 START_TIMEOUT = 10.0  # s reset() waits for the boards' first answer (the emulator loads Pinocchio)
 SILENT_WAIT = 0.05  # s lockstep waits per period for a board already found silent
@@ -154,10 +154,8 @@ class CanBackend(DriveBackend):
                 break
             if msg.arbitration_id in self.codec.bridge_ids:
                 continue  # our own frames, echoed by the bus
-            try:
-                f = self.codec.decode(msg)
-            except FrameError as exc:
-                self.counts[exc.kind] += 1
+            f = self.codec.decode_counted(msg, self.counts)
+            if f is None:
                 continue
             if f.kind == "EMU_POSE":  # belongs to the STATE_B1 just before it
                 if self._pose_period is None:

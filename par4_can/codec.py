@@ -182,6 +182,15 @@ class CellCodec:
         values = m.decode(bytes(msg.data), scaling=kind.startswith("EMU"), decode_choices=False)
         return Frame(kind, board, values, float(msg.timestamp or 0.0))
 
+    def decode_counted(self, msg: can.Message, counts: dict[str, int]) -> Frame | None:
+        """decode, or None having counted the FrameError's kind in `counts` (both sides drop such
+        frames and say how many in their counters)."""
+        try:
+            return self.decode(msg)
+        except FrameError as exc:
+            counts[exc.kind] += 1
+            return None
+
     # ---- bus load -----------------------------------------------------------------------------------
     @staticmethod
     def frame_bits(length: int, extended: bool = False) -> int:

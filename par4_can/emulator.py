@@ -55,7 +55,7 @@ from par4_sim.faults import FaultState
 from par4_sim.model import SimulationError
 from par4_sim.plant import Plant
 
-from .codec import BOARDS, COUNTER_MOD, FAULT_NAMES, CellCodec, FrameError, open_bus
+from .codec import BOARDS, COUNTER_MOD, FAULT_NAMES, CellCodec, open_bus
 
 MAX_COMMAND_AGE = 2  # real time: samples a command may answer behind the board's current one
 MAX_CATCH_UP = 8  # lockstep: periods a SYNC may be ahead of the board before it is refused
@@ -120,10 +120,8 @@ class CellEmulator:
     def handle(self, msg: can.Message) -> None:
         if msg.arbitration_id in self.codec.board_ids:
             return  # our own frames, echoed by the bus
-        try:
-            f = self.codec.decode(msg)
-        except FrameError as exc:
-            self.counts[exc.kind] += 1
+        f = self.codec.decode_counted(msg, self.counts)
+        if f is None:
             for b in BOARDS:
                 self.rx_error[b] = True
             return
