@@ -489,6 +489,7 @@ def nominal(seconds: float, runs: int, probe: Probe, out: Path) -> None:
                          timeout=5 * seconds + 120)
         gaps = [tuple(map(float, line.split())) for p in stalls
                 for line in p.communicate(timeout=WAIT + seconds)[0].split("\n") if line.strip()]
+        (log_dir / "host_stalls.txt").write_text("".join(f"{s:.6f} {e:.6f}\n" for s, e in sorted(gaps)))
         lengths = [(e - s) * 1e3 for s, e in gaps]
         over5, over10, worst = len(lengths), sum(g > 10 for g in lengths), max(lengths, default=0.0)
         plant = dict(probe.diag.get(DIAGNOSTIC_NAMES["plant"], {}))
