@@ -1,5 +1,5 @@
 """ros2 launch par4 par4.launch.py [controller:=spd_tde] [scenario:=FILE] [mode:=lockstep] [bag:=DIR]
-                                  [duration:=S] [params_file:=FILE]
+                                  [duration:=S] [params_file:=FILE] [namespace:=cell2]
 
 The same graph as `par4 launch`: both read par4_tools.graph, so nodes and parameters cannot drift.
 Each node's overrides reach it in a params file under its own name (NodeSpec.params_file_list):
@@ -25,7 +25,7 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 from launch import LaunchDescription
-from par4_msgs_py.wiring import CONTROLLER_TYPES
+from par4_msgs_py.wiring import CONTROLLER_TYPES, cell_namespace
 from par4_tools.graph import MODES, GraphConfig, build, run_metadata
 
 ARGUMENTS = {  # name: (default, description, choices or None)
@@ -35,6 +35,7 @@ ARGUMENTS = {  # name: (default, description, choices or None)
     "bag": ("", "record the run to this folder (rosbag2, MCAP)", None),
     "duration": ("", "circle duration in s (default: the params file's)", None),
     "params_file": ("", "parameter file (default config/par4.yaml)", None),
+    "namespace": ("", "the cell's node namespace (cell2: /cell2/plant, /cell2/par4/..., /cell2/clock)", None),
 }
 RECORDER = "recorder"
 GENERATOR = "trajectory_generator"
@@ -44,7 +45,8 @@ def graph_config(context) -> GraphConfig:
     arg = {name: LaunchConfiguration(name).perform(context) or None for name in ARGUMENTS}
     cfg = GraphConfig(controller=arg["controller"], scenario=arg["scenario"], mode=arg["mode"] or "lockstep",
                       bag=arg["bag"], params_file=arg["params_file"],
-                      duration=float(arg["duration"]) if arg["duration"] else None)
+                      duration=float(arg["duration"]) if arg["duration"] else None,
+                      namespace=cell_namespace(arg["namespace"]))
     cfg.metadata = run_metadata(cfg)
     return cfg
 
@@ -53,6 +55,7 @@ def _nodes(context):
     override_dir = Path(tempfile.mkdtemp(prefix="par4_launch_"))
     nodes = {
         spec.executable: Node(package="par4", executable=spec.executable, name=spec.executable, output="screen",
+                              namespace=spec.namespace, remappings=list(spec.remaps),
                               parameters=spec.params_file_list(override_dir))
         for spec in build(graph_config(context))
     }

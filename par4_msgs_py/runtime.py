@@ -132,13 +132,13 @@ def current_params(node: Node, names: Iterable[str]) -> dict[str, Any]:
 
 def publisher(node: Node, key: str):
     t = TOPICS[key]
-    return node.create_publisher(msg_class(t), t.name, qos_profile(t.qos))
+    return node.create_publisher(msg_class(t), t.relative, qos_profile(t.qos))
 
 
 def subscription(node: Node, key: str, callback: Callable, raw: bool = False, qos: QoS | None = None):
     """A reader of wiring topic `key`, with the topic's QoS or another of the wiring's (qos)."""
     t = TOPICS[key]
-    return node.create_subscription(msg_class(t), t.name, callback, qos_profile(qos or t.qos), raw=raw)
+    return node.create_subscription(msg_class(t), t.relative, callback, qos_profile(qos or t.qos), raw=raw)
 
 
 def realtime_scheduling(priority: int) -> str:

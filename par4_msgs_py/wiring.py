@@ -7,10 +7,19 @@ use it; `par4_msgs_py.qos` and `par4_msgs_py.convert` turn it into rclpy objects
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 PACKAGE = "par4"
-NAMESPACE = "/par4"
+# Names: `name` below is the default cell's absolute name (/par4/joint_states: what tools, bags and
+# the README show); nodes use `relative` (par4/joint_states, ROS conventions), resolved in their
+# namespace. The default cell's nodes live in CELL_NAMESPACE (the root, as ever: /plant,
+# /controller, so params sections and `ros2 param` are unchanged); `-r __ns:=/cell2` moves the whole
+# cell to /cell2/plant, /cell2/par4/joint_states. /clock, /diagnostics and /parameter_events are
+# global; a namespaced cell reads and publishes its own clock through CELL_REMAPS.
+CELL_NAMESPACE = "/"
+INTERFACE = "par4"
+NAMESPACE = "/" + INTERFACE  # where the default cell's interface resolves
 
 # Actuated joints, in the paper's order (arm i at alpha_i = (2i - 1) pi / 4).
 JOINT_NAMES: tuple[str, ...] = ("joint_1", "joint_2", "joint_3", "joint_4")
@@ -101,6 +110,10 @@ class Topic:
     sim_time: str = "clock"
 
     @property
+    def relative(self) -> str:
+        return relative_name(self.name)
+
+    @property
     def module_class(self) -> tuple[str, str]:
         pkg, _, cls = self.type.split("/")
         return f"{pkg}.msg", cls
@@ -113,6 +126,16 @@ class Service:
     server: str
     clients: tuple[str, ...]
     units: str
+
+    @property
+    def relative(self) -> str:
+        return relative_name(self.name)
+
+
+def relative_name(name: str) -> str:
+    """What a node asks for: the cell's own names relative to its namespace (par4/joint_states),
+    the global ones (/clock, /diagnostics, /parameter_events) as they are."""
+    return name[1:] if name.startswith(NAMESPACE + "/") else name
 
 
 COMMAND_LAYOUT = Layout(dims=(("joint", N_JOINTS),))
@@ -215,6 +238,52 @@ DIAGNOSTIC_NAMES = {"plant": "par4/plant", "controller": "par4/controller"}
 
 # Topics every run records (rosbag2), by wiring key.
 RECORDED: tuple[str, ...] = tuple(TOPICS)
+
+# What every node of a namespaced cell is started with (the recorder too): its sim time on its own
+# <ns>/clock, so two lockstep cells on one domain never read each other's clock. The default cell
+# keeps the global /clock.
+CELL_REMAPS: tuple[tuple[str, str], ...] = (("/clock", "clock"),)
+# Global topics every cell publishes on: a cell's recorder keeps only its own cell's messages of them
+# (the diagnostic status names, the parameter events' node names), so its bag is that cell's alone.
+SHARED: tuple[str, ...] = ("diagnostics", "parameter_events")
+_NS_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+def cell_namespace(name: str | None = None) -> str:
+    """A cell's node namespace: 'cell2', '/cell2/' -> '/cell2'; None or '' -> the default ('/').
+    ValueError for a name ROS would refuse."""
+    tokens = [t for t in (name or "").strip().split("/") if t]
+    bad = [t for t in tokens if not _NS_TOKEN.fullmatch(t)]
+    if bad:
+        raise ValueError(f"invalid namespace {name!r}: {bad[0]!r} is not a ROS name token")
+    return "/" + "/".join(tokens)
+
+
+def cell_remaps(namespace: str = CELL_NAMESPACE) -> tuple[tuple[str, str], ...]:
+    """The remaps (from, to) every node of the cell in `namespace` needs (see CELL_REMAPS)."""
+    return () if cell_namespace(namespace) == CELL_NAMESPACE else CELL_REMAPS
+
+
+def resolve(name: str, namespace: str = CELL_NAMESPACE) -> str:
+    """The absolute name a node of the cell in `namespace` uses for wiring name `name` (its remaps
+    applied, as rcl applies them)."""
+    ns = cell_namespace(namespace)
+    name = dict(cell_remaps(ns)).get(name, name)
+    return name if name.startswith("/") else ns.rstrip("/") + "/" + name
+
+
+def topic_name(key: str, namespace: str = CELL_NAMESPACE) -> str:
+    return resolve(TOPICS[key].relative, namespace)
+
+
+def service_name(key: str, namespace: str = CELL_NAMESPACE) -> str:
+    return resolve(SERVICES[key].relative, namespace)
+
+
+def diagnostic_name(node: str, namespace: str = CELL_NAMESPACE) -> str:
+    """The status name of `node` (plant, controller) of the cell in `namespace`: par4/plant in the
+    default cell, cell2/par4/plant in /cell2."""
+    return (cell_namespace(namespace).strip("/") + "/" + DIAGNOSTIC_NAMES[node]).lstrip("/")
 
 
 def interface_table() -> str:

@@ -34,8 +34,8 @@ import json
 import struct
 import subprocess
 from binascii import crc32
-from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from io import BytesIO
 from pathlib import Path
@@ -411,6 +411,27 @@ def iter_raw(path: str | Path, topics: Sequence[str] | None = None) -> Iterator[
         for schema, channel, msg in reader.iter_messages(topics=chosen, log_time_order=True):
             yield RawMessage(channel.topic, schema.name if schema else "", msg.log_time, msg.data,
                              msg.publish_time, msg.sequence)
+
+
+def cell_of(custom: Mapping[str, str]) -> str:
+    """The node namespace of the cell a bag was recorded in (custom_data par4.namespace, written by
+    the recorder; bags from before it: the default cell)."""
+    return wiring.cell_namespace(custom.get("par4.namespace"))
+
+
+def cell_topics(custom: Mapping[str, str]) -> dict[str, str]:
+    """The bag's real topic name -> the default cell's name of the same wiring topic. A bag stores
+    its topics under the names its cell used (/cell2/par4/joint_states, /cell2/clock: what `ros2 bag`
+    and `par4 play` see); readers that know the wiring's names (the report) read through this."""
+    ns = cell_of(custom)
+    return {wiring.topic_name(k, ns): wiring.topic_name(k) for k in wiring.TOPICS}
+
+
+def as_default_cell(msgs: Iterable[RawMessage], custom: Mapping[str, str]) -> Iterator[RawMessage]:
+    """`msgs` with their topics renamed to the default cell's names (see cell_topics)."""
+    names = cell_topics(custom)
+    for m in msgs:
+        yield m if names.get(m.topic, m.topic) == m.topic else replace(m, topic=names[m.topic])
 
 
 def connection_qos(path: str | Path) -> dict[str, tuple[str, wiring.QoS]]:

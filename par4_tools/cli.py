@@ -1,7 +1,7 @@
 """The `par4` command: run a node, start the graph, record, report, replay, run the experiment.
 
     par4 node <exe> [--ros-args ...]      one node, as `ros2 run par4 <exe>` would
-    par4 launch [--scenario F] [--controller C] [--mode M] [--bag DIR]
+    par4 launch [--scenario F] [--controller C] [--mode M] [--bag DIR] [--namespace NS]
     par4 param list|get|set NODE [NAME [VALUE]]
     par4 record --ros-args -p bag_path:=DIR
     par4 report BAG... [--out DIR]
@@ -9,7 +9,7 @@
     par4 bag info BAG                     topics, counts, duration, custom data, needs repair?
     par4 bag repair BAG                   make a killed recording readable again (in place)
     par4 experiment [--out DIR] [--cases 1,2,3] [--controllers pd,spd,spd_tde]
-    par4 enable [on|off]                  servo enable / e-stop at the drive bridge (/par4/enable)
+    par4 enable [on|off] [--namespace NS] servo enable / e-stop at the drive bridge (/par4/enable)
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ from pathlib import Path
 import yaml
 
 from par4_control.config import find_params_file, load_node_params
-from par4_msgs_py.wiring import EXECUTABLES, GRAPH_NODES
+from par4_msgs_py.wiring import CELL_NAMESPACE, EXECUTABLES, GRAPH_NODES, cell_namespace, cell_remaps
 
 MODES = ("lockstep", "realtime")
 REALTIME_START_DELAY = 1.0  # s between the plan and the path start in real time
@@ -21,26 +21,56 @@ class NodeSpec:
     executable: str
     params: dict[str, object] = field(default_factory=dict)  # -p overrides on top of the params file
     params_files: list[str] = field(default_factory=list)
+    namespace: str = CELL_NAMESPACE  # the cell's node namespace
 
     @property
     def module(self) -> str:
         return EXECUTABLES[self.executable].split(":")[0]
 
+    @property
+    def section(self) -> str:
+        """The key of this node's own section: its name in the default cell (as in
+        config/par4.yaml), its fully qualified name in a namespaced one, where rcl would not match
+        a bare `plant:` to /cell2/plant."""
+        ns = cell_namespace(self.namespace)
+        return self.executable if ns == CELL_NAMESPACE else f"{ns}/{self.executable}"
+
+    @property
+    def remaps(self) -> tuple[tuple[str, str], ...]:
+        return cell_remaps(self.namespace)
+
     def params_file_list(self, override_dir: Path) -> list[str]:
         """The params files this node gets, in order: the shared ones, then its overrides written
         under its own name. rcl lets a node's own section of a params file win over `-p` and over
         `/**` sections (where launch_ros puts dict parameters), so overrides given any other way
-        would lose to config/par4.yaml's section for the node."""
-        files = list(self.params_files)
+        would lose to config/par4.yaml's section for the node. In a namespaced cell each shared
+        file is handed over as a copy with the node's section keyed by its full name."""
+        files = [self._for_cell(Path(f), override_dir, i) for i, f in enumerate(self.params_files)]
         if self.params:
             path = override_dir / f"{self.executable}.params.yaml"
-            path.write_text(yaml.safe_dump({self.executable: {"ros__parameters": nest(self.params)}}))
+            path.write_text(yaml.safe_dump({self.section: {"ros__parameters": nest(self.params)}}))
             files.append(str(path))
         return files
 
+    def _for_cell(self, path: Path, override_dir: Path, index: int) -> str:
+        if self.section == self.executable:
+            return str(path)
+        doc = yaml.safe_load(path.read_text()) or {}
+        keyed = {key: doc[key] for key in ("/**",) if key in doc}
+        for key in (self.executable, "/" + self.executable, self.section):
+            if key in doc:
+                keyed[self.section] = doc[key]
+        out = override_dir / f"{self.executable}.shared{index}.yaml"
+        out.write_text(yaml.safe_dump(keyed))
+        return str(out)
+
     def ros_args(self, override_dir: Path) -> list[str]:
-        """--ros-args for this node (see params_file_list)."""
+        """--ros-args for this node (see params_file_list): namespace, the cell's remaps, params."""
         args = ["--ros-args"]
+        if cell_namespace(self.namespace) != CELL_NAMESPACE:
+            args += ["-r", f"__ns:={cell_namespace(self.namespace)}"]
+        for src, dst in self.remaps:
+            args += ["-r", f"{src}:={dst}"]
         for f in self.params_file_list(override_dir):
             args += ["--params-file", f]
         return args
@@ -67,6 +97,7 @@ class GraphConfig:
     params_file: str | None = None
     duration: float | None = None  # override the circle's duration (s)
     metadata: dict[str, str] = field(default_factory=dict)
+    namespace: str = CELL_NAMESPACE  # the cell's node namespace (`-r __ns:=`); see wiring.CELL_REMAPS
 
 
 GAIN_KEYS = ("controller_type", "kp", "kd", "beta", "kp_star", "kd_star", "m_bar", "delay_steps")
@@ -86,6 +117,7 @@ def build(cfg: GraphConfig) -> list[NodeSpec]:
     """The recorder (when a bag is asked for) first, then the five nodes in start order."""
     if cfg.mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {cfg.mode!r}")
+    ns = cell_namespace(cfg.namespace)
     params_file = str(Path(cfg.params_file or find_params_file()).resolve())
     lockstep = cfg.mode == "lockstep"
     recording = cfg.bag is not None
@@ -116,7 +148,7 @@ def build(cfg: GraphConfig) -> list[NodeSpec]:
         specs.append(NodeSpec("recorder", {
             "use_sim_time": lockstep, "bag_path": str(Path(cfg.bag).resolve()),
             "metadata": json.dumps(cfg.metadata, sort_keys=True),
-        }))
+        }, namespace=ns))
     for name in GRAPH_NODES:
-        specs.append(NodeSpec(name, per_node[name], [params_file]))
+        specs.append(NodeSpec(name, per_node[name], [params_file], ns))
     return specs

@@ -28,6 +28,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from par4_msgs_py.wiring import cell_namespace
+
 from .graph import MODES, GraphConfig, NodeSpec, build, run_metadata
 
 STOP_GRACE = 10.0  # s a node gets to exit after SIGINT before SIGTERM, then SIGKILL
@@ -177,6 +179,9 @@ def add_graph_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mode", choices=MODES, default="lockstep")
     parser.add_argument("--params", help="parameter file (default config/par4.yaml)")
     parser.add_argument("--duration", type=float, help="circle duration in s (default: the params file's)")
+    parser.add_argument("--namespace", default="", metavar="NS",
+                        help="run the cell under this namespace (e.g. cell2: /cell2/plant, /cell2/par4/..., "
+                             "its own /cell2/clock); default: the root, /par4/...")
 
 
 def main(argv: list[str]) -> int:
@@ -186,7 +191,12 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--log-dir", default=None, help="node logs (default: <bag>/logs or out/logs)")
     parser.add_argument("--timeout", type=float, default=1800.0, help="wall-clock limit in s")
     args = parser.parse_args(argv)
-    cfg = GraphConfig(args.controller, args.scenario, args.mode, args.bag, args.params, args.duration)
+    try:
+        namespace = cell_namespace(args.namespace)
+    except ValueError as exc:
+        parser.error(str(exc))
+    cfg = GraphConfig(args.controller, args.scenario, args.mode, args.bag, args.params, args.duration,
+                      namespace=namespace)
     cfg.metadata = run_metadata(cfg)
     default_logs = Path(args.bag).parent / (Path(args.bag).name + "_logs") if args.bag else Path("out/logs")
     log_dir = Path(args.log_dir) if args.log_dir else default_logs

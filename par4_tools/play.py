@@ -37,11 +37,11 @@ from rosgraph_msgs.msg import Clock
 
 from par4_msgs_py.convert import qos_profile
 from par4_msgs_py.runtime import stop_on_signals
-from par4_msgs_py.wiring import TOPICS
+from par4_msgs_py.wiring import TOPICS, topic_name
 
-from .bag import BagError, connection_qos, iter_raw, needs_repair
+from .bag import BagError, cell_of, connection_qos, iter_raw, needs_repair, read_info
 
-CLOCK_TOPIC = TOPICS["clock"].name
+CLOCK_TOPIC = TOPICS["clock"].name  # the default cell's (a bag names its own cell: cell_names)
 COMMAND_TOPIC = TOPICS["torque_command"].name  # what a drive bridge obeys
 PARAMETER_EVENTS = TOPICS["parameter_events"].name
 RECHECK_PERIOD = 1.0  # s between live-graph checks while playing
@@ -98,7 +98,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     return ns
 
 
-def live_graph(node: Node, topics: list[str]) -> list[str]:
+def live_graph(node: Node, topics: list[str], command: str = COMMAND_TOPIC) -> list[str]:
     """Who would hear a replay on `topics` (live names): subscribers of the command topic, other
     nodes' publishers on the topics; one line each, [] when the graph is quiet."""
     me = (node.get_name(), node.get_namespace())
@@ -109,9 +109,9 @@ def live_graph(node: Node, topics: list[str]) -> list[str]:
                  if (i.node_name, i.node_namespace) != me}
         return sorted(names)
 
-    drives = others(node.get_subscriptions_info_by_topic(COMMAND_TOPIC))
+    drives = others(node.get_subscriptions_info_by_topic(command))
     if drives:
-        found.append(f"{COMMAND_TOPIC} is subscribed by {', '.join(drives)} (a drive bridge obeys it)")
+        found.append(f"{command} is subscribed by {', '.join(drives)} (a drive bridge obeys it)")
     for t in topics:
         if t == PARAMETER_EVENTS:
             continue  # every ROS node publishes it: its publishers say nothing about a cell
@@ -121,18 +121,19 @@ def live_graph(node: Node, topics: list[str]) -> list[str]:
     return found
 
 
-def refuse_if_live(node: Node, topics: list[str], wait: float, stopped: Callable[[], bool]) -> None:
+def refuse_if_live(node: Node, topics: list[str], wait: float, stopped: Callable[[], bool],
+                   command: str = COMMAND_TOPIC) -> None:
     """Listen up to `wait` s; LiveGraph as soon as a live graph shows up."""
     deadline = time.monotonic() + wait
     while True:
-        found = live_graph(node, topics)
+        found = live_graph(node, topics, command)
         if found:
             # An endpoint is known before its node's name (that comes in a separate discovery
             # message): give the names a moment, to say who is there.
             named_by = time.monotonic() + NAME_GRACE
             while any(UNKNOWN in line for line in found) and time.monotonic() < named_by:
                 time.sleep(0.05)
-                found = live_graph(node, topics) or found
+                found = live_graph(node, topics, command) or found
             raise LiveGraph(
                 "refusing to play: a live graph would hear it:\n  " + "\n  ".join(found)
                 + "\nUse --prefix /replay to publish under a namespace no live node listens to, or "
@@ -140,6 +141,13 @@ def refuse_if_live(node: Node, topics: list[str], wait: float, stopped: Callable
         if stopped() or time.monotonic() >= deadline:
             return
         time.sleep(0.1)
+
+
+def cell_names(path: Path) -> tuple[str, str]:
+    """The clock and command topics of the cell the bag was recorded in (a namespaced cell's
+    /cell2/clock and /cell2/par4/torque_command: the bag holds its topics under their real names)."""
+    cell = cell_of(read_info(path).custom_data)
+    return topic_name("clock", cell), topic_name("torque_command", cell)
 
 
 def bag_topics(ns: argparse.Namespace) -> tuple[list[str], dict]:
@@ -150,7 +158,7 @@ def bag_topics(ns: argparse.Namespace) -> tuple[list[str], dict]:
     qos = connection_qos(ns.bag)
     wanted = set(ns.topics) if ns.topics else set(qos)
     if ns.clock:
-        wanted.discard(CLOCK_TOPIC)
+        wanted.discard(cell_names(ns.bag)[0])
     missing = wanted - set(qos)
     if missing:
         raise BagError(f"{ns.bag} has no topic {sorted(missing)}")
@@ -162,12 +170,13 @@ class Player:
         self.node, self.ns, self.stopped = node, ns, stopped
         self.topics, qos = bag_topics(ns)
         self.guarded = not ns.prefix and not ns.allow_live
+        self.clock_topic, self.command_topic = cell_names(ns.bag)
         try:
             self.pubs: dict[str, Publisher] = {
                 t: node.create_publisher(ros_class(qos[t][0]), self.out(t), qos_profile(qos[t][1]))
                 for t in self.topics
             }
-            self.clock_pub = (node.create_publisher(Clock, self.out(CLOCK_TOPIC), qos_profile(TOPICS["clock"].qos))
+            self.clock_pub = (node.create_publisher(Clock, self.out(self.clock_topic), qos_profile(TOPICS["clock"].qos))
                               if ns.clock else None)
         except (ValueError, TypeError) as exc:  # rclpy refuses an invalid (prefixed) topic name
             raise BagError(f"cannot publish under --prefix {ns.prefix!r}: {exc}") from exc
@@ -181,14 +190,14 @@ class Player:
 
     @property
     def live_topics(self) -> list[str]:
-        return self.topics + ([CLOCK_TOPIC] if self.clock_pub is not None else [])
+        return self.topics + ([self.clock_topic] if self.clock_pub is not None else [])
 
     def check_live(self) -> None:
         """While playing on live names: stop (LiveGraph) if a live graph has appeared."""
         now = time.monotonic()
         if self.guarded and now >= self.next_check:
             self.next_check = now + RECHECK_PERIOD
-            refuse_if_live(self.node, self.live_topics, 0.0, self.stopped)
+            refuse_if_live(self.node, self.live_topics, 0.0, self.stopped, self.command_topic)
 
     def wait_for_subscribers(self, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
@@ -254,7 +263,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         topics, _ = bag_topics(ns)
         if not ns.prefix and not ns.allow_live:
-            refuse_if_live(node, topics + ([CLOCK_TOPIC] if ns.clock else []), ns.discovery_wait, stopped)
+            clock, command = cell_names(ns.bag)
+            refuse_if_live(node, topics + ([clock] if ns.clock else []), ns.discovery_wait, stopped, command)
         player = Player(node, ns, stopped)
         if ns.wait_for_subscribers > 0 and not player.wait_for_subscribers(ns.wait_for_subscribers):
             node.get_logger().warning("not every topic has a subscriber; playing anyway")

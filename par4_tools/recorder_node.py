@@ -64,11 +64,12 @@ from rclpy.utilities import remove_ros_args
 
 from par4_msgs_py.convert import msg_class, qos_profile
 from par4_msgs_py.runtime import stop_on_signals
-from par4_msgs_py.wiring import RECORDED, TOPICS
+from par4_msgs_py.wiring import DIAGNOSTIC_NAMES, RECORDED, SHARED, TOPICS, diagnostic_name
 
 from .bag import DEFAULT_CHUNK_BYTES, BagError, BagWriter, deserialize, git_revision
 
-CLOCK_TOPIC = TOPICS["clock"].name
+CLOCK_TOPIC = TOPICS["clock"].name  # the default cell's; a recorder uses the name it resolves
+
 # Reader history: KEEP_ALL. With KEEP_LAST 1000 a burst of more than 1000 samples on one topic
 # between two polls overwrote samples the reader had already acknowledged (measured: 300 of a
 # 1300-sample burst lost); with KEEP_ALL nothing acknowledged is dropped. The depth is kept for
@@ -116,8 +117,17 @@ class Recorder(Node):
         self._clock_sent: list[int] = []  # send times of recent /clock samples (sorted)
         self._clock_sim: list[int] = []  # their sim times
         self._clock_floor = 0  # sim time before the oldest remembered /clock
-        self._sim_time_source = {TOPICS[k].name: TOPICS[k].sim_time for k in RECORDED}
-        self._msgtype = {TOPICS[k].name: TOPICS[k].type for k in RECORDED}
+        # Topics go into the bag under the names this node resolves (its namespace and remaps: a
+        # namespaced cell's /cell2/par4/joint_states, /cell2/clock); par4.namespace tells readers
+        # which cell it was (par4_tools.bag.cell_topics maps the names back to the wiring's keys).
+        self.names = {k: self.resolve_topic_name(TOPICS[k].relative) for k in RECORDED}
+        self.clock_topic = self.names["clock"]
+        self._sim_time_source = {self.names[k]: TOPICS[k].sim_time for k in RECORDED}
+        self._msgtype = {self.names[k]: TOPICS[k].type for k in RECORDED}
+        # Global topics every cell shares: only this cell's messages go into its bag.
+        self._shared = {self.names[k]: k for k in SHARED}
+        self._statuses = {diagnostic_name(n, self.get_namespace()) for n in DIAGNOSTIC_NAMES}
+        custom["par4.namespace"] = self.get_namespace()
         custom.update(TIME_SEMANTICS["sim" if self.sim else "realtime"])
         self.bag = BagWriter(bag_path, custom, chunk_bytes=chunk_kib * 1024)
         self.total = 0
@@ -127,7 +137,7 @@ class Recorder(Node):
         for key in RECORDED:
             # Offered QoS recorded = the wiring's (every publisher uses it): deterministic connection
             # order and a connection even for a topic that never speaks.
-            self.bag.add_topic(TOPICS[key].name, TOPICS[key].type, TOPICS[key].qos)
+            self.bag.add_topic(self.names[key], TOPICS[key].type, TOPICS[key].qos)
         # Created /clock first, as the wiring lists it: the lockstep plant starts once the state and
         # pose readers match, without waiting for the clock reader; created first, that one is
         # matched by then (measured: created last, tick 0's /clock was lost in 1 of 8 runs;
@@ -136,10 +146,11 @@ class Recorder(Node):
             t = TOPICS[key]
             qos = qos_profile(replace(t.qos, depth=max(RECORDER_DEPTH, t.qos.depth)))
             qos.history = HistoryPolicy.KEEP_ALL  # see RECORDER_DEPTH
-            self._subs[t.name] = self.create_subscription(
-                msg_class(t), t.name, partial(self._on_message, t.name), qos, raw=True)
+            name = self.names[key]
+            self._subs[name] = self.create_subscription(
+                msg_class(t), t.relative, partial(self._on_message, name), qos, raw=True)
         # Taken /clock last: see sweep.
-        self._take_order = sorted(self._subs.items(), key=lambda item: item[0] == CLOCK_TOPIC)
+        self._take_order = sorted(self._subs.items(), key=lambda item: item[0] == self.clock_topic)
         self.get_logger().info(f"recording {len(RECORDED)} topics to {bag_path}")
 
     def _on_message(self, topic: str, data: bytes, info: dict) -> None:
@@ -174,11 +185,27 @@ class Recorder(Node):
             self._record(name, data, info)
         return len(batch)
 
+    def _of_this_cell(self, topic: str, data: bytes) -> bool:
+        """Whether a sample of a shared global topic comes from this cell: a diagnostic array
+        with one of its status names, a parameter event of a node in its namespace."""
+        key = self._shared.get(topic)
+        if key is None:
+            return True
+        try:
+            msg = deserialize(data, self._msgtype[topic])
+        except Exception:
+            return True  # malformed: recorded (and counted) as before
+        if key == "diagnostics":
+            return any(st.name in self._statuses for st in msg.status)
+        return (msg.node.rsplit("/", 1)[0] or "/") == self.get_namespace()
+
     def _record(self, topic: str, data: bytes, info: dict) -> None:
+        if not self._of_this_cell(topic, data):
+            return
         received = _received(info)
         if self.sim:
             sent = int(info.get("source_timestamp") or 0) or received  # 0: this rmw gives none
-            if topic == CLOCK_TOPIC:
+            if topic == self.clock_topic:
                 self._clock_at(sent, clock_ns(data))
             log = publish = self._own_sim_time(topic, data)
             if log is None:

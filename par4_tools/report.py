@@ -138,13 +138,21 @@ def _messages(path: Path) -> tuple[dict[str, str], list[bag.RawMessage], list[st
     damage = bag.needs_repair(path)
     if damage is None:
         custom = bag.read_info(path).custom_data
-        msgs = list(bag.iter_raw(path, wanted))
+        msgs = list(bag.iter_raw(path, _in_cell(wanted, custom)))
     else:
         custom = {str(k): str(v) for k, v in bag.sidecar(path).get("custom_data", {}).items()}
-        msgs = sorted((m for m in bag.recover(path) if m.topic in wanted), key=lambda m: m.log_time_ns)
+        real = set(_in_cell(wanted, custom))
+        msgs = sorted((m for m in bag.recover(path) if m.topic in real), key=lambda m: m.log_time_ns)
         warnings.append(f"bag was not closed ({damage}): read its complete chunks only, as "
                         f"`par4 bag repair {path}` would keep them")
-    return custom, msgs, warnings
+    # A namespaced cell's bag holds its real names (/cell2/par4/...): read under the default's.
+    return custom, list(bag.as_default_cell(msgs, custom)), warnings
+
+
+def _in_cell(topics: list[str], custom: dict[str, str]) -> list[str]:
+    """The names the bag's cell used for these default-cell topic names."""
+    real = {default: name for name, default in bag.cell_topics(custom).items()}
+    return [real.get(t, t) for t in topics]
 
 
 def _stamp(header) -> float:

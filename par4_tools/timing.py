@@ -26,13 +26,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from par4_msgs_py.wiring import CONTROLLER_STATE_LAYOUT, CONTROLLER_STATE_ROWS, SAMPLE_TIME, TOPICS
+from par4_msgs_py.wiring import CONTROLLER_STATE_LAYOUT, CONTROLLER_STATE_ROWS, SAMPLE_TIME, TOPICS, diagnostic_name
 
 from . import bag
 
 JS, CMD, CS, DIAG = (TOPICS[k].name for k in ("joint_states", "torque_command", "controller_state", "diagnostics"))
 TOPICS_NEEDED = (JS, CMD, CS, DIAG)
-PLANT_STATUS = "par4/plant"
+PLANT_STATUS = diagnostic_name("plant")  # the default cell's
 STAMP_ROW = CONTROLLER_STATE_ROWS.index("stamp")
 MATCH_NS = 1_000  # a tick time (float64 s of the epoch, ~0.2 us resolution) matches a header stamp
 
@@ -156,7 +156,8 @@ def analyse(msgs: Iterable[bag.RawMessage], custom: Mapping[str, str]) -> Timing
         out.judged = int(counted.sum())
         out.no_fresh = int((counted & ~fresh).sum())
 
-    out.watchdog_trips, out.plant_late_commands = _plant_counts(by[DIAG])
+    out.watchdog_trips, out.plant_late_commands = _plant_counts(
+        by[DIAG], diagnostic_name("plant", bag.cell_of(custom)))
     return out
 
 
@@ -191,7 +192,7 @@ def _pair(cmds: list[bag.RawMessage], states: list[bag.RawMessage]) -> list[tupl
     return out
 
 
-def _plant_counts(diags: list[bag.RawMessage]) -> tuple[int | None, int | None]:
+def _plant_counts(diags: list[bag.RawMessage], status: str = PLANT_STATUS) -> tuple[int | None, int | None]:
     """The plant's last reported `watchdog_trips` and `late_commands` (None when never reported)."""
     trips = late = None
     for m in sorted(diags, key=lambda m: m.publish_time_ns):
@@ -200,7 +201,7 @@ def _plant_counts(diags: list[bag.RawMessage]) -> tuple[int | None, int | None]:
         except Exception:
             continue
         for st in msg.status:
-            if st.name != PLANT_STATUS:
+            if st.name != status:
                 continue
             values = {kv.key: kv.value for kv in st.values}
             trips = _int(values.get("watchdog_trips"), trips)

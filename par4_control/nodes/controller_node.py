@@ -54,11 +54,11 @@ from par4_msgs_py.wiring import (
     COMMAND_LAYOUT,
     CONTROLLER_CODES,
     CONTROLLER_STATE_LAYOUT,
-    DIAGNOSTIC_NAMES,
     JOINT_NAMES,
     LATEST,
     SERVICES,
     TOPICS,
+    diagnostic_name,
 )
 
 LIVE = set(GAIN_NAMES) | {"controller_type", "delay_steps", "accel_filter_hz"}
@@ -131,7 +131,7 @@ class ControllerNode(Node):
         # Parameter services, the reference and the enable client live on the auxiliary thread.
         self.aux = AuxThread(self)
         subscription(self.aux.node, "reference", self.on_reference)
-        self.enable_client = self.aux.node.create_client(SetBool, SERVICES["enable"].name)
+        self.enable_client = self.aux.node.create_client(SetBool, SERVICES["enable"].relative)
 
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.lockstep:
@@ -226,7 +226,7 @@ class ControllerNode(Node):
         self.drive_enabled = bool(msg.data)
 
     def state_publishers(self) -> str:
-        infos = self.get_publishers_info_by_topic(TOPICS["joint_states"].name)
+        infos = self.get_publishers_info_by_topic(TOPICS["joint_states"].relative)
         return ", ".join(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos) or "none"
 
     # ---- ticks --------------------------------------------------------------------------------
@@ -406,7 +406,7 @@ class ControllerNode(Node):
             self.request_enable()
         elif self._enable_future is None and self.enable_state.startswith("waiting"):
             self.request_enable()
-        st = DiagnosticStatus(name=DIAGNOSTIC_NAMES["controller"], hardware_id="par4")
+        st = DiagnosticStatus(name=diagnostic_name("controller", self.get_namespace()), hardware_id="par4")
         stale = self.counts["stale_state"] + self.counts["stale_reference"]
         conflict = self.guard.in_conflict(time.monotonic())
         st.level = (DiagnosticStatus.ERROR if conflict else

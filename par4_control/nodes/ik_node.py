@@ -31,7 +31,7 @@ class IkService(Node):
         params = declare_from_config(self, "ik_service")
         self.robot = Robot.from_params(params)
         self.max_poses = int(params["max_poses"])
-        self.create_service(SolveIK, SERVICES["solve_ik"].name, self.on_request)
+        self.create_service(SolveIK, SERVICES["solve_ik"].relative, self.on_request)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.get_logger().info(f"serving {SERVICES['solve_ik'].name} (up to {self.max_poses} poses)")
 

@@ -50,7 +50,7 @@ class TrajectoryGenerator(Node):
         self.declare_parameter("exit_when_done", True)
         self.params = declare_from_config(self, "trajectory_generator")
         path_from_params(self.params)  # refuses a malformed path at start (planned again with the pose)
-        self.client = self.create_client(SolveIK, SERVICES["solve_ik"].name)
+        self.client = self.create_client(SolveIK, SERVICES["solve_ik"].relative)
         self.SolveIK = SolveIK
         self.ref_pub = publisher(self, "reference")
         self.task_pub = publisher(self, "task_reference")

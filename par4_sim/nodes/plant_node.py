@@ -49,7 +49,7 @@ from par4_control.config import ConfigError
 from par4_msgs_py.convert import LayoutError, joint_state, unpack
 from par4_msgs_py.runtime import declare_from_config, publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
-from par4_msgs_py.wiring import COMMAND_LAYOUT, DIAGNOSTIC_NAMES, FAULT_LAYOUT, JOINT_NAMES, SERVICES, TOPICS
+from par4_msgs_py.wiring import COMMAND_LAYOUT, FAULT_LAYOUT, JOINT_NAMES, SERVICES, TOPICS, diagnostic_name
 from par4_sim.faults import FaultState
 from par4_sim.model import SimulationError
 from par4_sim.plant import Plant
@@ -91,7 +91,7 @@ class PlantNode(Node):
         self.enabled_pub = publisher(self, "drive_enabled")
         self.cmd_sub = subscription(self, "torque_command", self.on_command)
         subscription(self, "fault_state", self.on_fault)
-        self.create_service(SetBool, SERVICES["enable"].name, self.on_enable)
+        self.create_service(SetBool, SERVICES["enable"].relative, self.on_enable)
         self.add_on_set_parameters_callback(self.on_set_parameters)
 
         self.schedule: dict[float, FaultState] = {}
@@ -225,7 +225,7 @@ class PlantNode(Node):
             return None
 
     def command_publishers(self) -> str:
-        infos = self.get_publishers_info_by_topic(TOPICS["torque_command"].name)
+        infos = self.get_publishers_info_by_topic(TOPICS["torque_command"].relative)
         return ", ".join(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos) or "none"
 
     def on_command(self, msg, info) -> None:
@@ -377,7 +377,7 @@ class PlantNode(Node):
 
     # ---- diagnostics ------------------------------------------------------------------------------
     def publish_diagnostics(self) -> None:
-        st = DiagnosticStatus(name=DIAGNOSTIC_NAMES["plant"], hardware_id="par4_sim")
+        st = DiagnosticStatus(name=diagnostic_name("plant", self.get_namespace()), hardware_id="par4_sim")
         now = time.monotonic()
         conflict = self.guard.in_conflict(now)
         stale = self.last_cmd is None or self.missed >= self.watchdog
