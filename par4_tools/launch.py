@@ -25,10 +25,11 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Collection
 from dataclasses import dataclass
 from pathlib import Path
 
-from par4_msgs_py.wiring import cell_namespace
+from par4_msgs_py.wiring import GRAPH_NODES, cell_namespace
 
 from .graph import MODES, GraphConfig, NodeSpec, build, run_metadata
 
@@ -90,18 +91,26 @@ def _sigint_ok(code: int) -> bool:
     return code in (0, -signal.SIGINT, 128 + signal.SIGINT)
 
 
-def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None) -> int:
-    """Start, supervise and stop the graph; returns the exit status (see the module doc)."""
+def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None,
+              only: Collection[str] | None = None) -> int:
+    """Start, supervise and stop the graph; returns the exit status (see the module doc).
+
+    `only`: start just these of the graph's nodes (one host's share of a graph split across
+    machines; the graph, and so every node's parameters, is still built from the whole `cfg`).
+    Without the trajectory generator this launcher runs until stopped (SIGINT/SIGTERM, then 0) or
+    a node fails."""
     log_dir.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     procs: list[Proc] = []
     code = 0
     lost: Proc | None = None  # the recorder, once it has ended early
+    generator: Proc | None = None
     try:
         for spec in build(cfg):
-            procs.append(start(spec, log_dir, env))
-        generator = next(p for p in procs if p.spec.executable == "trajectory_generator")
+            if only is None or spec.executable in only:
+                procs.append(start(spec, log_dir, env))
+        generator = next((p for p in procs if p.spec.executable == "trajectory_generator"), None)
         deadline = time.monotonic() + timeout
         while True:
             failed = False
@@ -121,7 +130,7 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None) ->
                 return 1
             if lost is not None and cfg.mode == "lockstep":
                 break  # the bag is the product of a lockstep run: stop cleanly, now
-            rc = generator.popen.poll()
+            rc = generator.popen.poll() if generator is not None else None
             if rc is not None:
                 if rc != 0:
                     print(f"[par4 launch] trajectory_generator failed ({rc}):\n{tail(generator.log)}", file=sys.stderr)
@@ -134,7 +143,7 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None) ->
                 progress()
             time.sleep(0.1)
     except KeyboardInterrupt:
-        code = 130
+        code = 130 if generator is not None or not procs else code
     finally:
         # Stop the controller-side nodes first, the recorder last, so it sees everything.
         for p in sorted(procs, key=lambda p: p.spec.executable == "recorder"):
@@ -190,7 +199,15 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--bag", help="record the run to this folder (rosbag2, MCAP)")
     parser.add_argument("--log-dir", default=None, help="node logs (default: <bag>/logs or out/logs)")
     parser.add_argument("--timeout", type=float, default=1800.0, help="wall-clock limit in s")
+    parser.add_argument("--nodes", help="start only these nodes of the graph (comma list): one host's share of "
+                                        "a graph split across machines; give both hosts the same other arguments")
     args = parser.parse_args(argv)
+    only = None
+    if args.nodes:
+        only = {n.strip() for n in args.nodes.split(",") if n.strip()}
+        known = {"recorder", *GRAPH_NODES}
+        if not only or only - known:
+            parser.error(f"--nodes: unknown {sorted(only - known)}; choose from {sorted(known)}")
     try:
         namespace = cell_namespace(args.namespace)
     except ValueError as exc:
@@ -200,7 +217,7 @@ def main(argv: list[str]) -> int:
     cfg.metadata = run_metadata(cfg)
     default_logs = Path(args.bag).parent / (Path(args.bag).name + "_logs") if args.bag else Path("out/logs")
     log_dir = Path(args.log_dir) if args.log_dir else default_logs
-    code = run_graph(cfg, log_dir, args.timeout)
+    code = run_graph(cfg, log_dir, args.timeout, only=only)
     print(f"[par4 launch] {status_line(code, cfg.mode)} (logs in {log_dir})")
     return code
 

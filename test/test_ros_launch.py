@@ -77,11 +77,11 @@ def rcl_context():
     rclpy.shutdown(context=ctx)
 
 
-def received(ctx, name: str, argv: list[str]) -> dict[str, object]:
+def received(ctx, name: str, argv: list[str], namespace: str = "") -> dict[str, object]:
     """The parameters rcl hands node `name` for these arguments (node sections win over `/**`)."""
     from rclpy.node import Node
 
-    node = Node(name, context=ctx, cli_args=["--ros-args", *argv], use_global_arguments=False,
+    node = Node(name, namespace=namespace, context=ctx, cli_args=["--ros-args", *argv], use_global_arguments=False,
                 automatically_declare_parameters_from_overrides=True, start_parameter_services=False,
                 enable_rosout=False)
     try:
@@ -121,6 +121,32 @@ def test_each_node_receives_what_the_launch_arguments_ask(rcl_context, tmp_path,
         assert got["recorder"]["bag_path"] == str(tmp_path / "bag")
         meta = json.loads(got["recorder"]["metadata"])
         assert meta["mode"] == mode and meta["controller"] == got["controller"]["controller_type"]
+
+
+def test_namespace_argument_moves_every_node_with_its_parameters_and_clock(rcl_context, tmp_path):
+    """namespace:=cell2: every node in /cell2 with the cell's own clock (/clock -> clock), and rcl
+    hands each the same parameters as in the default cell (its sections keyed by full name)."""
+    args = {"mode": "lockstep", "controller": "pd", "bag": str(tmp_path / "bag"), "namespace": "cell2"}
+    context = LaunchContext()
+    context.launch_configurations.update(args)
+    nodes = []
+    for entity in _launch_module().generate_launch_description().entities:
+        if isinstance(entity, DeclareLaunchArgument):
+            entity.visit(context)
+        elif isinstance(entity, OpaqueFunction):
+            nodes += [a for a in entity.visit(context) if isinstance(a, launch_ros.actions.Node)]
+    for node in nodes:
+        node._perform_substitutions(context)
+    assert {n.node_name.rsplit("/", 1)[-1] for n in nodes} == CONTROL_NODES | {"recorder"}
+    for node in nodes:
+        assert node.expanded_node_namespace == "/cell2", node.node_name
+        assert ("/clock", "clock") in node._Node__expanded_remappings, node.node_name
+    moved = evaluate(args)
+    plain = evaluate({k: v for k, v in args.items() if k != "namespace"})
+    for name in moved:
+        got = received(rcl_context, name, moved[name], namespace="/cell2")
+        assert got == received(rcl_context, name, plain[name]), name
+    assert received(rcl_context, "controller", moved["controller"], "/cell2")["controller_type"] == "pd"
 
 
 def test_a_launch_argument_outside_its_choices_is_refused():
@@ -216,6 +242,22 @@ def test_lockstep_bag_launch_holds_tick_0_and_ends_when_the_path_is_done(ros_env
     ticks = int(re.search(r"after (\d+) ticks", out).group(1))
     assert ticks > 0
     assert len(_bag_messages(bag, TOPICS["joint_states"].name)) == ticks + 1  # tick 0 and one per step
+
+
+def test_namespaced_lockstep_launch_records_the_cells_own_names(ros_env, par4_prefix, tmp_path):
+    bag = tmp_path / "bag"
+    proc = ros2_launch(_launch_env(ros_env, par4_prefix), f"bag:={bag}", "duration:=1.0", "namespace:=cell2")
+    out = _finish(proc, timeout=240)
+    assert proc.returncode == 0, out[-4000:]
+    _assert_all_clean(out, CONTROL_NODES | {"recorder"})
+    ticks = int(re.search(r"after (\d+) ticks", out).group(1))
+    assert ticks > 0
+    assert len(_bag_messages(bag, "/cell2/par4/joint_states")) == ticks + 1
+    assert len(_bag_messages(bag, "/cell2/clock")) == ticks + 1  # its own sim time, not /clock
+    from par4_tools.bag import read_info
+
+    topics = set(read_info(bag).topics)
+    assert TOPICS["joint_states"].name not in topics and "/clock" not in topics, topics
 
 
 def test_ctrl_c_stops_every_node_cleanly(ros_env, par4_prefix):

@@ -1,0 +1,192 @@
+"""A graph split across two hosts over DDS (issue 13), the hosts being two network namespaces joined
+by a veth pair (tools/netns_hosts.py; root only, skipped where `ip netns` is not permitted).
+
+The controller host runs the controller, trajectory generator, IK service and fault injector; the
+plant host the drive bridge and the recorder; each is `par4 launch` with the same arguments but
+`--nodes`, and they find each other by DDS discovery alone (multicast on the subnet, or static
+peers). Shown: a lockstep run gives the bag it gives on one host; a real-time run is controlled
+across the link; a cut link turns the torque off within the watchdog, reported on /diagnostics and
+in the bag, and when the link returns the bridge stays off (latched) until `par4 enable`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from par4_msgs_py import wiring
+from par4_tools import bag
+from tools import netns_hosts
+
+REPO = Path(__file__).resolve().parent.parent
+CONTROLLER_SIDE = "controller,trajectory_generator,ik_service,fault_injector"
+PLANT_SIDE = "plant,recorder"
+DURATION = 1.5
+TIMEOUT = 300.0
+DETERMINISTIC = tuple(k for k in wiring.RECORDED if k not in ("diagnostics", "parameter_events"))
+
+pytestmark = pytest.mark.skipif(bool(netns_hosts.unavailable()), reason=f"two hosts: {netns_hosts.unavailable()}")
+
+
+@pytest.fixture
+def hosts():
+    with netns_hosts.Hosts() as h:
+        yield h
+
+
+def _base_env() -> dict[str, str]:
+    return dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1")  # conftest's ROS_DOMAIN_ID
+
+
+def launch_cmd(mode: str, bag_dir: Path, logs: Path, nodes: str | None, duration: float = DURATION) -> list[str]:
+    cmd = [sys.executable, "-m", "par4_tools.cli", "launch", "--mode", mode, "--duration", str(duration),
+           "--bag", str(bag_dir), "--log-dir", str(logs), "--timeout", str(TIMEOUT)]
+    return cmd + (["--nodes", nodes] if nodes else [])
+
+
+def _finish(proc: subprocess.Popen, what: str, timeout: float = TIMEOUT + 60) -> str:
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+        pytest.fail(f"{what} did not end:\n{out[-3000:]}")
+    assert proc.returncode == 0, f"{what} exited {proc.returncode}:\n{out[-3000:]}"
+    return out
+
+
+def split_run(h: netns_hosts.Hosts, mode: str, out: Path, discovery: str, duration: float = DURATION,
+              during=None) -> Path:
+    """The graph split across the two hosts; `during(h, out)` runs while it does. -> the bag."""
+    base = _base_env()
+    plant = h.popen(h.PLANT, launch_cmd(mode, out / "bag", out / "plant_logs", PLANT_SIDE, duration),
+                    h.env(base, h.PLANT, discovery), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    ctrl = h.popen(h.CONTROLLER, launch_cmd(mode, out / "bag", out / "controller_logs", CONTROLLER_SIDE, duration),
+                   h.env(base, h.CONTROLLER, discovery), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                   text=True)
+    try:
+        if during is not None:
+            during(h, out)
+        _finish(ctrl, "controller host")
+    finally:
+        if plant.poll() is None:
+            plant.send_signal(signal.SIGINT)  # the plant host's share runs until stopped
+    _finish(plant, "plant host", timeout=60)
+    return out / "bag"
+
+
+def _per_topic(path: Path) -> dict[str, list[tuple[int, bytes]]]:
+    out: dict[str, list[tuple[int, bytes]]] = {}
+    for m in bag.iter_raw(path):
+        out.setdefault(m.topic, []).append((m.log_time_ns, m.data))
+    return out
+
+
+@pytest.mark.parametrize("discovery", ["SUBNET", "static"])
+def test_lockstep_across_two_hosts_gives_the_one_host_bag(hosts, tmp_path, discovery):
+    one = tmp_path / "one_host"
+    proc = subprocess.Popen(launch_cmd("lockstep", one / "bag", one / "logs", None), env=_base_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    _finish(proc, "one-host run")
+    two = split_run(hosts, "lockstep", tmp_path / "two_hosts", discovery)
+    a, b = _per_topic(one / "bag"), _per_topic(two)
+    for key in DETERMINISTIC:
+        topic = wiring.topic_name(key)
+        n = min(len(a.get(topic, [])), len(b.get(topic, [])))
+        assert n > 0 and [d for _, d in a[topic][:n]] == [d for _, d in b[topic][:n]], topic
+        # Log times too (but see test_cells), with multicast discovery. With static peers the
+        # recorder's /clock reader may be matched after tick 0 (the plant waits for the state and pose
+        # readers only): the first commands then miss the /clock they follow and are logged at 0.
+        if discovery == "SUBNET" and key not in ("fault_state", "drive_enabled"):
+            assert [t for t, _ in a[topic][:n]] == [t for t, _ in b[topic][:n]], topic
+        if key in ("clock", "joint_states", "torque_command", "controller_state"):
+            assert n >= DURATION / wiring.SAMPLE_TIME, (topic, n)
+
+
+def _wait_for_line(path: Path, text: str, limit: float) -> bool:
+    deadline = time.monotonic() + limit
+    while time.monotonic() < deadline:
+        if path.exists() and text in path.read_text(errors="replace"):
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def _recorded(bag_dir: Path, topic: str, count: int, limit: float) -> bool:
+    """Whether the recorder's sidecar (rewritten at every flush) counts `count` messages of `topic`."""
+    deadline = time.monotonic() + limit
+    while time.monotonic() < deadline:
+        try:
+            if json.loads((bag_dir / bag.SIDECAR).read_text())["counts"].get(topic, 0) >= count:
+                return True
+        except (OSError, ValueError, KeyError):
+            pass
+        time.sleep(0.2)
+    return False
+
+
+def _enable(h: netns_hosts.Hosts, host: str, discovery: str) -> subprocess.CompletedProcess:
+    cmd = ["ip", "netns", "exec", h.ns[host], sys.executable, "-m", "par4_tools.cli", "enable", "on"]
+    return subprocess.run(cmd, env=h.env(_base_env(), host, discovery), capture_output=True, text=True, timeout=60)
+
+
+def test_realtime_across_two_hosts_cut_link_turns_torque_off_and_stays_off_until_enabled(hosts, tmp_path):
+    """Real time, SUBNET discovery: the loop runs across the link; the link is cut at the
+    controller host for 1 s; the plant's watchdog (3 periods) turns torque off and latches it; the
+    link returns and the drives stay off until the operator enables them again (`par4 enable` on
+    the plant host), after which the cell is controlled again to the end of the path."""
+    seen: dict[str, object] = {}
+
+    def cut_and_restore(h: netns_hosts.Hosts, out: Path) -> None:
+        plant_log = out / "plant_logs" / "plant.log"
+        assert _wait_for_line(plant_log, "enabled: brakes released", 120), "never enabled across the link"
+        # Controlled across the link, and the recorder hears the controller host: its reader may
+        # be matched seconds after the plant's (discovery of each pair of participants is its own;
+        # in real time nothing waits for the recorder).
+        assert _recorded(out / "bag", wiring.topic_name("torque_command"), 200, 60), "recorder never heard commands"
+        h.link(False)
+        assert _wait_for_line(plant_log, "torque off, brakes on: watchdog", 10), "no watchdog trip"
+        time.sleep(1.0)
+        h.link(True)
+        time.sleep(2.0)  # the link is back: commands flow again, the drives stay off (latched)
+        seen["still_off"] = plant_log.read_text().count("enabled: brakes released") == 1
+        seen["enable"] = _enable(h, h.PLANT, "SUBNET")
+
+    path = split_run(hosts, "realtime", tmp_path, "SUBNET", duration=12.0, during=cut_and_restore)
+    assert seen["still_off"], "the bridge re-enabled by itself after the link returned"
+    enable = seen["enable"]
+    assert enable.returncode == 0 and "enabled" in enable.stdout, enable.stdout + enable.stderr
+    msgs = bag.read_all(path)
+    enabled = [m.data for m in msgs[wiring.topic_name("drive_enabled")]]
+    changes = [e for i, e in enumerate(enabled) if i == 0 or e != enabled[i - 1]]
+    first_on = changes.index(True)
+    assert changes[first_on:first_on + 3] == [True, False, True], enabled  # enabled, the cut, re-enabled
+
+    # Torque off within the watchdog: counted in periods (one state per period) after the last
+    # command that crossed before the cut, on the plant host's one clock (log = receive time).
+    raw = list(bag.iter_raw(path, [wiring.topic_name("torque_command"), wiring.topic_name("joint_states")]))
+    cmd_t = np.array([m.log_time_ns for m in raw if m.topic.endswith("torque_command")])
+    gap = int(np.argmax(np.diff(cmd_t)))  # the cut: the longest silence of the command stream
+    last_before, first_after = cmd_t[gap], cmd_t[gap + 1]
+    states = [(m.log_time_ns, bag.deserialize(m.data, m.msgtype)) for m in raw if m.topic.endswith("joint_states")]
+    during_cut = [np.abs(np.asarray(s.effort)).max() for t, s in states if last_before < t < first_after]
+    watchdog = 3
+    assert len(during_cut) > 50 and all(e < 1e-9 for e in during_cut[watchdog + 1:]), during_cut[:10]
+    # Reported on /diagnostics, in the bag.
+    reasons = [kv.value for m in msgs["/diagnostics"] for st in m.status if st.name == wiring.diagnostic_name("plant")
+               for kv in st.values if kv.key == "disable_reason"]
+    assert f"watchdog: no valid command for {watchdog} periods (limit {watchdog})" in reasons, set(reasons)
+    trips = [kv.value for m in msgs["/diagnostics"] for st in m.status if st.name == wiring.diagnostic_name("plant")
+             for kv in st.values if kv.key == "watchdog_trips"]
+    assert int(trips[-1]) >= 1
+    # Controlled again after the re-enable.
+    late = [np.abs(np.asarray(s.effort)).max() for t, s in states if t > first_after]
+    assert np.count_nonzero(np.array(late) > 1e-6) > 100
