@@ -11,6 +11,12 @@ exception) is reported at once on stderr and in the final status line, and
 - in lockstep the graph is stopped cleanly at once: there nothing moves, and the bag is the run's
   product (the run is deterministic: run it again).
 
+`--namespace cell2` runs the whole cell under /cell2 (its own /cell2/clock); two cells on one
+domain then never hear each other. `--nodes a,b` starts only those nodes of the graph: one host's
+share of a graph split across machines, each host given the same other arguments (the graph, and
+so every node's parameters, are the whole graph's); a share without the trajectory generator runs
+until stopped (SIGINT/SIGTERM, exit 0) or a node fails.
+
 Exit status: 0 when the trajectory generator finished and every node stopped cleanly; 1 when a
 control node failed or the run timed out; 2 for bad arguments; 3 when only the recording failed
 (the recorder ended early; in real time the control run itself completed), so that a script

@@ -182,3 +182,30 @@ def test_two_realtime_cells_side_by_side_are_each_in_control(tmp_path, ros_env):
         assert True in enabled, name
         metrics = analyse_bag(path)
         assert np.all(np.isfinite(metrics.tracking_rmse_deg)) and metrics.tracking_rmse_deg.max() < 5.0, name
+
+
+# ---- bags of a namespaced cell, offline ------------------------------------------------------------
+def _cell_bag(path: Path, custom: dict[str, str], namespace: str) -> Path:
+    T = bag.typestore().types
+    with bag.BagWriter(path, custom) as w:
+        for key in ("clock", "torque_command"):
+            w.add_topic(wiring.topic_name(key, namespace), wiring.TOPICS[key].type, wiring.TOPICS[key].qos)
+        w.write_message(wiring.topic_name("clock", namespace), 0, T["rosgraph_msgs/msg/Clock"](
+            clock=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0)))
+        w.write_message(wiring.topic_name("torque_command", namespace), 0, T["std_msgs/msg/Float64MultiArray"](
+            layout=T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0), data=np.zeros(4)))
+    return path
+
+
+def test_play_and_readers_take_a_bags_cell_from_its_custom_data(tmp_path):
+    from par4_tools import play
+
+    cell = _cell_bag(tmp_path / "cell", {"par4.namespace": "/cell2"}, "/cell2")
+    assert play.cell_names(cell) == ("/cell2/clock", "/cell2/par4/torque_command")
+    topics, _ = play.bag_topics(play.parse_args([str(cell), "--clock"]))  # --clock replaces the cell's own
+    assert topics == ["/cell2/par4/torque_command"]
+    custom = bag.read_info(cell).custom_data
+    assert [m.topic for m in bag.as_default_cell(bag.iter_raw(cell), custom)] == ["/clock", "/par4/torque_command"]
+    old = _cell_bag(tmp_path / "old", {}, "/")  # a bag from before namespaces: the default cell
+    assert play.cell_names(old) == ("/clock", "/par4/torque_command")
+    assert bag.cell_of(bag.read_info(old).custom_data) == "/"

@@ -25,10 +25,9 @@ import pytest
 from par4_msgs_py import wiring
 from par4_tools import bag
 from tools import netns_hosts
+from tools.netns_hosts import launch_cmd
 
 REPO = Path(__file__).resolve().parent.parent
-CONTROLLER_SIDE = "controller,trajectory_generator,ik_service,fault_injector"
-PLANT_SIDE = "plant,recorder"
 DURATION = 1.5
 TIMEOUT = 300.0
 DETERMINISTIC = tuple(k for k in wiring.RECORDED if k not in ("diagnostics", "parameter_events"))
@@ -46,12 +45,6 @@ def _base_env() -> dict[str, str]:
     return dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1")  # conftest's ROS_DOMAIN_ID
 
 
-def launch_cmd(mode: str, bag_dir: Path, logs: Path, nodes: str | None, duration: float = DURATION) -> list[str]:
-    cmd = [sys.executable, "-m", "par4_tools.cli", "launch", "--mode", mode, "--duration", str(duration),
-           "--bag", str(bag_dir), "--log-dir", str(logs), "--timeout", str(TIMEOUT)]
-    return cmd + (["--nodes", nodes] if nodes else [])
-
-
 def _finish(proc: subprocess.Popen, what: str, timeout: float = TIMEOUT + 60) -> str:
     try:
         out, _ = proc.communicate(timeout=timeout)
@@ -67,9 +60,10 @@ def split_run(h: netns_hosts.Hosts, mode: str, out: Path, discovery: str, durati
               during=None) -> Path:
     """The graph split across the two hosts; `during(h, out)` runs while it does. -> the bag."""
     base = _base_env()
-    plant = h.popen(h.PLANT, launch_cmd(mode, out / "bag", out / "plant_logs", PLANT_SIDE, duration),
+    plant = h.popen(h.PLANT, launch_cmd(mode, out / "bag", out / "plant_logs", h.PLANT, duration),
                     h.env(base, h.PLANT, discovery), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    ctrl = h.popen(h.CONTROLLER, launch_cmd(mode, out / "bag", out / "controller_logs", CONTROLLER_SIDE, duration),
+    ctrl = h.popen(h.CONTROLLER, launch_cmd(mode, out / "bag", out / "controller_logs", h.CONTROLLER,
+                                          duration),
                    h.env(base, h.CONTROLLER, discovery), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                    text=True)
     try:
@@ -93,7 +87,7 @@ def _per_topic(path: Path) -> dict[str, list[tuple[int, bytes]]]:
 @pytest.mark.parametrize("discovery", ["SUBNET", "static"])
 def test_lockstep_across_two_hosts_gives_the_one_host_bag(hosts, tmp_path, discovery):
     one = tmp_path / "one_host"
-    proc = subprocess.Popen(launch_cmd("lockstep", one / "bag", one / "logs", None), env=_base_env(),
+    proc = subprocess.Popen(launch_cmd("lockstep", one / "bag", one / "logs", None, DURATION), env=_base_env(),
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     _finish(proc, "one-host run")
     two = split_run(hosts, "lockstep", tmp_path / "two_hosts", discovery)

@@ -15,9 +15,13 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
+import sys
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 CONTROLLER, PLANT = "controller", "plant"
+# Each host's share of the graph (`par4 launch --nodes`).
+SIDES = {CONTROLLER: "controller,trajectory_generator,ik_service,fault_injector", PLANT: "plant,recorder"}
 ADDRESSES = {CONTROLLER: "10.213.0.1", PLANT: "10.213.0.2"}
 PREFIX = 24
 
@@ -107,3 +111,12 @@ class Hosts:
     def popen(self, host: str, cmd: Sequence[str], env: Mapping[str, str], **kwargs) -> subprocess.Popen:
         """`cmd` on `host` (ip netns exec execs it: the Popen is the command itself)."""
         return subprocess.Popen(["ip", "netns", "exec", self.ns[host], *cmd], env=dict(env), **kwargs)
+
+
+def launch_cmd(mode: str, bag_dir: Path, logs: Path, host: str | None, duration: float,
+               timeout: float = 300.0) -> list[str]:
+    """`par4 launch` for `host`'s share of the graph (None: the whole graph, on one host); both
+    hosts get the same arguments but --nodes, so every node's parameters are the whole graph's."""
+    cmd = [sys.executable, "-m", "par4_tools.cli", "launch", "--mode", mode, "--duration", str(duration),
+           "--bag", str(bag_dir), "--log-dir", str(logs), "--timeout", str(timeout)]
+    return cmd + (["--nodes", SIDES[host]] if host else [])
