@@ -84,13 +84,24 @@ def _per_topic(path: Path) -> dict[str, list[tuple[int, bytes]]]:
     return out
 
 
-@pytest.mark.parametrize("discovery", ["SUBNET", "static"])
-def test_lockstep_across_two_hosts_gives_the_one_host_bag(hosts, tmp_path, discovery):
+def _cut_for_a_second(h: netns_hosts.Hosts, out: Path) -> None:
+    assert _wait_for_line(out / "plant_logs" / "plant.log", "tick 0", 120), "the lockstep plant never started"
+    time.sleep(1.0)
+    h.link(False)
+    time.sleep(1.0)
+    h.link(True)
+
+
+@pytest.mark.parametrize("discovery,cut", [("SUBNET", False), ("static", False), ("SUBNET", True)])
+def test_lockstep_across_two_hosts_gives_the_one_host_bag(hosts, tmp_path, discovery, cut):
+    """Also with the link cut for a second mid-run: the lockstep plant waits for the period's
+    command and carries on when the link returns, to the same bag."""
     one = tmp_path / "one_host"
     proc = subprocess.Popen(launch_cmd("lockstep", one / "bag", one / "logs", None, DURATION), env=_base_env(),
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     _finish(proc, "one-host run")
-    two = split_run(hosts, "lockstep", tmp_path / "two_hosts", discovery)
+    two = split_run(hosts, "lockstep", tmp_path / "two_hosts", discovery,
+                    during=_cut_for_a_second if cut else None)
     a, b = _per_topic(one / "bag"), _per_topic(two)
     for key in DETERMINISTIC:
         topic = wiring.topic_name(key)
@@ -159,21 +170,22 @@ def test_realtime_across_two_hosts_cut_link_turns_torque_off_and_stays_off_until
     enable = seen["enable"]
     assert enable.returncode == 0 and "enabled" in enable.stdout, enable.stdout + enable.stderr
     msgs = bag.read_all(path)
-    enabled = [m.data for m in msgs[wiring.topic_name("drive_enabled")]]
-    changes = [e for i, e in enumerate(enabled) if i == 0 or e != enabled[i - 1]]
-    first_on = changes.index(True)
-    assert changes[first_on:first_on + 3] == [True, False, True], enabled  # enabled, the cut, re-enabled
-
-    # Torque off within the watchdog: counted in periods (one state per period) after the last
-    # command that crossed before the cut, on the plant host's one clock (log = receive time).
-    raw = list(bag.iter_raw(path, [wiring.topic_name("torque_command"), wiring.topic_name("joint_states")]))
-    cmd_t = np.array([m.log_time_ns for m in raw if m.topic.endswith("torque_command")])
-    gap = int(np.argmax(np.diff(cmd_t)))  # the cut: the longest silence of the command stream
-    last_before, first_after = cmd_t[gap], cmd_t[gap + 1]
-    states = [(m.log_time_ns, bag.deserialize(m.data, m.msgtype)) for m in raw if m.topic.endswith("joint_states")]
-    during_cut = [np.abs(np.asarray(s.effort)).max() for t, s in states if last_before < t < first_after]
+    # Torque off within the watchdog, counted in periods (one state per period) on the plant
+    # host's one clock (log time = receive time at the plant host's recorder).
+    raw = list(bag.iter_raw(path, [wiring.topic_name(k) for k in ("torque_command", "joint_states", "drive_enabled")]))
+    enabled = [(m.log_time_ns, bag.deserialize(m.data, m.msgtype).data) for m in raw if m.topic.endswith("enabled")]
+    changes = [e for i, e in enumerate(enabled) if i == 0 or e[1] != enabled[i - 1][1]]
+    first_on = [v for _, v in changes].index(True)
+    assert [v for _, v in changes[first_on:first_on + 3]] == [True, False, True], enabled  # on, the cut, re-enabled
+    t_off, t_on = changes[first_on + 1][0], changes[first_on + 2][0]
+    last_cmd = max(m.log_time_ns for m in raw if m.topic.endswith("torque_command") and m.log_time_ns < t_off)
+    states = [(m.log_time_ns, float(np.abs(bag.deserialize(m.data, m.msgtype).effort).max()))
+              for m in raw if m.topic.endswith("joint_states")]
     watchdog = 3
-    assert len(during_cut) > 50 and all(e < 1e-9 for e in during_cut[watchdog + 1:]), during_cut[:10]
+    applied_after = [t for t, e in states if last_cmd < t < t_on and e > 1e-9]
+    assert len(applied_after) <= watchdog + 1, len(applied_after)  # the last command's own period, then 3
+    held_off = [e for t, e in states if t_off < t < t_on]
+    assert len(held_off) > 100 and max(held_off) < 1e-9  # latched off through the cut and after it
     # Reported on /diagnostics, in the bag.
     reasons = [kv.value for m in msgs["/diagnostics"] for st in m.status if st.name == wiring.diagnostic_name("plant")
                for kv in st.values if kv.key == "disable_reason"]
@@ -181,6 +193,9 @@ def test_realtime_across_two_hosts_cut_link_turns_torque_off_and_stays_off_until
     trips = [kv.value for m in msgs["/diagnostics"] for st in m.status if st.name == wiring.diagnostic_name("plant")
              for kv in st.values if kv.key == "watchdog_trips"]
     assert int(trips[-1]) >= 1
+    # Silence is not a second source: the single-source guard never tripped.
+    conflicts = [kv.value for m in msgs["/diagnostics"] for st in m.status if st.name == wiring.diagnostic_name("plant")
+                 for kv in st.values if kv.key == "source_conflicts"]
+    assert set(conflicts) == {"0"}, set(conflicts)
     # Controlled again after the re-enable.
-    late = [np.abs(np.asarray(s.effort)).max() for t, s in states if t > first_after]
-    assert np.count_nonzero(np.array(late) > 1e-6) > 100
+    assert sum(1 for t, e in states if t > t_on and e > 1e-6) > 100
