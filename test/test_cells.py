@@ -13,11 +13,13 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
+from builtin_interfaces.msg import Time
 
 from par4_msgs_py import wiring
 from par4_sim import offline
@@ -209,3 +211,82 @@ def test_play_and_readers_take_a_bags_cell_from_its_custom_data(tmp_path):
     old = _cell_bag(tmp_path / "old", {}, "/")  # a bag from before namespaces: the default cell
     assert play.cell_names(old) == ("/clock", "/par4/torque_command")
     assert bag.cell_of(bag.read_info(old).custom_data) == "/"
+
+
+def test_a_namespaced_nodes_sim_time_follows_its_cells_clock_only():
+    """rclpy's TimeSource subscribes to /clock through the node's remaps: with -r /clock:=clock a
+    node of /cell2 runs on /cell2/clock and never on the global /clock (or another cell's)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rosgraph_msgs.msg import Clock
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, args=[])
+    try:
+        node = rclpy.create_node("probe", namespace="/cell2", context=ctx,
+                                 cli_args=["--ros-args", "-r", "/clock:=clock"], use_global_arguments=False,
+                                 parameter_overrides=[Parameter("use_sim_time", value=True)])
+        src = rclpy.create_node("clocks", context=ctx)
+        own = src.create_publisher(Clock, "/cell2/clock", 10)
+        other = src.create_publisher(Clock, "/clock", 10)
+        executor = SingleThreadedExecutor(context=ctx)
+        executor.add_node(node)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and node.get_clock().now().nanoseconds != 42 * 10**9:
+            other.publish(Clock(clock=Time(sec=7, nanosec=0)))
+            own.publish(Clock(clock=Time(sec=42, nanosec=0)))
+            executor.spin_once(timeout_sec=0.05)
+        assert node.get_clock().now().nanoseconds == 42 * 10**9
+        for _ in range(20):  # the global /clock keeps coming: it never moves this node's time
+            other.publish(Clock(clock=Time(sec=7, nanosec=0)))
+            executor.spin_once(timeout_sec=0.02)
+        assert node.get_clock().now().nanoseconds == 42 * 10**9
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_a_namespaced_recorder_keeps_its_own_cell_of_the_shared_topics(tmp_path):
+    """Names resolved through the cell's namespace and remaps; of /diagnostics and
+    /parameter_events only this cell's messages (by status name, by the event's node)."""
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from par4_tools.recorder_node import Recorder
+
+    T = bag.typestore().types
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, args=[])
+    path = tmp_path / "rec"
+    try:
+        rec = Recorder(context=ctx, namespace="/cell2", cli_args=["--ros-args", "-r", "/clock:=clock"],
+                       use_global_arguments=False, parameter_overrides=[Parameter("bag_path", value=str(path))])
+        assert rec.names["clock"] == "/cell2/clock" and rec.names["joint_states"] == "/cell2/par4/joint_states"
+        assert rec.names["diagnostics"] == "/diagnostics"
+
+        def diag(name: str) -> bytes:
+            return bag.serialize(T["diagnostic_msgs/msg/DiagnosticArray"](
+                header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=1, nanosec=0), frame_id=""),
+                status=[T["diagnostic_msgs/msg/DiagnosticStatus"](level=0, name=name, message="", hardware_id="",
+                                                                  values=[])]), "diagnostic_msgs/msg/DiagnosticArray")
+
+        def event(node: str) -> bytes:
+            return bag.serialize(T["rcl_interfaces/msg/ParameterEvent"](
+                stamp=T["builtin_interfaces/msg/Time"](sec=1, nanosec=0), node=node, new_parameters=[],
+                changed_parameters=[], deleted_parameters=[]), "rcl_interfaces/msg/ParameterEvent")
+
+        info = {"source_timestamp": 1, "received_timestamp": 1, "publication_sequence_number": 1}
+        rec.sweep(pending=[("/diagnostics", diag("cell2/par4/plant"), info),
+                           ("/diagnostics", diag("cell3/par4/plant"), info),
+                           ("/diagnostics", diag("par4/controller"), info),
+                           ("/parameter_events", event("/cell2/controller"), info),
+                           ("/parameter_events", event("/cell3/controller"), info),
+                           ("/parameter_events", event("/controller"), info)])
+        rec.close()
+        rec.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    got = bag.read_all(path)
+    assert [m.status[0].name for m in got["/diagnostics"]] == ["cell2/par4/plant"]
+    assert [m.node for m in got["/parameter_events"]] == ["/cell2/controller"]
+    assert bag.read_info(path).custom_data["par4.namespace"] == "/cell2"
