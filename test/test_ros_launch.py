@@ -32,7 +32,7 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction  # noqa: E402
 
 from launch import LaunchContext  # noqa: E402
 from par4_control.config import CONFIG_DIR, load_node_params  # noqa: E402
-from par4_msgs_py.wiring import EXECUTABLES, TOPICS  # noqa: E402
+from par4_msgs_py.wiring import EXECUTABLES, RECORDED, TOPICS  # noqa: E402
 
 REPO = CONFIG_DIR.parent
 LAUNCH_FILE = REPO / "launch" / "par4.launch.py"
@@ -233,31 +233,24 @@ def test_realtime_launch_is_controlled_and_ends_by_itself(ros_env, par4_prefix, 
     assert "no joint state: zero torque" not in out
 
 
-def test_lockstep_bag_launch_holds_tick_0_and_ends_when_the_path_is_done(ros_env, par4_prefix, tmp_path):
-    bag = tmp_path / "bag"
-    proc = ros2_launch(_launch_env(ros_env, par4_prefix), f"bag:={bag}", "duration:=1.0", "controller:=spd")
-    out = _finish(proc, timeout=240)
-    assert proc.returncode == 0, out[-4000:]
-    _assert_all_clean(out, CONTROL_NODES | {"recorder"})
-    ticks = int(re.search(r"after (\d+) ticks", out).group(1))
-    assert ticks > 0
-    assert len(_bag_messages(bag, TOPICS["joint_states"].name)) == ticks + 1  # tick 0 and one per step
-
-
-def test_namespaced_lockstep_launch_records_the_cells_own_names(ros_env, par4_prefix, tmp_path):
-    bag = tmp_path / "bag"
-    proc = ros2_launch(_launch_env(ros_env, par4_prefix), f"bag:={bag}", "duration:=1.0", "namespace:=cell2")
-    out = _finish(proc, timeout=240)
-    assert proc.returncode == 0, out[-4000:]
-    _assert_all_clean(out, CONTROL_NODES | {"recorder"})
-    ticks = int(re.search(r"after (\d+) ticks", out).group(1))
-    assert ticks > 0
-    assert len(_bag_messages(bag, "/cell2/par4/joint_states")) == ticks + 1
-    assert len(_bag_messages(bag, "/cell2/clock")) == ticks + 1  # its own sim time, not /clock
+@pytest.mark.parametrize("namespace", ["", "cell2"])
+def test_lockstep_bag_launch_holds_tick_0_and_ends_when_the_path_is_done(ros_env, par4_prefix, tmp_path, namespace):
+    """Also as a named cell: its bag holds the cell's own names and its own clock."""
+    from par4_msgs_py.wiring import topic_name
     from par4_tools.bag import read_info
 
-    topics = set(read_info(bag).topics)
-    assert TOPICS["joint_states"].name not in topics and "/clock" not in topics, topics
+    bag = tmp_path / "bag"
+    args = [f"bag:={bag}", "duration:=1.0", "controller:=spd"] + ([f"namespace:={namespace}"] if namespace else [])
+    proc = ros2_launch(_launch_env(ros_env, par4_prefix), *args)
+    out = _finish(proc, timeout=240)
+    assert proc.returncode == 0, out[-4000:]
+    _assert_all_clean(out, CONTROL_NODES | {"recorder"})
+    ticks = int(re.search(r"after (\d+) ticks", out).group(1))
+    assert ticks > 0
+    cell = namespace or "/"
+    assert len(_bag_messages(bag, topic_name("joint_states", cell))) == ticks + 1  # tick 0 and one per step
+    assert len(_bag_messages(bag, topic_name("clock", cell))) == ticks + 1  # a named cell's own: /cell2/clock
+    assert set(read_info(bag).topics) == {topic_name(k, cell) for k in RECORDED}
 
 
 def test_ctrl_c_stops_every_node_cleanly(ros_env, par4_prefix):
