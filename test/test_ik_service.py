@@ -311,7 +311,8 @@ def wait_for(predicate, what: str, timeout: float = 15.0) -> None:
 
 
 def test_remapping(client, server, tmp_path):
-    """__ns moves the node but not the absolute /par4/solve_ik; a name remap moves the service."""
+    """__ns moves the node and its service (/test_ns/par4/solve_ik: the wiring's names are relative);
+    a name remap moves the service."""
     ns_log, rm_log = tmp_path / "ns.log", tmp_path / "remap.log"
     in_ns = start_node(ns_log, "-r", "__ns:=/test_ns")
     moved = start_node(rm_log, "-r", f"{NAME}:=/other/solve_ik", "-r", "__node:=ik_moved")
@@ -323,9 +324,9 @@ def test_remapping(client, server, tmp_path):
             except Exception:  # the node is not discovered yet
                 return set()
 
-        wait_for(lambda: NAME in services_of("ik_service", "/test_ns"), "ik_service in /test_ns")
-        assert "/test_ns/par4/solve_ik" not in services_of("ik_service", "/test_ns")
-        wait_for(lambda: node.count_services(NAME) == 2, "two servers of /par4/solve_ik")
+        wait_for(lambda: "/test_ns/par4/solve_ik" in services_of("ik_service", "/test_ns"), "ik_service in /test_ns")
+        assert NAME not in services_of("ik_service", "/test_ns")
+        assert node.count_services("/test_ns/par4/solve_ik") == 1
         # the remapped one answers under its new name only
         resp = client.wait_ready("/other/solve_ik", moved, rm_log)
         assert resp.success and list(resp.status) == [PoseStatus.OK]
