@@ -18,11 +18,15 @@ Times, from the message info rmw hands back with every take (as rosbag2 records 
   causality that is the same tick in every run: the controller's command for tick k is sent after
   the plant sent clock k and before the plant, having received it, sends clock k+1; stamping by
   receive or take order instead lets the recorder's delivery race decide between k and k+1.
-  Samples are processed in order of reception, which brings every /clock a sample was caused by
-  before it. Samples sent before the first /clock get 0, the simulation's start (they are NOT
-  dropped: every subscription exists from start-up, independent of the clock). Publish time =
-  log time and no wall time is stored in a lockstep bag; the report's time axis comes from the
-  stamps inside the messages.
+  Samples are processed in order of reception, but one whose log time comes from /clock is held
+  until a /clock sent after it is in hand (at most one more sweep): reception order is not send
+  order across transports and hosts (a graph split over two machines: the command crosses the
+  link, the /clock does not), while the one /clock writer's samples arrive in order, so every
+  /clock sent before the sample is then known. Across hosts the send times come from two clocks,
+  which must agree within a period for this. Samples sent before the first /clock get 0, the
+  simulation's start (they are NOT dropped: every subscription exists from start-up, independent
+  of the clock). Publish time = log time and no wall time is stored in a lockstep bag; the
+  report's time axis comes from the stamps inside the messages.
 
 Determinism: payloads are re-encoded through the typestore (`canonical`, default on), because Fast
 DDS delivers stale bytes in CDR alignment padding; identical lockstep runs then give identical
@@ -117,6 +121,7 @@ class Recorder(Node):
         self._clock_sent: list[int] = []  # send times of recent /clock samples (sorted)
         self._clock_sim: list[int] = []  # their sim times
         self._clock_floor = 0  # sim time before the oldest remembered /clock
+        self._held: list[tuple[str, bytes, dict, int]] = []  # lockstep samples awaiting a later /clock
         # Topics go into the bag under the names this node resolves (its namespace and remaps: a
         # namespaced cell's /cell2/par4/joint_states, /cell2/clock); par4.namespace tells readers
         # which cell it was (par4_tools.bag.cell_topics maps the names back to the wiring's keys).
@@ -181,8 +186,13 @@ class Recorder(Node):
             if not taken_this_pass:
                 break
         batch.sort(key=lambda t: _received(t[2]))  # stable: take order among equal timestamps
+        held_before = len(self._held)
         for name, data, info in batch:
             self._record(name, data, info)
+        # What a later /clock did not release within one sweep (a poll period) goes out with the
+        # /clock in hand: a /clock on its way arrives within that; with none coming (the run's
+        # last tick, samples before the first /clock) nothing waits longer.
+        self._release(count=held_before)
         return len(batch)
 
     def _of_this_cell(self, topic: str, data: bytes) -> bool:
@@ -205,14 +215,39 @@ class Recorder(Node):
         received = _received(info)
         if self.sim:
             sent = int(info.get("source_timestamp") or 0) or received  # 0: this rmw gives none
+            log = self._own_sim_time(topic, data)
             if topic == self.clock_topic:
                 self._clock_at(sent, clock_ns(data))
-            log = publish = self._own_sim_time(topic, data)
+            elif log is None and (not self._clock_sent or sent >= self._clock_sent[-1]):
+                # No /clock sent after this sample is in hand yet, so the one sent just before it
+                # may still be on its way (reception order is not send order across transports
+                # and hosts): hold the sample until a later /clock arrives (or the bag closes).
+                self._held.append((topic, data, info, sent))
+                self.total += 1  # taken: counted now, written with the /clock that releases it
+                return
             if log is None:
-                log = publish = self._sim_at(sent)
-        else:
-            log = received or self.get_clock().now().nanoseconds  # 0: this rmw gives no receive time
-            publish = int(info.get("source_timestamp") or 0) or log
+                log = self._sim_at(sent)
+            self._write(topic, data, info, log, log)
+            if topic == self.clock_topic:
+                self._release(before=sent)
+            return
+        log = received or self.get_clock().now().nanoseconds  # 0: this rmw gives no receive time
+        self._write(topic, data, info, log, int(info.get("source_timestamp") or 0) or log)
+
+    def _release(self, before: int | None = None, count: int | None = None) -> None:
+        """Write the held samples sent before `before` (or the oldest `count`; all when neither is
+        given), at the sim time of the latest /clock sent before each: with one /clock writer,
+        delivered in order, every such /clock is in hand once a later one is."""
+        keep = []
+        for i, (topic, data, info, sent) in enumerate(self._held):
+            if (before is None or sent < before) and (count is None or i < count):
+                log = self._sim_at(sent)
+                self._write(topic, data, info, log, log, counted=True)
+            else:
+                keep.append((topic, data, info, sent))
+        self._held = keep
+
+    def _write(self, topic: str, data: bytes, info: dict, log: int, publish: int, counted: bool = False) -> None:
         try:
             self.bag.write(topic, log, data, canon=self.canonical, publish_time_ns=publish,
                            sequence=int(info.get("publication_sequence_number") or 0))
@@ -221,7 +256,8 @@ class Recorder(Node):
             if self.errors[topic] == 1:
                 self.get_logger().error(f"{topic}: sample not recorded: {exc}")
             return
-        self.total += 1
+        if not counted:
+            self.total += 1
 
     # ---- sim time by send time --------------------------------------------------------------
     def _own_sim_time(self, topic: str, data: bytes) -> int | None:
@@ -260,6 +296,7 @@ class Recorder(Node):
             self._last_flush = now
 
     def close(self) -> dict[str, int]:
+        self._release()
         if self.errors:
             self.bag.set_custom_data("par4.rejected_counts", json.dumps(self.errors, sort_keys=True))
         self.bag.close()

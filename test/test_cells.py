@@ -290,3 +290,46 @@ def test_a_namespaced_recorder_keeps_its_own_cell_of_the_shared_topics(tmp_path)
     assert [m.status[0].name for m in got["/diagnostics"]] == ["cell2/par4/plant"]
     assert [m.node for m in got["/parameter_events"]] == ["/cell2/controller"]
     assert bag.read_info(path).custom_data["par4.namespace"] == "/cell2"
+
+
+def test_a_command_received_before_the_clock_it_follows_gets_that_clocks_tick(tmp_path):
+    """Split across hosts the command crosses the link and the /clock does not, so a recorder can
+    receive the command for tick 6 s before clock 6 s; it is held until a later /clock arrives and
+    logged at 6 s, as on one host."""
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from par4_tools.recorder_node import Recorder
+
+    T = bag.typestore().types
+    clock_topic, command_topic = wiring.topic_name("clock"), wiring.topic_name("torque_command")
+
+    def clock(sec: int) -> bytes:
+        return bag.serialize(T["rosgraph_msgs/msg/Clock"](clock=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=0)),
+                             "rosgraph_msgs/msg/Clock")
+
+    command = bag.serialize(T["std_msgs/msg/Float64MultiArray"](
+        layout=T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0), data=np.zeros(4)),
+        "std_msgs/msg/Float64MultiArray")
+
+    def info(sent: int, received: int, seq: int) -> dict:
+        return {"source_timestamp": sent, "received_timestamp": received, "publication_sequence_number": seq}
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, args=[])
+    path = tmp_path / "rec"
+    try:
+        rec = Recorder(context=ctx, parameter_overrides=[Parameter("bag_path", value=str(path)),
+                                                         Parameter("use_sim_time", value=True)])
+        rec.sweep(pending=[(clock_topic, clock(5), info(100, 101, 1)),
+                           (command_topic, command, info(250, 260, 1)),  # answers tick 6 s: sent after clock 6
+                           (clock_topic, clock(6), info(200, 270, 2))])  # ... which arrives after it
+        rec.sweep(pending=[(clock_topic, clock(7), info(300, 301, 3))])
+        rec.sweep(pending=[(command_topic, command, info(350, 360, 2))])  # no later clock: logged at close
+        rec.close()
+        rec.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    logged = {(m.topic, m.sequence): m.log_time_ns for m in bag.iter_raw(path)}
+    assert logged[(command_topic, 1)] == 6 * 10**9 and logged[(command_topic, 2)] == 7 * 10**9
+    assert [logged[(clock_topic, i)] for i in (1, 2, 3)] == [5 * 10**9, 6 * 10**9, 7 * 10**9]
