@@ -536,6 +536,23 @@ def test_sigkill_while_streaming_then_repair(stream_kill_node, ros_env, tmp_path
     assert flushed <= len(recovered) < sent[0] + 1  # all that was flushed; not all that was sent
 
 
+def clock_cdr(sec: int) -> bytes:
+    T = bag.typestore().types
+    return bag.serialize(T["rosgraph_msgs/msg/Clock"](clock=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=0)),
+                         "rosgraph_msgs/msg/Clock")
+
+
+def command_cdr() -> bytes:
+    T = bag.typestore().types
+    return bag.serialize(T["std_msgs/msg/Float64MultiArray"](
+        layout=T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0), data=np.zeros(4)),
+        "std_msgs/msg/Float64MultiArray")
+
+
+def message_info(sent: int, received: int, seq: int) -> dict:
+    return {"source_timestamp": sent, "received_timestamp": received, "publication_sequence_number": seq}
+
+
 def test_sim_time_is_looked_up_by_send_time_not_by_arrival(ctx_recorder, tmp_path):
     """The lockstep race, replayed with the message info it comes with: the command for tick 5 s
     is sent before the plant sends clock 6 s (the plant waits for it), but reaches the recorder
@@ -545,20 +562,7 @@ def test_sim_time_is_looked_up_by_send_time_not_by_arrival(ctx_recorder, tmp_pat
     _, make = ctx_recorder
     path = tmp_path / "race"
     rec = make(path, sim=True)
-    store = bag.typestore()
-    T = store.types
-
-    def clock(sec: int) -> bytes:
-        return bag.serialize(T["rosgraph_msgs/msg/Clock"](clock=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=0)),
-                             "rosgraph_msgs/msg/Clock")
-
-    command = bag.serialize(T["std_msgs/msg/Float64MultiArray"](
-        layout=T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0), data=np.zeros(4)),
-        "std_msgs/msg/Float64MultiArray")
-
-    def info(sent: int, received: int, seq: int) -> dict:
-        return {"source_timestamp": sent, "received_timestamp": received, "publication_sequence_number": seq}
-
+    clock, command, info = clock_cdr, command_cdr(), message_info
     rec.sweep(pending=[
         (TC, command, info(sent=150, received=300, seq=1)),  # sent in tick 5 s, arrives after clock 6 s
         (CLOCK_TOPIC, clock(5), info(sent=100, received=101, seq=1)),
@@ -567,3 +571,24 @@ def test_sim_time_is_looked_up_by_send_time_not_by_arrival(ctx_recorder, tmp_pat
     rec.close()
     logged = {(m.topic, m.sequence): m.log_time_ns for m in bag.iter_raw(path)}
     assert logged == {(CLOCK_TOPIC, 1): 5 * 10**9, (CLOCK_TOPIC, 2): 6 * 10**9, (TC, 1): 5 * 10**9}
+
+
+def test_a_command_received_before_the_clock_it_follows_gets_that_clocks_tick(ctx_recorder, tmp_path):
+    """Split across hosts the command crosses the link and the /clock does not, so a recorder can
+    receive the command for tick 6 s before clock 6 s; it is held until a later /clock arrives and
+    logged at 6 s, as on one host (issue 13)."""
+    from par4_tools.recorder_node import CLOCK_TOPIC
+
+    _, make = ctx_recorder
+    path = tmp_path / "early"
+    rec = make(path, sim=True)
+    command = command_cdr()
+    rec.sweep(pending=[(CLOCK_TOPIC, clock_cdr(5), message_info(100, 101, 1)),
+                       (TC, command, message_info(250, 260, 1)),  # answers tick 6 s: sent after clock 6 s
+                       (CLOCK_TOPIC, clock_cdr(6), message_info(200, 270, 2))])  # ... which arrives after it
+    rec.sweep(pending=[(CLOCK_TOPIC, clock_cdr(7), message_info(300, 301, 3))])
+    rec.sweep(pending=[(TC, command, message_info(350, 360, 2))])  # no later clock: out at the next sweep
+    rec.close()
+    logged = {(m.topic, m.sequence): m.log_time_ns for m in bag.iter_raw(path)}
+    assert logged[(TC, 1)] == 6 * 10**9 and logged[(TC, 2)] == 7 * 10**9
+    assert [logged[(CLOCK_TOPIC, i)] for i in (1, 2, 3)] == [5 * 10**9, 6 * 10**9, 7 * 10**9]
