@@ -18,11 +18,15 @@ Times, from the message info rmw hands back with every take (as rosbag2 records 
   causality that is the same tick in every run: the controller's command for tick k is sent after
   the plant sent clock k and before the plant, having received it, sends clock k+1; stamping by
   receive or take order instead lets the recorder's delivery race decide between k and k+1.
-  Samples are processed in order of reception, which brings every /clock a sample was caused by
-  before it. Samples sent before the first /clock get 0, the simulation's start (they are NOT
-  dropped: every subscription exists from start-up, independent of the clock). Publish time =
-  log time and no wall time is stored in a lockstep bag; the report's time axis comes from the
-  stamps inside the messages.
+  Samples are processed in order of reception, but one whose log time comes from /clock is held
+  until a /clock sent after it is in hand (at most one more sweep): reception order is not send
+  order across transports and hosts (a graph split over two machines: the command crosses the
+  link, the /clock does not), while the one /clock writer's samples arrive in order, so every
+  /clock sent before the sample is then known. Across hosts the send times come from two clocks,
+  which must agree within a period for this. Samples sent before the first /clock get 0, the
+  simulation's start (they are NOT dropped: every subscription exists from start-up, independent
+  of the clock). Publish time = log time and no wall time is stored in a lockstep bag; the
+  report's time axis comes from the stamps inside the messages.
 
 Determinism: payloads are re-encoded through the typestore (`canonical`, default on), because Fast
 DDS delivers stale bytes in CDR alignment padding; identical lockstep runs then give identical
@@ -61,11 +65,12 @@ from rclpy.utilities import remove_ros_args
 
 from par4_msgs_py.convert import msg_class, qos_profile
 from par4_msgs_py.runtime import run_node
-from par4_msgs_py.wiring import RECORDED, TOPICS
+from par4_msgs_py.wiring import DIAGNOSTIC_NAMES, RECORDED, SHARED, TOPICS, diagnostic_name
 
 from .bag import DEFAULT_CHUNK_BYTES, BagError, BagWriter, deserialize, git_revision
 
-CLOCK_TOPIC = TOPICS["clock"].name
+CLOCK_TOPIC = TOPICS["clock"].name  # the default cell's; a recorder uses the name it resolves
+
 # Reader history: KEEP_ALL. With KEEP_LAST 1000 a burst of more than 1000 samples on one topic
 # between two polls overwrote samples the reader had already acknowledged (measured: 300 of a
 # 1300-sample burst lost); with KEEP_ALL nothing acknowledged is dropped. The depth is kept for
@@ -115,8 +120,18 @@ class Recorder(Node):
         self._clock_sent: list[int] = []  # send times of recent /clock samples (sorted)
         self._clock_sim: list[int] = []  # their sim times
         self._clock_floor = 0  # sim time before the oldest remembered /clock
-        self._sim_time_source = {TOPICS[k].name: TOPICS[k].sim_time for k in RECORDED}
-        self._msgtype = {TOPICS[k].name: TOPICS[k].type for k in RECORDED}
+        self._held: list[tuple[str, bytes, dict, int]] = []  # lockstep samples awaiting a later /clock
+        # Topics go into the bag under the names this node resolves (its namespace and remaps: a
+        # namespaced cell's /cell2/par4/joint_states, /cell2/clock); par4.namespace tells readers
+        # which cell it was (par4_tools.bag.cell_topics maps the names back to the wiring's keys).
+        self.names = {k: self.resolve_topic_name(TOPICS[k].relative) for k in RECORDED}
+        self.clock_topic = self.names["clock"]
+        self._sim_time_source = {self.names[k]: TOPICS[k].sim_time for k in RECORDED}
+        self._msgtype = {self.names[k]: TOPICS[k].type for k in RECORDED}
+        # Global topics every cell shares: only this cell's messages go into its bag.
+        self._shared = {self.names[k]: k for k in SHARED}
+        self._statuses = {diagnostic_name(n, self.get_namespace()) for n in DIAGNOSTIC_NAMES}
+        custom["par4.namespace"] = self.get_namespace()
         custom.update(TIME_SEMANTICS["sim" if self.sim else "realtime"])
         self.bag = BagWriter(bag_path, custom, chunk_bytes=chunk_kib * 1024)
         self.total = 0
@@ -126,7 +141,7 @@ class Recorder(Node):
         for key in RECORDED:
             # Offered QoS recorded = the wiring's (every publisher uses it): deterministic connection
             # order and a connection even for a topic that never speaks.
-            self.bag.add_topic(TOPICS[key].name, TOPICS[key].type, TOPICS[key].qos)
+            self.bag.add_topic(self.names[key], TOPICS[key].type, TOPICS[key].qos)
         # Created /clock first, as the wiring lists it: the lockstep plant starts once the state and
         # pose readers match, without waiting for the clock reader; created first, that one is
         # matched by then (measured: created last, tick 0's /clock was lost in 1 of 8 runs;
@@ -135,10 +150,11 @@ class Recorder(Node):
             t = TOPICS[key]
             qos = qos_profile(replace(t.qos, depth=max(RECORDER_DEPTH, t.qos.depth)))
             qos.history = HistoryPolicy.KEEP_ALL  # see RECORDER_DEPTH
-            self._subs[t.name] = self.create_subscription(
-                msg_class(t), t.name, partial(self._on_message, t.name), qos, raw=True)
+            name = self.names[key]
+            self._subs[name] = self.create_subscription(
+                msg_class(t), t.relative, partial(self._on_message, name), qos, raw=True)
         # Taken /clock last: see sweep.
-        self._take_order = sorted(self._subs.items(), key=lambda item: item[0] == CLOCK_TOPIC)
+        self._take_order = sorted(self._subs.items(), key=lambda item: item[0] == self.clock_topic)
         self.get_logger().info(f"recording {len(RECORDED)} topics to {bag_path}")
 
     def run(self, executor, stopped: Callable[[], bool]) -> None:
@@ -186,22 +202,68 @@ class Recorder(Node):
             if not taken_this_pass:
                 break
         batch.sort(key=lambda t: _received(t[2]))  # stable: take order among equal timestamps
+        held_before = len(self._held)
         for name, data, info in batch:
             self._record(name, data, info)
+        # What a later /clock did not release within one sweep (a poll period) goes out with the
+        # /clock in hand: a /clock on its way arrives within that; with none coming (the run's
+        # last tick, samples before the first /clock) nothing waits longer.
+        self._release(count=held_before)
         return len(batch)
 
+    def _of_this_cell(self, topic: str, data: bytes) -> bool:
+        """Whether a sample of a shared global topic comes from this cell: a diagnostic array
+        with one of its status names, a parameter event of a node in its namespace."""
+        key = self._shared.get(topic)
+        if key is None:
+            return True
+        try:
+            msg = deserialize(data, self._msgtype[topic])
+        except Exception:
+            return True  # malformed: recorded (and counted) as before
+        if key == "diagnostics":
+            return any(st.name in self._statuses for st in msg.status)
+        return (msg.node.rsplit("/", 1)[0] or "/") == self.get_namespace()
+
     def _record(self, topic: str, data: bytes, info: dict) -> None:
+        if not self._of_this_cell(topic, data):
+            return
         received = _received(info)
         if self.sim:
             sent = int(info.get("source_timestamp") or 0) or received  # 0: this rmw gives none
-            if topic == CLOCK_TOPIC:
+            log = self._own_sim_time(topic, data)
+            if topic == self.clock_topic:
                 self._clock_at(sent, clock_ns(data))
-            log = publish = self._own_sim_time(topic, data)
+            elif log is None and (not self._clock_sent or sent >= self._clock_sent[-1]):
+                # No /clock sent after this sample is in hand yet, so the one sent just before it
+                # may still be on its way (reception order is not send order across transports
+                # and hosts): hold the sample until a later /clock arrives (or the bag closes).
+                self._held.append((topic, data, info, sent))
+                self.total += 1  # taken: counted now, written with the /clock that releases it
+                return
             if log is None:
-                log = publish = self._sim_at(sent)
-        else:
-            log = received or self.get_clock().now().nanoseconds  # 0: this rmw gives no receive time
-            publish = int(info.get("source_timestamp") or 0) or log
+                log = self._sim_at(sent)
+            self._write(topic, data, info, log, log)
+            if topic == self.clock_topic:
+                self._release(before=sent)
+            return
+        log = received or self.get_clock().now().nanoseconds  # 0: this rmw gives no receive time
+        self._write(topic, data, info, log, int(info.get("source_timestamp") or 0) or log)
+
+    def _release(self, before: int | None = None, count: int | None = None) -> None:
+        """Write the held samples sent before `before` (or the oldest `count`; all when neither is
+        given), at the sim time of the latest /clock sent before each: with one /clock writer,
+        delivered in order, every such /clock is in hand once a later one is."""
+        keep = []
+        for i, (topic, data, info, sent) in enumerate(self._held):
+            if (before is None or sent < before) and (count is None or i < count):
+                log = self._sim_at(sent)
+                self._write(topic, data, info, log, log, counted=True)
+            else:
+                keep.append((topic, data, info, sent))
+        self._held = keep
+
+    def _write(self, topic: str, data: bytes, info: dict, log: int, publish: int, counted: bool = False) -> None:
         try:
             self.bag.write(topic, log, data, canon=self.canonical, publish_time_ns=publish,
                            sequence=int(info.get("publication_sequence_number") or 0))
@@ -210,7 +272,8 @@ class Recorder(Node):
             if self.errors[topic] == 1:
                 self.get_logger().error(f"{topic}: sample not recorded: {exc}")
             return
-        self.total += 1
+        if not counted:
+            self.total += 1
 
     # ---- sim time by send time --------------------------------------------------------------
     def _own_sim_time(self, topic: str, data: bytes) -> int | None:
@@ -249,6 +312,7 @@ class Recorder(Node):
             self._last_flush = now
 
     def close(self) -> dict[str, int]:
+        self._release()
         if self.errors:
             self.bag.set_custom_data("par4.rejected_counts", json.dumps(self.errors, sort_keys=True))
         self.bag.close()
