@@ -223,7 +223,7 @@ def _bag_messages(bag: Path, topic: str) -> list:
 
 def test_realtime_launch_is_controlled_and_ends_by_itself(ros_env, par4_prefix, tmp_path):
     bag = tmp_path / "bag"
-    proc = ros2_launch(_launch_env(ros_env, par4_prefix), "mode:=realtime", f"bag:={bag}", "duration:=1.0")
+    proc = ros2_launch(_launch_env(ros_env, par4_prefix), "mode:=realtime", f"bag:={bag}", "duration:=2.0")
     out = _finish(proc, timeout=240)
     assert proc.returncode == 0, out[-4000:]
     _assert_all_clean(out, CONTROL_NODES | {"recorder"})
