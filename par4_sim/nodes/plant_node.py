@@ -23,7 +23,7 @@ Safety lives here, whatever the rest of the graph does:
   anyway). Every disable latches until the next enable: e-stop (enable false), watchdog, soft limit,
   simulation fault.
 - watchdog: `watchdog_periods` (live) whole periods in a row without a valid command -> disabled,
-  so a dead commander's last command drives at most that many periods past its own. Commands the
+  so a dead commander's last command drives at most that many periods, its own included. Commands the
   middleware holds are taken before each tick judges; one period per silence that the bridge
   itself cut short after a host stall is not held against the commander (par4_sim.watchdog).
 - one source: commands from more than one publisher, judged by who actually sends (publication
