@@ -10,6 +10,7 @@ against a 5 ms period. The DDS timestamps are on the system clock; `clock_offset
 
 from __future__ import annotations
 
+import gc
 import os
 import time
 from pathlib import Path
@@ -23,6 +24,8 @@ CMD_OUT = 3  # a command was published (controller)
 CMD_IN = 4  # a command callback ran (plant)
 STATE_OUT = 5  # a joint state was published (plant)
 DISABLE = 6  # the drives were turned off (plant)
+GC_START = 7  # a garbage collection began (generation in the sequence column)
+GC_STOP = 8  # ... and ended
 CAPACITY = 1 << 20
 
 
@@ -33,6 +36,12 @@ class Trace:
         self.rows = np.zeros((CAPACITY if self.path else 0, 5), dtype=np.int64)
         self.n = 0
         self.offset = time.time_ns() - time.monotonic_ns()
+        if self.path is not None:
+            gc.callbacks.append(self._on_gc)  # collections pause every thread of the process
+
+    def _on_gc(self, phase: str, info: dict) -> None:
+        self.event(GC_START if phase == "start" else GC_STOP,
+                   {"publication_sequence_number": info.get("generation", -1)})
 
     def __bool__(self) -> bool:
         return self.path is not None
@@ -51,5 +60,7 @@ class Trace:
     def save(self) -> None:
         if self.path is None:
             return
+        if self._on_gc in gc.callbacks:
+            gc.callbacks.remove(self._on_gc)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         np.savez(self.path, rows=self.rows[: self.n], clock_offset_ns=self.offset)

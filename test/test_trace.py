@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from par4_msgs_py.trace import CMD_IN, TICK, Trace
+from par4_msgs_py.trace import CMD_IN, GC_START, GC_STOP, TICK, Trace
 
 
 def test_a_trace_is_off_without_a_directory(tmp_path, monkeypatch):
@@ -26,3 +26,14 @@ def test_events_and_message_info_are_saved(tmp_path):
     assert rows[:, 0].tolist() == [TICK, CMD_IN]
     assert rows[1, 2:].tolist() == [5, 7, 3] and rows[1, 1] >= rows[0, 1] > 0
     assert int(data["clock_offset_ns"]) > 0
+
+
+def test_collections_are_traced(tmp_path):
+    import gc
+
+    t = Trace("plant", str(tmp_path))
+    gc.collect(0)
+    t.save()
+    rows = np.load(tmp_path / "plant.trace.npz")["rows"]
+    assert {GC_START, GC_STOP} <= set(rows[:, 0].tolist())
+    assert t._on_gc not in gc.callbacks  # saving unhooks it

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-NAMES = {1: "TICK", 2: "STATE_IN", 3: "CMD_OUT", 4: "CMD_IN", 5: "STATE_OUT", 6: "DISABLE"}
+NAMES = {1: "TICK", 2: "STATE_IN", 3: "CMD_OUT", 4: "CMD_IN", 5: "STATE_OUT", 6: "DISABLE", 7: "GC_START",
+         8: "GC_STOP"}
 
 
 def main() -> int:
@@ -42,7 +43,7 @@ def main() -> int:
         print(f"--- around {centre:.3f} ms")
         for mono, who, r in events:
             info = (f"  src {(r[2] - offset - t0) / 1e6:10.3f} rcv {(r[3] - offset - t0) / 1e6:10.3f} seq {r[4]}"
-                    if r[2] else "")
+                    if r[2] else f"  generation {r[4]}" if r[0] in (7, 8) else "")
             print(f"{who} {(mono - t0) / 1e6:10.3f} {NAMES.get(int(r[0]), r[0]):9s}{info}")
     return 0
 
