@@ -68,6 +68,7 @@ LIVE = set(GAIN_SET)  # validated as one set (gain_check) and handed over whole
 # auto_enable asks only once the loop has run this many ticks in a row with a plan and a fresh state,
 # so the bridge is not enabled in the middle of the plan's arrival (a burst of CPU on every node).
 ENABLE_AFTER_TICKS = 40
+ENABLE_RETRY = 0.1  # s after a refusal before asking the bridge again (while still steadily active)
 # A parameter check or a plan hands the GIL back to the loop within this (s; Python's default 5 ms).
 SWITCH_INTERVAL = 0.0005
 
@@ -123,6 +124,7 @@ class ControllerNode(Node):
         self.enable_state = "not requested"
         self._enable_future = None
         self._retry_enable = False
+        self._refused_at = 0.0  # monotonic s of the bridge's last refusal
         self.active_ticks = 0  # consecutive ticks with a plan and a fresh state
         self.drive_enabled: bool | None = None  # None: no bridge has said (taken as enabled)
         self.reentry: Reentry | None = None
@@ -297,6 +299,9 @@ class ControllerNode(Node):
             self.active_ticks += 1
             if self._enable_future is None and bool(p["auto_enable"]) and self.active_ticks >= ENABLE_AFTER_TICKS:
                 self.request_enable()
+            elif self._retry_enable and bool(p["auto_enable"]) and time.monotonic() - self._refused_at >= ENABLE_RETRY:
+                self._retry_enable = False  # asked again while still steadily active
+                self.request_enable()
             if self.drive_enabled is False:
                 stale, key = "drives disabled (torque off, brakes on)", "drive_disabled"
         else:
@@ -345,8 +350,8 @@ class ControllerNode(Node):
             self.get_logger().warning(f"tick took {spent * 1e3:.1f} ms (> one period)", throttle_duration_sec=1.0)
 
     def request_enable(self) -> None:
-        """Once, when first steadily active: ask the bridge to enable (retried at 1 Hz while it
-        refuses)."""
+        """Once, when first steadily active: ask the bridge to enable (asked again ENABLE_RETRY after
+        each refusal, while still steadily active)."""
         if not self.enable_client.service_is_ready():
             self.enable_state = "waiting for the enable service"
             return
@@ -361,8 +366,9 @@ class ControllerNode(Node):
             self.get_logger().info(f"drive bridge enabled: {res.message}")
         else:
             self.enable_state = f"refused: {getattr(res, 'message', 'no answer')}"
-            self.get_logger().warning(f"enable {self.enable_state}; asking again in 1 s")
+            self.get_logger().warning(f"enable {self.enable_state}; asking again in {ENABLE_RETRY:g} s")
             self._retry_enable = True
+            self._refused_at = time.monotonic()
 
     def publish(self, now: float, tau: np.ndarray, detail) -> None:
         tau = np.where(np.isfinite(tau), tau, 0.0)  # never a NaN to an actuator
@@ -409,10 +415,7 @@ class ControllerNode(Node):
 
     # ---- diagnostics --------------------------------------------------------------------------
     def publish_diagnostics(self) -> None:
-        if self._retry_enable and bool(self.params["auto_enable"]):
-            self._retry_enable = False
-            self.request_enable()
-        elif self._enable_future is None and self.enable_state.startswith("waiting"):
+        if self._enable_future is None and self.enable_state.startswith("waiting"):
             self.request_enable()
         st = DiagnosticStatus(name=diagnostic_name("controller", self.get_namespace()), hardware_id="par4")
         stale = self.counts["stale_state"] + self.counts["stale_reference"]

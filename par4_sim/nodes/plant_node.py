@@ -205,7 +205,8 @@ class PlantNode(Node):
             return f"drive link: {self.plant.backend.fault}"
         if self.guard.in_conflict(time.monotonic()):
             return "commands come from more than one publisher"
-        if self.last_cmd is None or self.wd.missed > 0:
+        # A live stream by the watchdog's own standard, with a period to spare.
+        if self.last_cmd is None or self.wd.missed > max(0, self.wd.limit - 2):
             return "no valid command in the last period (start the controller first)"
         return ""
 
