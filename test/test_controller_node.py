@@ -149,6 +149,11 @@ def test_a_second_joint_state_source_is_refused_with_zero_torque(controller):
         time.sleep(0.5)  # a writer can see a reader before the reader knows the writer
         alone = run(2.0, spoof=False)
         assert sum(not np.allclose(m.data, 0.0) for m in alone) > 20  # controlling the one source
+        # Take every command still queued here for the states sent so far (a loaded probe lags, and
+        # those answers would otherwise count as answers to the spoofed phase).
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            rclpy.spin_once(node, timeout_sec=0.01)
         both = run(2.0, spoof=True)
         assert len(both) > 20 and all(np.allclose(m.data, 0.0) for m in both[2:])
         deadline = time.monotonic() + WAIT
