@@ -474,6 +474,7 @@ def explained(trip: float, stalls: list[tuple[float, float]], watchdog: int, per
 
 
 def nominal(seconds: float, runs: int, probe: Probe, out: Path) -> None:
+    from par4_control.config import sample_time
     from par4_tools.graph import GraphConfig
     from par4_tools.launch import run_graph
 
@@ -505,7 +506,7 @@ def nominal(seconds: float, runs: int, probe: Probe, out: Path) -> None:
         late = int(plant.get("late_commands", "0"))
         trips = max(int(plant.get("watchdog_trips", "0")), trips_log)
         excused = int(plant.get("excused_periods", "0"))
-        wd, period = int(plant.get("watchdog_periods", "3")), 0.005
+        wd, period = int(plant.get("watchdog_periods", "3")), sample_time()
         by_host = sum(explained(t, gaps, wd, period) for t in trip_at)
         totals.update(ticks=ticks, late=late, trips=trips, by_host=by_host, excused=excused, over5=over5,
                       over10=over10)

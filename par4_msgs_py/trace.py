@@ -26,6 +26,8 @@ STATE_OUT = 5  # a joint state was published (plant)
 DISABLE = 6  # the drives were turned off (plant)
 GC_START = 7  # a garbage collection began (generation in the sequence column)
 GC_STOP = 8  # ... and ended
+NAMES = {TICK: "TICK", STATE_IN: "STATE_IN", CMD_OUT: "CMD_OUT", CMD_IN: "CMD_IN", STATE_OUT: "STATE_OUT",
+         DISABLE: "DISABLE", GC_START: "GC_START", GC_STOP: "GC_STOP"}
 CAPACITY = 1 << 20
 
 

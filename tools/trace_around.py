@@ -17,8 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-NAMES = {1: "TICK", 2: "STATE_IN", 3: "CMD_OUT", 4: "CMD_IN", 5: "STATE_OUT", 6: "DISABLE", 7: "GC_START",
-         8: "GC_STOP"}
+from par4_msgs_py.trace import DISABLE, GC_START, GC_STOP, NAMES
 
 
 def main() -> int:
@@ -35,7 +34,7 @@ def main() -> int:
     t0 = traces["P"]["rows"][0, 1]
     offset = int(traces["P"]["clock_offset_ns"])
     rows = traces["P"]["rows"]
-    centres = args.at or [(t - t0) / 1e6 for t in rows[rows[:, 0] == 6, 1]]
+    centres = args.at or [(t - t0) / 1e6 for t in rows[rows[:, 0] == DISABLE, 1]]
     for centre in centres:
         lo, hi = centre - args.before, centre + args.after
         events = sorted((r[1], who, r) for who, tr in traces.items() for r in tr["rows"]
@@ -43,7 +42,7 @@ def main() -> int:
         print(f"--- around {centre:.3f} ms")
         for mono, who, r in events:
             info = (f"  src {(r[2] - offset - t0) / 1e6:10.3f} rcv {(r[3] - offset - t0) / 1e6:10.3f} seq {r[4]}"
-                    if r[2] else f"  generation {r[4]}" if r[0] in (7, 8) else "")
+                    if r[2] else f"  generation {r[4]}" if r[0] in (GC_START, GC_STOP) else "")
             print(f"{who} {(mono - t0) / 1e6:10.3f} {NAMES.get(int(r[0]), r[0]):9s}{info}")
     return 0
 
