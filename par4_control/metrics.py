@@ -76,10 +76,11 @@ def rms(x: np.ndarray) -> np.ndarray:
 
 
 def saturation_fraction(tau: np.ndarray, limit: float | np.ndarray, rel_tol: float = 1e-9) -> np.ndarray:
-    """Fraction of samples with |tau| at (or beyond) the torque limit, per joint."""
+    """Fraction of samples with |tau| at (or beyond) the torque limit, per joint; NaN for a joint
+    whose limit is unknown (NaN)."""
     a = np.abs(_cols(tau))
     lim = np.broadcast_to(np.asarray(limit, dtype=float), a.shape[1:])
-    sat = np.where(np.isfinite(a), a >= lim * (1.0 - rel_tol), np.nan)
+    sat = np.where(np.isfinite(a) & ~np.isnan(lim), a >= lim * (1.0 - rel_tol), np.nan)
     return _finite_mean(sat)
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import yaml
 
-from par4_control.config import find_params_file, load_node_params
+from par4_control.config import find_params_file, load_node_params, sample_time
 from par4_control.controllers import GAIN_SET
 from par4_msgs_py.wiring import CELL_NAMESPACE, EXECUTABLES, GRAPH_NODES, cell_namespace, cell_remaps
 
@@ -115,8 +115,29 @@ def run_metadata(cfg: GraphConfig, **extra: str) -> dict[str, str]:
     params = load_node_params("controller", cfg.params_file)
     if cfg.controller:
         params["controller_type"] = cfg.controller
-    return {"scenario": cfg.scenario or "nominal", "controller": str(params["controller_type"]),
-            "gains": json.dumps({k: params[k] for k in GAIN_SET}), "mode": cfg.mode, **extra}
+    return {"scenario": cfg.scenario or "nominal", "case": scenario_case(cfg.scenario),
+            "controller": str(params["controller_type"]),
+            "gains": json.dumps({k: params[k] for k in GAIN_SET}), "mode": cfg.mode,
+            **run_limits(cfg.params_file), **extra}
+
+
+def scenario_case(scenario: str | None) -> str:
+    """The case a run belongs to, from its scenario: the file's stem (config/scenarios/case2_payload.yaml
+    -> case2_payload), "nominal" without one. The report names a bag's case from this, not its folder."""
+    return Path(scenario).stem if scenario else "nominal"
+
+
+def run_limits(params_file: str | None = None) -> dict[str, str]:
+    """The limits the report measures and plots against, as they were at record time (a later edit
+    of config/ must not change what an old bag's report says): the controller's torque limit, the
+    drives' peak torque, the joint limits and the control period. JSON values, SI units."""
+    ctrl, plant = load_node_params("controller", params_file), load_node_params("plant", params_file)
+    peak = float(plant["drive.torque_per_volt"]) * float(plant["drive.command_full_scale"])
+    return {"torque_limit": json.dumps([float(v) for v in ctrl["torque_limit"]]),
+            "drive_peak_torque": json.dumps(peak),
+            "joint_limits": json.dumps({"q_min": [float(v) for v in plant["limits.q_min"]],
+                                        "q_max": [float(v) for v in plant["limits.q_max"]]}),
+            "sample_time": json.dumps(sample_time(params_file))}
 
 
 def build(cfg: GraphConfig) -> list[NodeSpec]:

@@ -20,13 +20,13 @@ Lockstep bags carry sim time, in which these figures do not exist: `analyse` say
 
 from __future__ import annotations
 
+import json
 import struct
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from par4_control.config import sample_time
 from par4_msgs_py.wiring import CONTROLLER_STATE_LAYOUT, CONTROLLER_STATE_ROWS, TOPICS, diagnostic_name
 
 from . import bag
@@ -58,6 +58,8 @@ class Timing:
     latency: np.ndarray = field(default_factory=lambda: np.zeros(0))
     period_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     period: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    sample_time: float = float("nan")  # s, the control period of the run (see recorded_period)
+    sample_time_source: str = ""
 
     @property
     def no_fresh_per_10k(self) -> float:
@@ -72,6 +74,20 @@ def kind(custom: Mapping[str, str]) -> str:
     if custom.get("par4.publish_time") == "source_timestamp":
         return "realtime"
     return "unknown"
+
+
+def recorded_period(custom: Mapping[str, str], stamps_ns: np.ndarray) -> tuple[float, str]:
+    """(control period in s, where it came from): the bag's own `sample_time` (written at record
+    time), else the median spacing of the plant's state stamps (the plant stamps every period), so
+    an old bag is judged by its own period, never by what config/ says today."""
+    try:
+        return float(json.loads(custom["sample_time"])), "the bag's metadata"
+    except (KeyError, ValueError, TypeError):
+        pass
+    d = np.diff(np.unique(stamps_ns))
+    if d.size:
+        return float(np.median(d)) * 1e-9, "the median spacing of the plant's state stamps (not in the bag's metadata)"
+    return float("nan"), "unknown (not in the bag's metadata, too few states)"
 
 
 def header_stamp_ns(data: bytes) -> int:
@@ -112,6 +128,7 @@ def analyse(msgs: Iterable[bag.RawMessage], custom: Mapping[str, str]) -> Timing
     js_seq = np.array([m.sequence for m in states], np.int64)
     js_stamp = np.array([header_stamp_ns(m.data) for m in states], np.int64)
     t0 = js_pub[0]
+    out.sample_time, out.sample_time_source = recorded_period(custom, js_stamp)
     out.receive_delay_ms = tuple(_pct((np.array([m.log_time_ns for m in states]) - js_pub) * 1e-6, q)
                                  for q in (50, 99))
     consecutive = (np.diff(js_seq) == 1) if np.all(js_seq > 0) else np.ones(js_seq.size - 1, bool)
@@ -125,7 +142,7 @@ def analyse(msgs: Iterable[bag.RawMessage], custom: Mapping[str, str]) -> Timing
     cmds = sorted(by[CMD], key=lambda m: (m.publish_time_ns, m.sequence))
     cmd_pub = np.array([m.publish_time_ns for m in cmds], np.int64)
     cmd_seq = np.array([m.sequence for m in cmds], np.int64)
-    pairs = _pair(cmds, by[CS])
+    pairs = _pair(cmds, by[CS], out.sample_time)
     order = np.argsort(js_stamp, kind="stable")
     stamps_sorted = js_stamp[order]
     lat_t, lat = [], []
@@ -162,7 +179,7 @@ def analyse(msgs: Iterable[bag.RawMessage], custom: Mapping[str, str]) -> Timing
     return out
 
 
-def _pair(cmds: list[bag.RawMessage], states: list[bag.RawMessage]) -> list[tuple[int, float]]:
+def _pair(cmds: list[bag.RawMessage], states: list[bag.RawMessage], period_s: float) -> list[tuple[int, float]]:
     """(command send time, tick time of its controller state) per command that has one."""
     ticks: list[tuple[int, int, float]] = []  # (sequence, send time, tick time)
     for m in states:
@@ -186,7 +203,7 @@ def _pair(cmds: list[bag.RawMessage], states: list[bag.RawMessage]) -> list[tupl
     cmd_pub = np.array([c.publish_time_ns for c in cmds], np.int64)
     cmd_pub.sort()
     out = []
-    period_ns = sample_time() * 1e9
+    period_ns = period_s * 1e9
     for _, pub, tick in ticks:
         i = int(np.searchsorted(cmd_pub, pub, side="right")) - 1
         if i >= 0 and pub - cmd_pub[i] < period_ns:

@@ -87,18 +87,20 @@ def test_graph_moves_every_node_and_keys_its_params_by_full_name(tmp_path):
 
 
 # ---- two cells on one domain -------------------------------------------------------------------
-def _launch(name: str, mode: str, out: Path, env: dict[str, str]) -> subprocess.Popen:
+def _launch(name: str, mode: str, out: Path, env: dict[str, str], params: Path | None = None) -> subprocess.Popen:
     controller, scenario = CELLS[name]
     cmd = [sys.executable, "-m", "par4_tools.cli", "launch", "--namespace", name, "--mode", mode,
            "--controller", controller, "--duration", str(DURATION), "--bag", str(out / name),
            "--log-dir", str(out / f"{name}_logs"), "--timeout", str(TIMEOUT)]
     if scenario:
         cmd += ["--scenario", scenario]
+    if params is not None:
+        cmd += ["--params", str(params)]
     return subprocess.Popen(cmd, env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
-def _run(names: tuple[str, ...], mode: str, out: Path, env: dict[str, str]) -> None:
-    procs = {n: _launch(n, mode, out, env) for n in names}  # at once: side by side
+def _run(names: tuple[str, ...], mode: str, out: Path, env: dict[str, str], params: Path | None = None) -> None:
+    procs = {n: _launch(n, mode, out, env, params) for n in names}  # at once: side by side
     for n, p in procs.items():
         text, _ = p.communicate(timeout=TIMEOUT + 60)
         assert p.returncode == 0, f"{n}: {text[-3000:]}"
@@ -173,18 +175,53 @@ def _plant_status(path: Path, name: str) -> dict[str, str]:
     return last
 
 
+def _disturbed(path: Path, name: str, status: dict[str, str]) -> str:
+    """Why a real-time cell could not show that it was in control through no fault of the other
+    cell's (the machine's, on 2 cores running both graphs): a watchdog trip, or a plan that reached
+    the controller after its path had begun. "" when undisturbed."""
+    if status.get("watchdog_trips", "0") != "0":
+        return f"{name}: watchdog tripped ({status.get('disable_reason', '')})"
+    run = analyse_bag(path)
+    late = any(w.startswith("no tick within the planned trajectory") for w in run.warnings)
+    if late or run.metrics is None or not np.all(np.isfinite(run.tracking_rmse_deg)):
+        return f"{name}: no control output inside the path ({run.idle_ticks} idle ticks; {run.warnings})"
+    return ""
+
+
 def test_two_realtime_cells_side_by_side_are_each_in_control(tmp_path, ros_env):
-    _run(tuple(CELLS), "realtime", tmp_path, ros_env)
-    for name in CELLS:
-        path = tmp_path / name
-        status = _plant_status(path, name)
-        # Cross-talk would be a second command stream at a plant: its guard would refuse (torque off).
-        assert status["source_conflicts"] == "0" and status["refused_source"] == "0", (name, status)
-        assert status["command_publishers"] == f"/{name}/controller", (name, status)
-        enabled = [m.data for m in bag.read_all(path)[wiring.topic_name("drive_enabled", name)]]
-        assert True in enabled, name
-        metrics = analyse_bag(path)
-        assert np.all(np.isfinite(metrics.tracking_rmse_deg)) and metrics.tracking_rmse_deg.max() < 5.0, name
+    """Each real-time cell is driven by its own controller only, and tracks its path.
+
+    The machine runs both graphs (ten nodes, two recorders) on its 2 cores; a host stall there
+    trips a watchdog (correctly: the watchdog has its own tests). So this test runs the cells with
+    the watchdog at its longest (20 periods) and, when a cell was still disturbed by the machine
+    (a trip, a plan late for its path), runs the pair once more; cross-talk is judged every time."""
+    doc = yaml.safe_load((REPO / "config" / "par4.yaml").read_text())
+    doc["plant"]["ros__parameters"]["watchdog_periods"] = 20
+    params = tmp_path / "par4_long_watchdog.yaml"
+    params.write_text(yaml.safe_dump(doc))
+    disturbed: list[str] = []
+    for attempt in range(2):
+        out = tmp_path / f"attempt{attempt}"
+        _run(tuple(CELLS), "realtime", out, ros_env, params)
+        disturbed = []
+        for name in CELLS:
+            path = out / name
+            status = _plant_status(path, name)
+            # Cross-talk would be a second command stream at a plant: its guard would refuse (torque off).
+            assert status["source_conflicts"] == "0" and status["refused_source"] == "0", (name, status)
+            assert status["command_publishers"] == f"/{name}/controller", (name, status)
+            assert status["watchdog_periods"] == "20", status  # the test's setting reached each plant
+            enabled = [m.data for m in bag.read_all(path)[wiring.topic_name("drive_enabled", name)]]
+            assert True in enabled, name
+            if why := _disturbed(path, name, status):
+                disturbed.append(why)
+                continue
+            metrics = analyse_bag(path)
+            assert metrics.case == (Path(CELLS[name][1]).stem if CELLS[name][1] else "nominal"), metrics.case
+            assert metrics.tracking_rmse_deg.max() < 5.0, (name, metrics.tracking_rmse_deg)
+        if not disturbed:
+            return
+    pytest.fail(f"the machine disturbed the real-time pair twice: {disturbed}")
 
 
 # ---- bags of a namespaced cell, offline ------------------------------------------------------------

@@ -93,6 +93,9 @@ def write_run(path: Path, case: str | None, controller: str, custom: bool = True
     q = q_d - e
     tau = np.where((np.arange(n) < n // 2)[:, None], TAU, 0.0)
     meta = {"case": case, "controller": controller, "torque_limit": json.dumps(LIMIT)} if custom else {}
+    if custom and case is None:  # the case from the scenario the bag names, as `par4 launch` writes it
+        meta = {"scenario": "config/scenarios/case2_payload.yaml", "controller": controller,
+                "torque_limit": json.dumps(LIMIT)}
     with bag.BagWriter(path, meta, chunk_bytes=16 * 1024) as w:
         for key in ("controller_state", "platform_pose", "task_reference", "fault_state", "parameter_events"):
             w.add_topic(wiring.TOPICS[key].name, wiring.TOPICS[key].type, wiring.TOPICS[key].qos)
@@ -141,22 +144,32 @@ def bags(tmp_path_factory) -> Path:
     for ctrl in wiring.CONTROLLER_TYPES:
         write_run(root / f"c1_{ctrl}", "case1_nominal", ctrl)
     write_run(root / "case3_efficiency_loss_spd_tde", "case3_efficiency_loss", "spd_tde")
-    write_run(root / "case2_payload_spd", None, "spd", custom=False)  # grouped by its folder name
+    # No metadata at all: a folder name that looks like a case is not trusted (issue 10, item 5).
+    write_run(root / "case2_payload_spd", None, "spd", custom=False)
+    # The scenario in its metadata names the case, whatever the folder is called.
+    write_run(root / "renamed_by_hand", None, "pd")
     return root
 
 
 def test_rmse_matches_analytic_values(bags):
     runs = report.analyse_bags([bags])
-    assert len(runs) == 5
+    assert len(runs) == 6
     for r in runs:
         np.testing.assert_allclose(r.tracking_rmse_deg, analytic_tracking_deg(r.controller), rtol=1e-9)
         np.testing.assert_allclose(r.sync_rmse_deg, analytic_sync_deg(r.controller), rtol=1e-9)
         assert r.idle_ticks == IDLE and r.metrics.samples == int(DURATION * RATE)
         np.testing.assert_allclose(r.metrics.max_tracking_error, AMP[r.controller] * SCALE, rtol=1e-3)
     by_name = {r.path.name: r for r in runs}
-    folder = by_name["case2_payload_spd"]
-    assert (folder.case, folder.controller) == ("case2_payload", "spd")
-    np.testing.assert_allclose(folder.metrics.rms_torque, np.abs(TAU) / np.sqrt(2), rtol=1e-12)
+    bare = by_name["case2_payload_spd"]  # no metadata: case unknown, law from its controller_state codes
+    assert (bare.case, bare.controller) == ("unknown", "spd")
+    assert any("names no scenario" in w for w in bare.warnings)
+    np.testing.assert_allclose(bare.metrics.rms_torque, np.abs(TAU) / np.sqrt(2), rtol=1e-12)
+    # Its torque limit is not in the bag: saturation is not reported, rather than taken from config/.
+    assert np.all(np.isnan(bare.metrics.saturation)) and np.all(np.isnan(bare.torque_limit))
+    assert any("no torque_limit" in w for w in bare.warnings)
+    renamed = by_name["renamed_by_hand"]
+    assert (renamed.case, renamed.controller) == ("case2_payload", "pd")
+    np.testing.assert_allclose(renamed.metrics.saturation, [0.5, 0.0, 0.5, 0.0])
     pd = by_name["c1_pd"]
     np.testing.assert_allclose(pd.metrics.saturation, [0.5, 0.0, 0.5, 0.0])
     assert [e.kind for e in pd.data.events] == ["fault", "parameter"]
@@ -174,10 +187,10 @@ def test_report_files(bags, tmp_path):
         rows = list(csv.reader(f))
     assert rows[0] == ["case", "controller", "metric", "index", "rmse_deg"]
     body = rows[1:]
-    assert len(body) == 5 * 8
+    assert len(body) == 6 * 8
     keys = {(c, ctrl, m, int(i)) for c, ctrl, m, i, _ in body}
     expected_runs = [("case1_nominal", c) for c in wiring.CONTROLLER_TYPES] + [
-        ("case3_efficiency_loss", "spd_tde"), ("case2_payload", "spd")]
+        ("case3_efficiency_loss", "spd_tde"), ("unknown", "spd"), ("case2_payload", "pd")]
     assert keys == {(c, ctrl, m, i) for c, ctrl in expected_runs for m in ("tracking", "sync")
                     for i in range(1, 5)}
     for _case, ctrl, m, i, v in body:
@@ -185,7 +198,7 @@ def test_report_files(bags, tmp_path):
         assert float(v) == pytest.approx(ref[int(i) - 1], rel=1e-7)
 
     figures = sorted((out / "figures").glob("*.png"))
-    assert len(figures) == 3 * 5  # per case: joints, tracking, sync, control, xy
+    assert len(figures) == 4 * 5  # per case (the bare bag's is "unknown"): joints, tracking, sync, control, xy
     for f in figures:
         assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f.stat().st_size > 1000
 
@@ -195,6 +208,9 @@ def test_report_files(bags, tmp_path):
     assert "Tables 7-8" in text and "identical" in text and "not compared" in text
     assert "alpha_1=0.85" in text and "kp: [1, 2, 3, 4]" in text
     assert "SPD-TDE < SPD < PD (paper: SPD-TDE < SPD < PD)" in text
+    # The limits come from each bag, and a bag without them says so.
+    assert "recorded with the run: torque limit 1 N·m" in text
+    assert "the bag records no torque_limit (custom_data): saturation not reported" in text
     for f in figures:
         assert f"figures/{f.name}" in text
 
@@ -228,7 +244,7 @@ def test_without_controller_state_q_d_comes_from_the_reference(tmp_path):
     e = errors("pd", t)
     order = [2, 0, 3, 1]  # the plant may list its joints in any order
     path = tmp_path / "case1_nominal_pd"
-    with bag.BagWriter(path) as w:
+    with bag.BagWriter(path, {"scenario": "config/scenarios/case1_nominal.yaml", "controller": "pd"}) as w:
         for key in ("joint_states", "reference"):
             w.add_topic(wiring.TOPICS[key].name, wiring.TOPICS[key].type, wiring.TOPICS[key].qos)
         points = [T["trajectory_msgs/msg/JointTrajectoryPoint"](
@@ -251,17 +267,19 @@ def test_without_controller_state_q_d_comes_from_the_reference(tmp_path):
 
 # sha256 of report.md and metrics.csv from the bags above, made by the report before its split into
 # decode / align / compute / tables / plots (main 874bd14): the split changed no byte of either.
-BEFORE_SPLIT = {"report.md": "be98ada9cfe0f4c85516767bf10ed43c235776cb5dad40d4d2ff6ca45b35a99a",
-                "metrics.csv": "7c2895cbb48a645bfd7af68127730c7fefcb4bebdd9db4a55d1564069414ee82"}
+# The report's bytes for the bags above; they change only on purpose (last: issue 10 item 5, the
+# case and limits from each bag's metadata, 2026-12-21).
+REPORT_DIGESTS = {"report.md": "2f550071193bd7872763b4298e85f6dd7bd49232808981e8cd2d782e77c36fb3",
+                  "metrics.csv": "ab25c8967ebadaee829574cc0dd838da7f60a9648f94fe66b1357a3e0db175c3"}
 
 
-def test_report_is_byte_identical_to_before_the_split(bags, tmp_path):
+def test_report_bytes_are_pinned(bags, tmp_path):
     import hashlib
 
     out = tmp_path / "out"
     assert report.main([str(bags), "--out", str(out)]) == 0
-    got = {name: hashlib.sha256((out / name).read_bytes()).hexdigest() for name in BEFORE_SPLIT}
-    assert got == BEFORE_SPLIT
+    got = {name: hashlib.sha256((out / name).read_bytes()).hexdigest() for name in REPORT_DIGESTS}
+    assert got == REPORT_DIGESTS
 
 
 def test_report_is_split_by_concern_and_decodes_joint_states_through_convert():

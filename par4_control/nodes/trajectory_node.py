@@ -131,9 +131,11 @@ class TrajectoryGenerator(Node):
         if why:
             self.refuse(why)
             return
-        start = self.get_clock().now() + rclpy.duration.Duration(seconds=float(self.params["start_delay"]))
         ref = trajectory_msg(JOINT_NAMES, self.plan.t, q, qd, qdd)
         task = trajectory_msg(POSE_NAMES, self.plan.t, self.plan.pose, self.plan.vel, self.plan.acc)
+        # The start is taken once the messages are built (a loaded machine takes a while over 2 x 401
+        # points), so start_delay is the time the readers really have before the path begins.
+        start = self.get_clock().now() + rclpy.duration.Duration(seconds=float(self.params["start_delay"]))
         ref.header.stamp = task.header.stamp = start.to_msg()
         self.ref_pub.publish(ref)
         self.task_pub.publish(task)

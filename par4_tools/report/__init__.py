@@ -6,8 +6,12 @@ the tick time); /par4/platform_pose and /par4/task_reference give the XY path, /
 and /parameter_events the events marked on the time axis. Without controller_state (a bag of the
 plant alone) q comes from /par4/joint_states and q_d from /par4/reference.
 
-Bags group by custom_data "case" and "controller", else the folder name `<case>_<controller>`,
-else "run". Outputs: DIR/report.md, DIR/metrics.csv (case,controller,metric,index,rmse_deg) and
+Bags group by what they say of themselves, never by their folder's name: custom_data "case" (else
+the stem of its "scenario": config/scenarios/case2_payload.yaml -> case2_payload; a bag naming
+neither is case "unknown", said so) and "controller" (else the law code in its controller_state).
+The limits it measures against (torque limit: time in saturation; control period: the timing) are
+the ones the bag recorded (graph.run_limits); a bag without them is reported as such, not filled
+from today's config/. Outputs: DIR/report.md, DIR/metrics.csv (case,controller,metric,index,rmse_deg) and
 DIR/figures/*.png. A bag killed before closing (it needs `par4 bag repair`) is read as repair would
 make it, in memory (bag.recover: every complete chunk), and never modified; the report says so.
 

@@ -28,31 +28,55 @@ def _read(path: Path) -> tuple[RunData, dict[str, str], list[str], timing.Timing
     return data, custom, warnings, timing.analyse(msgs, custom)
 
 
-def _split_name(name: str) -> tuple[str | None, str | None]:
-    """'<case>_<controller>' -> (case, controller); the longest controller suffix wins."""
-    for ctrl in sorted(CONTROLLER_TYPES, key=len, reverse=True):
-        if name.endswith("_" + ctrl) and len(name) > len(ctrl) + 1:
-            return name[: -len(ctrl) - 1], ctrl
-    return None, None
+def _case(custom: dict[str, str], warnings: list[str]) -> str:
+    """The run's case from the bag's metadata: its `case`, else its scenario's file stem; never the
+    bag's folder name (a renamed or moved bag keeps its case)."""
+    if custom.get("case"):
+        return custom["case"]
+    if custom.get("scenario"):
+        return Path(custom["scenario"]).stem
+    warnings.append("the bag names no scenario (custom_data `scenario`): its case is unknown")
+    return "unknown"
 
 
-def _torque_limit(custom: dict[str, str]) -> np.ndarray:
+def _torque_limit(custom: dict[str, str], warnings: list[str]) -> np.ndarray:
+    """The controller's torque limit as recorded with the run; without it, saturation is not
+    reported (NaN), rather than judged against whatever config/ says today."""
     if "torque_limit" in custom:
-        return np.broadcast_to(np.asarray(json.loads(custom["torque_limit"]), float), (N_JOINTS,)).copy()
-    try:
-        from par4_control.config import load_node_params
+        try:
+            return np.broadcast_to(np.asarray(json.loads(custom["torque_limit"]), float), (N_JOINTS,)).copy()
+        except (ValueError, TypeError) as exc:
+            warnings.append(f"the bag's torque_limit {custom['torque_limit']!r} is unreadable ({exc})")
+    else:
+        warnings.append("the bag records no torque_limit (custom_data): saturation not reported")
+    return np.full(N_JOINTS, np.nan)
 
-        return np.asarray(load_node_params("controller")["torque_limit"], float)
-    except Exception:
-        return np.full(N_JOINTS, np.inf)
+
+def recorded_limits(custom: dict[str, str]) -> str | None:
+    """The limits the bag says it ran under (graph.run_limits), in the paper's units for reading."""
+    parts = []
+    try:
+        if "torque_limit" in custom:
+            limit = np.atleast_1d(json.loads(custom["torque_limit"]))
+            parts.append("torque limit " + " ".join(f"{v:g}" for v in limit) + " N·m")
+        if "drive_peak_torque" in custom:
+            parts.append(f"drive peak {float(json.loads(custom['drive_peak_torque'])):g} N·m")
+        if "joint_limits" in custom:
+            lim = json.loads(custom["joint_limits"])
+            lo, hi = np.degrees(lim["q_min"]), np.degrees(lim["q_max"])
+            parts.append("joints " + " ".join(f"[{a:.1f}, {b:.1f}]" for a, b in zip(lo, hi, strict=True)) + " deg")
+        if "sample_time" in custom:
+            parts.append(f"T = {1e3 * float(json.loads(custom['sample_time'])):g} ms")
+    except (ValueError, TypeError, KeyError) as exc:
+        parts.append(f"(unreadable limits in the bag's metadata: {exc})")
+    return ", ".join(parts) or None
 
 
 def analyse_bag(path: str | Path) -> RunMetrics:
     path = Path(path)
     data, custom, warnings, loop_timing = _read(path)
-    folder_case, folder_ctrl = _split_name(path.name)
-    case = custom.get("case") or folder_case or "run"
-    controller = custom.get("controller") or folder_ctrl
+    case = _case(custom, warnings)
+    controller = custom.get("controller")
     codes = np.unique(data.codes[np.isfinite(data.codes)]).astype(int)
     if not controller and codes.size == 1 and 0 <= codes[0] < len(CONTROLLER_TYPES):
         controller = CONTROLLER_TYPES[codes[0]]
@@ -64,7 +88,7 @@ def analyse_bag(path: str | Path) -> RunMetrics:
     idle = int((~active).sum())
     for name in ("t", "q_d", "q", "tau", "codes"):
         setattr(data, name, getattr(data, name)[active])
-    limit = _torque_limit(custom)
+    limit = _torque_limit(custom, warnings)
     inside = np.ones(data.t.size, bool)
     if data.window is not None:
         inside = (data.t >= data.window[0] - 1e-9) & (data.t <= data.window[1] + 1e-9)

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 
-from par4_control.config import sample_time
 from par4_msgs_py.wiring import N_JOINTS, SYNC_PAIRS
 
 from .model import NAMES, RunMetrics
@@ -31,7 +30,9 @@ def draw_timing(r: RunMetrics, fig_dir: Path) -> Path:
     ax_lat.set_ylabel("state -> command (ms)")
     ax_lat.legend(fontsize=7, loc="upper right")
     ax_per.plot(t.period_t, t.period, ".", ms=2, color="black")
-    ax_per.axhline(1e3 * sample_time(), color="grey", ls="--", lw=0.8)
+    if np.isfinite(t.sample_time):  # the run's own period (the bag's metadata), not today's config
+        ax_per.axhline(1e3 * t.sample_time, color="grey", ls="--", lw=0.8, label=f"T = {1e3 * t.sample_time:g} ms")
+        ax_per.legend(fontsize=7, loc="upper right")
     ax_per.set_ylabel("control period (ms)")
     ax_per.set_xlabel("time since the first state in the bag (s)")
     for ax in (ax_lat, ax_per):

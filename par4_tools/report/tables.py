@@ -13,6 +13,7 @@ from par4_control import metrics as M
 from par4_msgs_py.wiring import CONTROLLER_TYPES, N_JOINTS, SYNC_PAIRS
 
 from .. import timing
+from .compute import recorded_limits
 from .model import NAMES, RunMetrics
 from .plots import draw_case, draw_timing
 
@@ -134,6 +135,8 @@ def write_report(runs: Sequence[RunMetrics], out_dir: str | Path) -> Path:
         lines.append("")
         for r in group:
             notes = [f"  - {w}" for w in r.warnings]
+            if (limits := recorded_limits(r.custom_data)) is not None:
+                notes.append(f"  - recorded with the run: {limits}")
             if r.idle_ticks:
                 notes.append(f"  - {r.idle_ticks} ticks without control output left out")
             notes += [f"  - t = {e.t:.3f} s {e.kind}: {e.label}" for e in r.data.events]
@@ -177,6 +180,8 @@ def timing_section(runs: Sequence[RunMetrics], fig_dir: Path) -> list[str]:
             f"{_ms(t.no_fresh_per_10k, '.1f')} ({t.no_fresh} of {t.judged})", trips,
             " / ".join(_ms(v) for v in t.receive_delay_ms),
             f"{t.missing.get(timing.JS, 0)}, {t.missing.get(timing.CMD, 0)}"]))
+        if t.sample_time_source != "the bag's metadata":
+            notes.append(f"- `{r.path.name}`: control period {_ms(1e3 * t.sample_time)} ms from {t.sample_time_source}")
         if t.unanswered:
             notes.append(f"- `{r.path.name}`: {t.unanswered} commands answer no state in the bag "
                          "(the controller's own timer: no fresh state)")
