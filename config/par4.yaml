@@ -143,6 +143,9 @@ plant:
       # Above the largest watchdog_periods (20), the plant node's own (primary) guard, so a watchdog
       # setting is always what acts while the node lives: 25 periods = 125 ms.
       command_timeout_periods: 25
+      # As on the testbench, the run starts on the trajectory at rest with the servos holding the
+      # platform: the first state reports their holding torque (G(q) on the DAC grid) as effort.
+      start_held: true
     can:                        # backend can: the drive bridge to the cell's two STM32 boards (README, decisions: CAN)
       interface: socketcan      # python-can interface: socketcan on the cell; udp_multicast (host only) for the emulated cell
       channel: can0             # socketcan: the link; udp_multicast: "GROUP[:PORT]"

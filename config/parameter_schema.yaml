@@ -221,6 +221,8 @@ plant:
                          description: "encoder counts per motor revolution (x gear_ratio at the joint)"}
   drive.transport_delay_steps: {type: integer, unit: periods, range: "[0, 100]", read_only: true,
                                 description: "periods between a command and its torque"}
+  drive.start_held: {type: bool, unit: "-", read_only: true,
+                     description: "the run starts held at rest by the servos: the first state's effort is their holding torque (lockstep; real time starts on the brakes)"}
   drive.command_timeout_periods: {type: integer, unit: periods, range: "[1, 100]", read_only: true,
                                   description: "the drives' own timeout: a latched command drives at most this many periods without a fresh one (above watchdog_periods)"}
   can.interface: {type: string, unit: "-", choices: [socketcan, udp_multicast, virtual, slcan, pcan, kvaser], read_only: true,

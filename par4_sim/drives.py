@@ -76,6 +76,7 @@ class DriveParams:
     gear_ratio: float
     transport_delay_steps: int  # periods
     command_timeout_periods: int  # periods a latched command may drive without a fresh one
+    start_held: bool = False  # reset(): the servo holds the robot at rest (see SimBackend.reset)
 
     @staticmethod
     def from_params(params: dict[str, Any]) -> DriveParams:
@@ -88,6 +89,7 @@ class DriveParams:
                 gear_ratio=float(params["model.gear_ratio"]),
                 transport_delay_steps=int(d.get("transport_delay_steps", 0)),
                 command_timeout_periods=int(d["command_timeout_periods"]),
+                start_held=bool(d.get("start_held", False)),
             )
         except KeyError as exc:
             raise ConfigError(f"missing parameter {exc}") from exc
@@ -282,6 +284,11 @@ class SimBackend(DriveBackend):
         self.reset()
 
     def reset(self, pose: np.ndarray | None = None) -> None:
+        """At rest at `pose`, torque off. With drive.start_held (and the brakes released) the robot
+        is held there as the testbench's servos hold it before a run: until the first advance()
+        the effort read is the drives' holding torque, G(q) / alpha on the DAC's grid, so a TDE's
+        first tau(t - L) is the load the drives carry, not zero (it used to let the platform sag
+        0.2-0.4 deg before the estimator learnt the load)."""
         pose = self.initial_pose if pose is None else np.asarray(pose, dtype=float).reshape(4)
         ik = solve_ik(self.model.robot, pose)
         if not ik.ok[0]:
@@ -300,6 +307,15 @@ class SimBackend(DriveBackend):
         self._q_read = self._quantise(ik.q[0])
         self._qd_read = np.zeros(N_ACT)
         self._pose = self.model.configure(ik.q[0])
+        self._held = self.drive.start_held and not self._brake
+
+    def _holding_effort(self) -> tuple[np.ndarray, np.ndarray]:
+        """(effort, clipped) of drives holding the robot at rest where it is, with the faults in force."""
+        q = self.integrator.q
+        alpha = np.asarray(self._faults.alpha, dtype=float)
+        tau = self.model.gravity(q) / np.where(alpha > 0, alpha, 1.0)
+        self.model.configure(q, pose_hint=self._pose)  # back on the integrator's branch
+        return _condition(tau, self.drive)
 
     def apply(self, tau_cmd: np.ndarray) -> None:
         self._cmd, self._clipped = _condition(validate_command(tau_cmd), self.drive)
@@ -322,6 +338,7 @@ class SimBackend(DriveBackend):
         self._history.clear()
 
     def set_brake(self, engaged: bool) -> None:
+        self._held = self._held and not engaged  # the brakes carry the load now, not the servo
         if engaged and not self._brake:  # locked where it is: at rest from now on
             self.integrator.reset(self.integrator.q, pose_hint=self._pose)
             self._history.clear()
@@ -336,6 +353,7 @@ class SimBackend(DriveBackend):
         return self._cmd is not None and self._stale > self.drive.command_timeout_periods
 
     def advance(self) -> None:
+        self._held = False  # from now on the commands drive
         zero, unclipped = _ZERO, _NO_CLIP
         stale = self._stale + 1
         # Servo off, timed out or braked: zero output at once, and nothing left in flight.
@@ -382,6 +400,9 @@ class SimBackend(DriveBackend):
         self._q_read = np.array(q)
 
     def read(self) -> JointReading:
+        if self._held:  # computed when read: the faults in force at tick 0 (a payload) count
+            effort, saturated = self._holding_effort()
+            return JointReading(self._q_read.copy(), self._qd_read.copy(), effort, saturated)
         return JointReading(self._q_read.copy(), self._qd_read.copy(), self._effort.copy(), self._saturated.copy())
 
     @property

@@ -3,6 +3,8 @@ state's wire format."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -218,7 +220,9 @@ def test_reset_starts_at_rest_at_the_pose(plant: Plant) -> None:
     s = plant.reset(pose)
     assert s.t == 0.0 and s.tick == 0
     assert np.allclose(s.pose, pose, atol=1e-12) and np.array_equal(s.qd_true, np.zeros(4))
-    assert np.array_equal(s.effort, np.zeros(4))
+    # Held by the servos (drive.start_held, config/par4.yaml): the effort is their holding torque.
+    assert DRIVE.start_held
+    assert np.allclose(s.effort, plant.holding_torque(), atol=TAU_STEP) and np.all(s.effort != 0.0)
     with pytest.raises(ValueError):
         plant.reset(np.array([0.0, 0.0, -2.0, 0.0]))  # unreachable
     plant.reset()
@@ -328,3 +332,51 @@ def test_reset_keeps_the_brakes(plant: Plant) -> None:
         assert np.array_equal(b.q_true, s.q_true) and np.array_equal(b.effort, np.zeros(4))
     plant.set_brake(False)
     assert not np.array_equal(plant.step(np.full(4, 5.0)).q_true, s.q_true)
+
+
+def _plant(held: bool) -> Plant:
+    return Plant({**PARAMS, "drive.start_held": held}, seed=0)
+
+
+def test_a_held_start_reports_the_holding_torque_until_the_commands_drive() -> None:
+    """Issue 10, item 2: the run starts at rest with the servos holding the platform, so the first
+    state's effort (a TDE's first tau(t - L)) is the load they carry: G(q) on the DAC grid, with the
+    faults in force at tick 0 (a payload set after reset counts); it is the commands' from the first
+    period on. Without start_held the first effort is zero, as before."""
+    held, free = _plant(True), _plant(False)
+    s0 = held.reset()
+    g = held.holding_torque()
+    np.testing.assert_allclose(s0.effort, condition_command(g, DRIVE), atol=1e-12)
+    assert np.array_equal(free.reset().effort, np.zeros(4))
+    held.set_faults(FaultState(payload_mass=2.0))
+    loaded = held.state().effort
+    assert np.abs(loaded - s0.effort).max() > 0.5  # 2 kg more on the platform
+    np.testing.assert_allclose(loaded, held.holding_torque(), atol=TAU_STEP)
+    cmd = np.array([0.3, -0.2, 0.1, 0.0])
+    assert np.allclose(held.step(cmd).effort, cmd, atol=TAU_STEP)
+    assert np.array_equal(held.step(None).effort, np.zeros(4))
+    braked = _plant(True)
+    braked.set_brake(True)
+    assert np.array_equal(braked.reset().effort, np.zeros(4))  # the brakes hold it: the servo is off
+
+
+def test_a_held_start_keeps_the_platform_where_it_is(tmp_path) -> None:
+    """SPD-TDE asked to stay where the platform starts: from a held start it does not sag (its
+    estimator starts from the drives' holding torque); from a start without it the platform falls
+    under gravity before the estimator has learnt the load (issue 10: 0.2 deg in case 1)."""
+    import yaml
+
+    from par4_sim import offline
+
+    doc = yaml.safe_load((Path(__file__).resolve().parent.parent / "config" / "par4.yaml").read_text())
+    gen = doc["trajectory_generator"]["ros__parameters"]
+    gen["path"] = "point_to_point"
+    gen["point_to_point"] = {"goal": list(doc["plant"]["ros__parameters"]["initial_pose"]), "duration": 0.5}
+    sags = {}
+    for held in (True, False):
+        doc["plant"]["ros__parameters"]["drive"]["start_held"] = held
+        f = tmp_path / f"held_{held}.yaml"
+        f.write_text(yaml.safe_dump(doc))
+        run = offline.run("spd_tde", None, params_file=f)
+        sags[held] = float(np.degrees(np.abs(run.e)).max())
+    assert sags[True] < 0.01 < 0.05 < sags[False], sags  # measured: 0.002 and 0.093 deg
