@@ -110,7 +110,7 @@ controller:
     reentry_time: 1.0           # s over which the reference blends from the held pose back into the plan after the drives were off
     wait_for_subscribers: 1     # lockstep: command subscribers (plant, recorder) before the first command
     realtime_priority: 50       # real time: SCHED_FIFO priority of every thread (0 = off; falls back to nice -10)
-    auto_enable: true           # ask the drive bridge to enable (/par4/enable) once, when first active with a plan
+    auto_enable: true           # ask the drive bridge for its first enable (/par4/start) once, when first active with a plan
     gain_check:                 # poses (theta = 0) where the gain check evaluates the model's M(q): a grid
       grid_x: [-0.12, 0.0, 0.12]    # around the paper's working circle (z = -0.5 m, radius 0.1 m)
       grid_y: [-0.12, 0.0, 0.12]

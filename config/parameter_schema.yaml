@@ -173,7 +173,7 @@ controller:
   wait_for_subscribers: {type: integer, unit: subscribers, range: "[0, 16]", read_only: true,
                          description: "lockstep: command subscribers (plant, recorder) before the first command"}
   auto_enable: {type: bool, unit: "-", read_only: false,
-                description: "ask the drive bridge to enable (/par4/enable) once, when first active with a plan"}
+                description: "ask the drive bridge for its first enable (/par4/start) once, when first active with a plan; never past an e-stop or trip"}
   reentry_time: {type: double, unit: s, range: "[0, inf)", read_only: false,
                  description: "after the drives were off, the path resumes from rest, its time ramping up to full speed over this"}
   realtime_priority: {type: integer, unit: "-", range: "[0, 99]", read_only: true,

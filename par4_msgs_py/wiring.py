@@ -265,10 +265,18 @@ SERVICES: dict[str, Service] = {
     # Servo enable / emergency stop at the drive bridge: false = torque off and brakes at once,
     # latched until true; true = release into control if a single fresh command stream exists.
     "enable": Service(
-        f"{NAMESPACE}/enable", "std_srvs/srv/SetBool", "plant", ("controller (auto_enable)", "operator"),
+        f"{NAMESPACE}/enable", "std_srvs/srv/SetBool", "plant", ("operator",),
         "data: true = enable, false = e-stop (latched)",
     ),
+    # The controller's automatic first enable (auto_enable): granted only while the drives have
+    # never been enabled since the bridge started, so it can never undo an e-stop or a trip; only
+    # the operator's `enable` true releases a latch.
+    "start": Service(
+        f"{NAMESPACE}/start", "std_srvs/srv/Trigger", "plant", ("controller (auto_enable)",),
+        "first enable only; refused (message starts 'latched') once enabled or e-stopped before",
+    ),
 }
+START_LATCHED = "latched"  # the start service's refusal that no retry can change (the operator's turn)
 
 # Diagnostic status names (the `name` of a DiagnosticStatus on /diagnostics), per node.
 DIAGNOSTIC_NAMES = {"plant": "par4/plant", "controller": "par4/controller"}

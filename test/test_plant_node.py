@@ -17,7 +17,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from nodeproc import start_node, stop_node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_srvs.srv import SetBool
+from std_srvs.srv import SetBool, Trigger
 
 from par4_control.config import drive_resolution
 from par4_msgs_py.convert import msg_class, pack, qos_profile
@@ -290,6 +290,63 @@ def test_estop_bad_layouts_saturation_and_soft_limits(probe, ros_env):
     finally:
         out = stop_node(proc, 15)
     assert "torque off, brakes on: node stopping (signal SIGTERM)" in out
+
+
+def _start(probe: Probe, tries: int = 10):
+    """The controller's first enable (/par4/start, std_srvs/Trigger), asked again like it does when
+    the stream was not live yet."""
+    client = probe.node.create_client(Trigger, SERVICES["start"].name)
+    assert client.wait_for_service(timeout_sec=WAIT)
+    for _ in range(tries):
+        future = client.call_async(Trigger.Request())
+        assert probe.spin_until(future.done)
+        res = future.result()
+        if res.success or "last period" not in res.message:
+            return res
+        probe.spin_until(lambda: False, limit=0.1)
+    return res
+
+
+def test_the_controllers_start_never_undoes_an_estop_or_a_trip(probe, ros_env):
+    """An operator's e-stop given before the first enable stays latched against the controller's
+    automatic start (/par4/start), however often it asks; only the operator's enable releases it.
+    The start grants the first enable of a fresh bridge, and never one after a trip."""
+    proc = start_plant(ros_env, "clock_mode:=realtime", "watchdog_periods:=20")  # see above
+    try:
+        probe.answer = holding()
+        assert probe.spin_until(lambda: probe.answered >= 20)
+        assert probe.enable(False).success  # the operator's e-stop, before anything was enabled
+        for _ in range(3):
+            res = _start(probe)
+            assert not res.success and res.message.startswith("latched") and "e-stop" in res.message, res.message
+        n = len(probe.states)
+        assert probe.spin_until(lambda: len(probe.states) >= n + 20)
+        assert all(np.allclose(m.effort, 0.0) for m in probe.states[n:])  # still torque off
+        assert probe.spin_until(lambda: probe.plant_diag().get("enabled") == "false")
+        assert probe.enable().success  # the operator's release
+        assert probe.spin_until(lambda: np.allclose(probe.states[-1].effort, probe.answer, atol=0.05))
+        assert _start(probe).message == "already enabled"
+        # A trip after the first enable: latched against the start too.
+        probe.answer = None
+        assert probe.spin_until(lambda: "watchdog" in probe.plant_diag().get("disable_reason", ""))
+        probe.answer = holding()
+        assert probe.spin_until(lambda: probe.answered >= 20)
+        res = _start(probe)
+        assert not res.success and res.message.startswith("latched") and "watchdog" in res.message, res.message
+    finally:
+        stop_node(proc)
+
+
+def test_the_controllers_start_grants_a_fresh_bridges_first_enable(probe, ros_env):
+    proc = start_plant(ros_env, "clock_mode:=realtime", "watchdog_periods:=20")
+    try:
+        probe.answer = holding()
+        assert probe.spin_until(lambda: probe.answered >= 20)
+        res = _start(probe)
+        assert res.success, res.message
+        assert probe.spin_until(lambda: probe.plant_diag().get("enabled") == "true")
+    finally:
+        stop_node(proc)
 
 
 def test_a_changed_watchdog_is_honoured(probe, ros_env):

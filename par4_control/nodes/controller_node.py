@@ -40,7 +40,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.time import Time
-from std_srvs.srv import SetBool
+from std_srvs.srv import Trigger
 
 from par4_control.config import ConfigError, drive_resolution
 from par4_control.controllers import GAIN_SET, Controller, Gains
@@ -60,6 +60,7 @@ from par4_msgs_py.wiring import (
     JOINT_NAMES,
     LATEST,
     SERVICES,
+    START_LATCHED,
     TOPICS,
     diagnostic_name,
 )
@@ -137,7 +138,9 @@ class ControllerNode(Node):
         # Parameter services, the reference and the enable client live on the auxiliary thread.
         self.aux = AuxThread(self)
         subscription(self.aux.node, "reference", self.on_reference)
-        self.enable_client = self.aux.node.create_client(SetBool, SERVICES["enable"].relative)
+        # The first enable goes through the bridge's `start` service, which never releases a latch
+        # (an operator's e-stop before it, a trip): that is the operator's `enable` alone.
+        self.enable_client = self.aux.node.create_client(Trigger, SERVICES["start"].relative)
 
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.lockstep:
@@ -355,7 +358,7 @@ class ControllerNode(Node):
         if not self.enable_client.service_is_ready():
             self.enable_state = "waiting for the enable service"
             return
-        self._enable_future = self.enable_client.call_async(SetBool.Request(data=True))
+        self._enable_future = self.enable_client.call_async(Trigger.Request())
         self._enable_future.add_done_callback(self.on_enable_answer)
         self.enable_state = "requested"
 
@@ -364,6 +367,10 @@ class ControllerNode(Node):
         if res is not None and res.success:
             self.enable_state = f"granted: {res.message}"
             self.get_logger().info(f"drive bridge enabled: {res.message}")
+        elif res is not None and res.message.startswith(START_LATCHED):
+            # Latched at the bridge: asking again cannot change it, the operator must re-enable.
+            self.enable_state = f"refused: {res.message}"
+            self.get_logger().warning(f"enable {self.enable_state}; not asking again")
         else:
             self.enable_state = f"refused: {getattr(res, 'message', 'no answer')}"
             self.get_logger().warning(f"enable {self.enable_state}; asking again in {ENABLE_RETRY:g} s")

@@ -53,7 +53,7 @@ from rclpy.node import Node
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Bool
-from std_srvs.srv import SetBool
+from std_srvs.srv import SetBool, Trigger
 
 from par4_control.config import ConfigError
 from par4_control.nodes.parameters import declare_from_config
@@ -62,7 +62,15 @@ from par4_msgs_py.convert import LayoutError, joint_state, unpack
 from par4_msgs_py.runtime import publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
 from par4_msgs_py.trace import CMD_IN, DISABLE, STATE_OUT, TICK, Trace
-from par4_msgs_py.wiring import COMMAND_LAYOUT, FAULT_LAYOUT, JOINT_NAMES, SERVICES, TOPICS, diagnostic_name
+from par4_msgs_py.wiring import (
+    COMMAND_LAYOUT,
+    FAULT_LAYOUT,
+    JOINT_NAMES,
+    SERVICES,
+    START_LATCHED,
+    TOPICS,
+    diagnostic_name,
+)
 from par4_sim.faults import FaultState
 from par4_sim.model import SimulationError
 from par4_sim.plant import Plant
@@ -111,6 +119,7 @@ class PlantNode(Node):
         self.cmd_sub = subscription(self, "torque_command", self.on_command)
         subscription(self, "fault_state", self.on_fault)
         self.create_service(SetBool, SERVICES["enable"].relative, self.on_enable)
+        self.create_service(Trigger, SERVICES["start"].relative, self.on_start)
         self.add_on_set_parameters_callback(self.on_set_parameters)
 
         self.schedule: dict[float, FaultState] = {}
@@ -126,6 +135,7 @@ class PlantNode(Node):
         self.saturated_s = np.zeros(len(JOINT_NAMES))
         # Real time starts disabled (servo brakes hold the platform) until /par4/enable.
         self.enabled = self.mode == "lockstep"
+        self.ever_enabled = self.enabled  # lockstep starts enabled: no first enable to give
         self.disable_reason = "" if self.enabled else NOT_ENABLED
         self.plant.set_brake(not self.enabled)
         self.enabled_pub.publish(Bool(data=self.enabled))
@@ -184,6 +194,19 @@ class PlantNode(Node):
             self.disable("e-stop (/par4/enable false); latched until enable true")
             response.success, response.message = True, "torque off, brakes on"
             return response
+        return self._grant(response)
+
+    def on_start(self, request, response):
+        """The controller's first enable (SERVICES["start"]): never past a latch (an operator's
+        e-stop before the first enable, a trip), which only the operator's enable true releases."""
+        if not self.enabled and (self.ever_enabled or self.disable_reason != NOT_ENABLED):
+            response.success = False
+            response.message = (f"{START_LATCHED}: {self.disable_reason or 'enabled before'}; "
+                                "only the operator's /par4/enable true re-enables")
+            return response
+        return self._grant(response)
+
+    def _grant(self, response):
         if self.enabled:
             response.success, response.message = True, "already enabled"
             return response
@@ -191,7 +214,7 @@ class PlantNode(Node):
         if why:
             response.success, response.message = False, f"not enabled: {why}"
             return response
-        self.enabled, self.disable_reason = True, ""
+        self.enabled, self.disable_reason, self.ever_enabled = True, "", True
         self.extreme = self.plant.state().q  # beyond a soft limit, how far out it was re-enabled
         self.plant.set_brake(False)
         self.enabled_pub.publish(Bool(data=True))
