@@ -5,9 +5,12 @@ from __future__ import annotations
 
 import argparse
 import os
+import queue
 import shutil
 import sys
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from par4_control.config import CONFIG_DIR, load_node_params
@@ -23,6 +26,9 @@ CASES = {
     "3": "case3_efficiency_loss",
 }
 CONTROLLERS = CONTROLLER_TYPES
+# Domains 1..101 keep Fast DDS's ports (7400 + 250 x domain + ...) below Linux's ephemeral range.
+MAX_DOMAIN_ID = 101
+DEFAULT_JOBS = 1  # see the README's benchmarks: side by side vs one at a time on this machine
 
 
 class ClockProgress:
@@ -58,6 +64,47 @@ class ClockProgress:
         self.node.destroy_node()
 
 
+class JobsProgress:
+    """Progress of runs going on side by side (each in its own ROS domain, so one /clock cannot
+    tell them apart): which are running and for how long, every few seconds; raises
+    KeyboardInterrupt in a run's launcher once `stop` is set (Ctrl-C reaches the main thread only)."""
+
+    def __init__(self, stop: threading.Event) -> None:
+        self.stop, self.lock = stop, threading.Lock()
+        self.running: dict[str, float] = {}
+        self.last_print = 0.0
+
+    def for_run(self, name: str):
+        with self.lock:
+            self.running[name] = time.monotonic()
+
+        def tick() -> None:
+            if self.stop.is_set():
+                raise KeyboardInterrupt
+            now = time.monotonic()
+            with self.lock:
+                if now - self.last_print < 5.0:
+                    return
+                self.last_print = now
+                text = ", ".join(f"{n} {now - t0:.0f} s" for n, t0 in self.running.items())
+            print(f"  running: {text}", file=sys.stderr, flush=True)
+        return tick
+
+    def done(self, name: str) -> None:
+        with self.lock:
+            self.running.pop(name, None)
+
+
+def job_domain(slot: int) -> int:
+    """The ROS domain of the slot-th side-by-side run: the ones after this process's own
+    (ROS_DOMAIN_ID, default 0), wrapping within 1..MAX_DOMAIN_ID, so the runs never hear each
+    other or the caller's graph."""
+    if not 0 <= slot < MAX_DOMAIN_ID - 1:
+        raise ValueError(f"--jobs: at most {MAX_DOMAIN_ID - 1} side by side")
+    base = int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)
+    return (base + slot) % MAX_DOMAIN_ID + 1
+
+
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="par4 experiment", description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/experiment")
@@ -67,20 +114,29 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--timeout", type=float, default=1800.0, help="wall-clock limit per run, s")
     parser.add_argument("--drives", choices=("sim", "can"), default="sim",
                         help="can: every run over the CAN bridge and the emulated cell (par4 launch --drives can)")
+    parser.add_argument("--jobs", type=int, default=DEFAULT_JOBS,
+                        help=f"runs side by side, each in its own ROS domain (ROS_DOMAIN_ID + 1 ...); "
+                             f"the bags are the same as one at a time (default {DEFAULT_JOBS})")
     args = parser.parse_args(argv)
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     ctrls = [c.strip() for c in args.controllers.split(",") if c.strip()]
     bad = [c for c in cases if c not in CASES] + [c for c in ctrls if c not in CONTROLLERS]
     if bad:
         parser.error(f"unknown case or controller: {', '.join(bad)}")
+    if args.jobs < 1:
+        parser.error("--jobs must be >= 1")
     out = Path(args.out)
     (out / "bags").mkdir(parents=True, exist_ok=True)
     duration = args.duration or float(load_node_params("trajectory_generator")["circle.duration"])
     revision = git_revision()
-    bags = []
     runs = [(c, k) for c in cases for k in ctrls]
-    t_all = time.monotonic()
-    for i, (case, ctrl) in enumerate(runs, 1):
+    jobs = min(args.jobs, len(runs))
+    try:
+        domains = [job_domain(k) for k in range(jobs)] if jobs > 1 else []
+    except ValueError as exc:
+        parser.error(str(exc))
+
+    def prepare(case: str, ctrl: str) -> tuple[str, Path, GraphConfig]:
         name = f"{CASES[case]}_{ctrl}"
         bag = out / "bags" / name
         if bag.exists():
@@ -89,24 +145,76 @@ def main(argv: list[str]) -> int:
         cfg = GraphConfig(ctrl, str(CONFIG_DIR / "scenarios" / f"{CASES[case]}.yaml"), "lockstep", str(bag), None,
                           args.duration, drives=args.drives)
         cfg.metadata = run_metadata(cfg, case=CASES[case], git_revision=revision)
-        print(f"[{i}/{len(runs)}] {name}", file=sys.stderr)
-        progress = ClockProgress(name, duration)
-        t0 = time.monotonic()
-        try:
-            code = run_graph(cfg, out / "bags" / f"{name}_logs", args.timeout, progress)
-        finally:
-            progress.close()
-        print(f"  {name}: {'ok' if code == 0 else 'FAILED'} in {time.monotonic() - t0:.1f} s", file=sys.stderr)
+        return name, bag, cfg
+
+    t_all = time.monotonic()
+    bags = [out / "bags" / f"{CASES[c]}_{k}" for c, k in runs]
+    if jobs == 1:
+        for i, (case, ctrl) in enumerate(runs, 1):
+            name, bag, cfg = prepare(case, ctrl)
+            print(f"[{i}/{len(runs)}] {name}", file=sys.stderr)
+            progress = ClockProgress(name, duration)
+            t0 = time.monotonic()
+            try:
+                code = run_graph(cfg, out / "bags" / f"{name}_logs", args.timeout, progress)
+            finally:
+                progress.close()
+            print(f"  {name}: {'ok' if code == 0 else 'FAILED'} in {time.monotonic() - t0:.1f} s", file=sys.stderr)
+            if code != 0:
+                return code
+    else:
+        code = _run_side_by_side([prepare(c, k) for c, k in runs], domains, out, args.timeout)
         if code != 0:
             return code
-        bags.append(bag)
     wall = time.monotonic() - t_all
-    print(f"all {len(runs)} runs in {wall:.1f} s; writing the report", file=sys.stderr)
+    print(f"all {len(runs)} runs in {wall:.1f} s ({jobs} at a time); writing the report", file=sys.stderr)
     (out / "RUN_INFO").write_text(
         f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, git {revision}, {len(runs)} runs of "
-        f"{duration:g} s simulated in {wall:.0f} s wall on {os.cpu_count()} cores\n")
+        f"{duration:g} s simulated in {wall:.0f} s wall on {os.cpu_count()} cores, {jobs} at a time\n")
     from .report import analyse_bags, write_report
 
     write_report(analyse_bags(bags), out)
     print(f"report: {out / 'report.md'}")
     return 0
+
+
+def _run_side_by_side(prepared: list[tuple[str, Path, GraphConfig]], domains: list[int], out: Path,
+                      timeout: float) -> int:
+    """The runs, len(domains) at a time, each slot on its own ROS domain; the first failure stops
+    the rest (their graphs torn down as by Ctrl-C). Lockstep runs are deterministic, so each bag is
+    the one a run alone gives (test_experiment_jobs)."""
+    stop = threading.Event()
+    progress = JobsProgress(stop)
+    free: queue.Queue[int] = queue.Queue()
+    for d in domains:
+        free.put(d)
+    total = len(prepared)
+
+    def one(i: int, name: str, cfg: GraphConfig) -> int:
+        domain = free.get()
+        try:
+            if stop.is_set():
+                return 130
+            print(f"[{i}/{total}] {name} (ROS_DOMAIN_ID {domain})", file=sys.stderr, flush=True)
+            t0 = time.monotonic()
+            code = run_graph(cfg, out / "bags" / f"{name}_logs", timeout, progress.for_run(name),
+                             env={"ROS_DOMAIN_ID": str(domain)})
+            progress.done(name)
+            print(f"  {name}: {'ok' if code == 0 else 'FAILED'} in {time.monotonic() - t0:.1f} s",
+                  file=sys.stderr, flush=True)
+            if code != 0:
+                stop.set()
+            return code
+        finally:
+            free.put(domain)
+
+    with ThreadPoolExecutor(max_workers=len(domains)) as pool:
+        futures = [pool.submit(one, i, name, cfg) for i, (name, _bag, cfg) in enumerate(prepared, 1)]
+        try:
+            codes = [f.result() for f in futures]
+        except KeyboardInterrupt:
+            stop.set()
+            for f in futures:
+                f.cancel()
+            codes = [130]
+    return next((c for c in codes if c != 0), 0)

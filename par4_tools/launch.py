@@ -30,6 +30,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Collection
 from dataclasses import dataclass
@@ -98,7 +99,7 @@ def _sigint_ok(code: int) -> bool:
 
 
 def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None,
-              only: Collection[str] | None = None) -> int:
+              only: Collection[str] | None = None, env: dict[str, str] | None = None) -> int:
     """Start, supervise and stop the graph; returns the exit status (see the module doc).
 
     `only`: start just these of the graph's nodes (one host's share of a graph split across
@@ -106,8 +107,11 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None,
     Without the trajectory generator this launcher runs until stopped (SIGINT/SIGTERM, then 0) or
     a node fails."""
     log_dir.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    env = dict(os.environ, **(env or {}), PYTHONUNBUFFERED="1")
+    # Only the main thread may take signals (par4 experiment --jobs runs graphs from worker
+    # threads; its main thread stops them through `progress`, which raises KeyboardInterrupt).
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt) if main_thread else None
     procs: list[Proc] = []
     code = 0
     lost: Proc | None = None  # the recorder, once it has ended early
@@ -158,7 +162,8 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None,
                     and p.spec.executable != "trajectory_generator"):
                 print(f"[par4 launch] {p.spec.executable} stopped with {rc}:\n{tail(p.log)}", file=sys.stderr)
                 code = 1
-        signal.signal(signal.SIGTERM, previous)
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
         if lost is not None and cfg.bag:
             _report_bag_state(Path(cfg.bag))
     return code
