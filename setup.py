@@ -27,6 +27,6 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [f"{exe} = {target}" for exe, target in EXECUTABLES.items()]
-        + ["par4 = par4_tools.cli:main"],
+        + ["par4 = par4_tools.cli:main", "compose = par4_tools.compose:main"],  # `ros2 run par4 compose a,b`
     },
 )

@@ -3,6 +3,11 @@
 mode period jitter, state -> command latency and deadline misses. Prints figures, asserts nothing.
 
     .venv/bin/python bench/bench_graph.py [--lockstep-seconds 10] [--realtime-seconds 50]
+        [--layouts "-;plant,controller;plant,controller,fault_injector,ik_service"]
+
+Each layout ("-" = one process per node; else the nodes `par4 launch --compose` puts in one
+process) runs the lockstep graph, then the real-time one, one after the other in this run; the
+lockstep real-time factors are printed as ratios to the first layout's.
 """
 
 from __future__ import annotations
@@ -79,48 +84,68 @@ class Probe:
         self.rclpy.try_shutdown()
 
 
-def run(mode: str, seconds: float, probe: Probe, log: Path) -> None:
+def run(mode: str, seconds: float, probe: Probe, log: Path, compose: tuple[str, ...] = ()) -> None:
     from par4_tools.graph import GraphConfig
     from par4_tools.launch import run_graph
 
-    code = run_graph(GraphConfig(controller="spd_tde", mode=mode, duration=seconds), log, timeout=20 * seconds + 120)
+    cfg = GraphConfig(controller="spd_tde", mode=mode, duration=seconds, compose=compose)
+    code = run_graph(cfg, log, timeout=20 * seconds + 120)
     if code != 0:
         print(f"  {mode} run failed ({code}); logs in {log}")
+
+
+def plant_log(log: Path) -> str:
+    """The plant's log: its own process's, or that of the process it was composed into."""
+    files = sorted(log.glob("*plant*.log"))
+    return files[0].read_text() if files else ""
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lockstep-seconds", type=float, default=10.0)
     ap.add_argument("--realtime-seconds", type=float, default=50.0)
+    ap.add_argument("--layouts", default="-;plant,controller;plant,controller,fault_injector,ik_service")
     args = ap.parse_args()
+    layouts = [() if part.strip() == "-" else tuple(n.strip() for n in part.split(","))
+               for part in args.layouts.split(";")]
     controller_compute()
     probe = Probe()
+    factors: dict[str, float] = {}
     try:
-        log = REPO / "out" / "bench_graph" / "lockstep"
-        run("lockstep", args.lockstep_seconds, probe, log)
-        # From the plant's own log: wall stamps of tick 0 and of its stop, and the sim time reached.
-        text = (log / "plant.log").read_text()
-        start = re.search(r"\[INFO\] \[([\d.]+)\] \[plant\]: subscribers and fault state present", text)
-        end = re.search(r"\[INFO\] \[([\d.]+)\] \[plant\]: stopping at t = ([\d.]+) s", text)
-        if start and end:
-            wall, sim = float(end.group(1)) - float(start.group(1)), float(end.group(2))
-            print(f"lockstep real-time factor of the whole graph: {sim / wall:.2f}x ({sim:.1f} s simulated in "
-                  f"{wall:.1f} s wall, plant tick 0 to stop; target >= 10x)")
-        probe.diag.clear()
-        run("realtime", args.realtime_seconds, probe, REPO / "out" / "bench_graph" / "realtime")
-        plant, ctrl = probe.diag.get("par4/plant", {}), probe.diag.get("par4/controller", {})
-        ticks = max(int(plant.get("ticks", "0")), 1)
-        late = int(plant.get("late_commands", "0"))
-        print(f"realtime: plant period p50 {plant.get('period_ms_p50')} ms, p99 {plant.get('period_ms_p99')} ms; "
-              f"state -> command p50 {plant.get('state_to_command_us_p50')} us, p99 "
-              f"{plant.get('state_to_command_us_p99')} us (target < 2 ms)")
-        print(f"realtime: {late} periods without a fresh command in {ticks} ticks = "
-              f"{late * 10000 / ticks:.1f} per 10,000 (target <= 10); controller compute p99 "
-              f"{ctrl.get('compute_us_p99')} us, controller deadline misses {ctrl.get('deadline_miss')}")
+        for compose in layouts:
+            name = "+".join(compose) if compose else "one process per node"
+            tag = "_".join(compose) or "per_process"
+            print(f"== layout: {name}", flush=True)
+            log = REPO / "out" / "bench_graph" / f"lockstep_{tag}"
+            run("lockstep", args.lockstep_seconds, probe, log, compose)
+            # From the plant's own log: wall stamps of tick 0 and of its stop, and the sim time reached.
+            text = plant_log(log)
+            start = re.search(r"\[INFO\] \[([\d.]+)\] \[plant\]: subscribers and fault state present", text)
+            end = re.search(r"\[INFO\] \[([\d.]+)\] \[plant\]: stopping at t = ([\d.]+) s", text)
+            if start and end:
+                wall, sim = float(end.group(1)) - float(start.group(1)), float(end.group(2))
+                factors[name] = sim / wall
+                print(f"lockstep real-time factor of the whole graph: {sim / wall:.2f}x ({sim:.1f} s simulated in "
+                      f"{wall:.1f} s wall, plant tick 0 to stop; target >= 10x)", flush=True)
+            probe.diag.clear()
+            run("realtime", args.realtime_seconds, probe, REPO / "out" / "bench_graph" / f"realtime_{tag}", compose)
+            plant, ctrl = probe.diag.get("par4/plant", {}), probe.diag.get("par4/controller", {})
+            ticks = max(int(plant.get("ticks", "0")), 1)
+            late = int(plant.get("late_commands", "0"))
+            print(f"realtime: plant period p50 {plant.get('period_ms_p50')} ms, p99 {plant.get('period_ms_p99')} ms; "
+                  f"state -> command p50 {plant.get('state_to_command_us_p50')} us, p99 "
+                  f"{plant.get('state_to_command_us_p99')} us (target < 1 ms)")
+            print(f"realtime: {late} periods without a fresh command in {ticks} ticks = "
+                  f"{late * 10000 / ticks:.1f} per 10,000 (target <= 10); controller compute p99 "
+                  f"{ctrl.get('compute_us_p99')} us, controller deadline misses {ctrl.get('deadline_miss')}, "
+                  f"watchdog trips {plant.get('watchdog_trips')}", flush=True)
+        if len(factors) > 1:
+            first = next(iter(factors.values()))
+            print("lockstep real-time factor vs one process per node (same run): "
+                  + ", ".join(f"{n}: {f / first:.2f}x" for n, f in list(factors.items())[1:]))
     finally:
         probe.close()
     return 0
-
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -10,7 +10,7 @@ import gc
 import os
 import signal
 import sys
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 
 import rclpy
@@ -117,19 +117,38 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
         return _spin(factory, stop, {ConfigError: 2, **(refused or {})}, name)
 
 
-def _spin(factory: Callable[[], Node], stop: list[int], refused: Mapping[type[Exception], int], name: str) -> int:
-    node = None
+def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = None,
+              refused: Mapping[type[Exception], int] | None = None) -> int:
+    """Several nodes in one process (ROS 2 composition, `par4 compose`): one context, one
+    participant (so Fast DDS delivers between them in-process), one executor spinning them all, as
+    run_node does for one. On the way out every actuator node commands torque off (safe_stop)
+    before any node is destroyed. A node with its own loop (`run`) cannot be composed."""
+    rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
+    name = os.path.basename((args or sys.argv or ["par4"])[0]) or "par4"
+    with stop_on_signals() as stop:
+        return _spin(factories, stop, {ConfigError: 2, **(refused or {})}, name)
+
+
+def _spin(factories: Sequence[Callable[[], Node]] | Callable[[], Node], stop: list[int],
+          refused: Mapping[type[Exception], int], name: str) -> int:
+    if callable(factories):
+        factories = [factories]
+    nodes: list[Node] = []
     code = 0
     why = "shutdown"
     try:
-        node = factory()
+        for factory in factories:
+            nodes.append(factory())
         # Start-up objects never die: move them out of the collector's view, and collect young
         # objects less often, so a 200 Hz loop is not paused by full collections of them.
         gc.freeze()
         gc.set_threshold(50_000, 20, 100)
-        executor = make_executor(bool(getattr(node, "MESSAGE_INFO", False)))
-        executor.add_node(node)
-        own_loop = getattr(node, "run", None)
+        executor = make_executor(any(bool(getattr(n, "MESSAGE_INFO", False)) for n in nodes))
+        for node in nodes:
+            executor.add_node(node)
+        own_loop = getattr(nodes[0], "run", None) if len(nodes) == 1 else None
+        if len(nodes) > 1 and any(getattr(n, "run", None) is not None for n in nodes):
+            raise ConfigError("a node with its own loop (recorder, player) cannot share a process")
         if own_loop is not None:
             own_loop(executor, lambda: bool(stop) or not rclpy.ok())
         else:
@@ -151,9 +170,10 @@ def _spin(factory: Callable[[], Node], stop: list[int], refused: Mapping[type[Ex
         why = f"exception {exc!r}"
         raise
     finally:
-        if node is not None:
-            if hasattr(node, "safe_stop"):  # an actuator node: torque off before anything else
+        for node in nodes:  # actuator nodes first: torque off before anything else goes
+            if hasattr(node, "safe_stop"):
                 node.safe_stop(why)
+        for node in nodes:
             code = code or int(getattr(node, "exit_code", 0) or 0)
             node.destroy_node()
         rclpy.try_shutdown()

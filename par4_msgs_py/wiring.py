@@ -41,6 +41,15 @@ EXECUTABLES: dict[str, str] = {
     # launch --drives can` starts it beside the plant's can backend.
     "cell_emulator": "par4_can.emulator:main",
 }
+# The node classes that may share a process (`par4 compose`, `par4 launch --compose`): the ones
+# that neither end the process themselves (the trajectory generator does when its path is done)
+# nor run their own loop (the recorder).
+NODE_CLASSES: dict[str, str] = {
+    "plant": "par4_sim.nodes.plant_node:PlantNode",
+    "fault_injector": "par4_sim.nodes.fault_node:FaultInjector",
+    "ik_service": "par4_control.nodes.ik_node:IkService",
+    "controller": "par4_control.nodes.controller_node:ControllerNode",
+}
 # Drive backends of the plant node beyond the built-in simulator, as "module:class" (resolved at
 # start, like EXECUTABLES): the node, in par4_sim, must not import the layer above it (par4_can).
 DRIVE_BACKENDS: dict[str, str] = {"can": "par4_can.backend:CanBackend"}

@@ -1,6 +1,7 @@
 """The `par4` command: run a node, start the graph, record, report, replay, run the experiment.
 
     par4 node <exe> [--ros-args ...]      one node, as `ros2 run par4 <exe>` would
+    par4 compose plant,controller [--ros-args ...]   several nodes in one process (composition)
     par4 launch [--scenario F] [--controller C] [--mode M] [--bag DIR] [--namespace NS]
     par4 param list|get|set NODE [NAME [VALUE]]
     par4 record --ros-args -p bag_path:=DIR
@@ -28,6 +29,7 @@ COMMANDS = {
     "bag": "par4_tools.bag_tool:main",
     "experiment": "par4_tools.experiment:main",
     "enable": "par4_tools.enable:main",
+    "compose": "par4_tools.compose:main",
 }
 
 

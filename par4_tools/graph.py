@@ -105,8 +105,25 @@ class GraphConfig:
     can_channel: str = ""  # drives=can: "GROUP:PORT" ("" = one derived from this process's id)
     can_inject: tuple[str, ...] = ()  # drives=can: bus faults the emulator injects (par4_can.emulator)
     namespace: str = CELL_NAMESPACE  # the cell's node namespace (`-r __ns:=`); see wiring.CELL_REMAPS
+    compose: tuple[str, ...] = ()  # these nodes share one process (par4 compose); () = one process each
 
 
+def composed_args(specs: list[NodeSpec], override_dir: Path) -> list[str]:
+    """`par4 compose` arguments for these nodes in one process: the names, then one --ros-args
+    with the cell's namespace and remaps (the same for all) and every node's params files (the
+    shared ones once; each node's overrides are keyed by its own name, so none leaks to another)."""
+    args = [",".join(s.executable for s in specs), "--ros-args"]
+    first = specs[0]
+    if cell_namespace(first.namespace) != CELL_NAMESPACE:
+        args += ["-r", f"__ns:={cell_namespace(first.namespace)}"]
+    for src, dst in first.remaps:
+        args += ["-r", f"{src}:={dst}"]
+    seen: list[str] = []
+    for spec in specs:
+        seen += [f for f in spec.params_file_list(override_dir) if f not in seen]
+    for f in seen:
+        args += ["--params-file", f]
+    return args
 
 
 def run_metadata(cfg: GraphConfig, **extra: str) -> dict[str, str]:

@@ -36,9 +36,10 @@ from collections.abc import Collection
 from dataclasses import dataclass
 from pathlib import Path
 
-from par4_msgs_py.wiring import CONTROLLER_TYPES, GRAPH_NODES, cell_namespace
+from par4_msgs_py.wiring import CONTROLLER_TYPES, GRAPH_NODES, NODE_CLASSES, cell_namespace
 
-from .graph import MODES, GraphConfig, NodeSpec, build, run_metadata
+from .compose import parse as parse_compose
+from .graph import MODES, GraphConfig, NodeSpec, build, composed_args, run_metadata
 
 STOP_GRACE = 10.0  # s a node gets to exit after SIGINT before SIGTERM, then SIGKILL
 RECORDING_INCOMPLETE = 3  # exit status: the recorder ended early, nothing else failed
@@ -69,6 +70,18 @@ def start(spec: NodeSpec, log_dir: Path, env: dict[str, str]) -> Proc:
                              preexec_fn=_die_with_parent)
     fh.close()
     return Proc(spec, popen, log)
+
+
+def start_composed(specs: list[NodeSpec], log_dir: Path, env: dict[str, str]) -> Proc:
+    """The specs' nodes in one `par4 compose` process; its Proc stands for all of them."""
+    label = "+".join(s.executable for s in specs)
+    log = log_dir / f"{label}.log"
+    cmd = [sys.executable, "-m", "par4_tools.compose", *composed_args(specs, log_dir)]
+    fh = log.open("w")
+    popen = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
+                             preexec_fn=_die_with_parent)
+    fh.close()
+    return Proc(NodeSpec(label, namespace=specs[0].namespace), popen, log)
 
 
 def stop(proc: Proc) -> int:
@@ -117,9 +130,14 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None,
     lost: Proc | None = None  # the recorder, once it has ended early
     generator: Proc | None = None
     try:
-        for spec in build(cfg):
-            if only is None or spec.executable in only:
+        specs = [spec for spec in build(cfg) if only is None or spec.executable in only]
+        together = [spec for spec in specs if spec.executable in cfg.compose]
+        for spec in specs:
+            if spec.executable not in cfg.compose:
                 procs.append(start(spec, log_dir, env))
+            elif spec is together[0]:  # the composed process starts where its first node would
+                procs.append(start_composed(together, log_dir, env) if len(together) > 1
+                             else start(spec, log_dir, env))
         generator = next((p for p in procs if p.spec.executable == "trajectory_generator"), None)
         deadline = time.monotonic() + timeout
         while True:
@@ -202,6 +220,9 @@ def add_graph_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--drives", choices=("sim", "can", "cell"), default="sim",
                         help="sim: simulated drives; can: CAN bridge + emulated cell (host-only bus); "
                              "cell: CAN bridge on the params file's can.* link (a real cell)")
+    parser.add_argument("--compose", default="", metavar="NODES",
+                        help="put these nodes in one process (par4 compose), e.g. plant,controller; "
+                             f"composable: {', '.join(NODE_CLASSES)}")
     parser.add_argument("--namespace", default="", metavar="NS",
                         help="run the cell under this namespace (e.g. cell2: /cell2/plant, /cell2/par4/..., "
                              "its own /cell2/clock); default: the root, /par4/...")
@@ -226,8 +247,12 @@ def main(argv: list[str]) -> int:
         namespace = cell_namespace(args.namespace)
     except ValueError as exc:
         parser.error(str(exc))
+    try:
+        compose = tuple(parse_compose(args.compose)) if args.compose else ()
+    except ValueError as exc:
+        parser.error(str(exc))
     cfg = GraphConfig(args.controller, args.scenario, args.mode, args.bag, args.params, args.duration,
-                      drives=args.drives, namespace=namespace)
+                      drives=args.drives, namespace=namespace, compose=compose)
     cfg.metadata = run_metadata(cfg)
     default_logs = Path(args.bag).parent / (Path(args.bag).name + "_logs") if args.bag else Path("out/logs")
     log_dir = Path(args.log_dir) if args.log_dir else default_logs
