@@ -7,6 +7,7 @@ nodes, so there is one source of truth for every number.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +16,7 @@ import yaml
 from par4_msgs_py.errors import ConfigError
 
 __all__ = ["CONFIG_DIR", "DEFAULT_PARAMS_FILE", "WILDCARD", "ConfigError", "find_params_file", "flatten",
-           "load_node_params", "subtree", "drive_resolution", "sample_time"]
+           "load_node_params", "params_paths", "ParamsFiles", "subtree", "drive_resolution", "sample_time"]
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 DEFAULT_PARAMS_FILE = CONFIG_DIR / "par4.yaml"
@@ -46,21 +47,39 @@ def find_params_file() -> Path:
         raise ConfigError("cannot find config/par4.yaml") from exc
 
 
-def load_node_params(node_name: str, path: str | Path | None = None) -> dict[str, Any]:
-    """Flat parameters of `node_name`: the `/**` section overlaid by the node's own section."""
-    path = Path(path) if path else find_params_file()
-    try:
-        doc = yaml.safe_load(path.read_text()) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"{path}: {exc}") from exc
+ParamsFiles = str | Path | Sequence[str | Path] | None  # one file, or several merged in order
+
+
+def params_paths(path: ParamsFiles) -> list[Path]:
+    """The files behind a ParamsFiles value: [the default file] for None."""
+    if path is None or path == "":
+        return [find_params_file()]
+    if isinstance(path, str | Path):
+        return [Path(path)]
+    return [Path(p) for p in path] or [find_params_file()]
+
+
+def load_node_params(node_name: str, path: ParamsFiles = None) -> dict[str, Any]:
+    """Flat parameters of `node_name`: the `/**` section overlaid by the node's own section.
+
+    Several files (`--params-file a --params-file b`) merge as rcl merges them: per section, a
+    later file's value wins; then the node's own section over the `/**` one (so an overlay file with
+    only a `plant:` section changes just the plant, whatever the base file's `/**` says)."""
+    docs = []
+    for p in params_paths(path):
+        try:
+            docs.append((p, yaml.safe_load(p.read_text()) or {}))
+        except (OSError, yaml.YAMLError) as exc:
+            raise ConfigError(f"{p}: {exc}") from exc
     params: dict[str, Any] = {}
     for section in (WILDCARD, node_name, "/" + node_name):
-        body = doc.get(section)
-        if body is None:
-            continue
-        if not isinstance(body, dict) or "ros__parameters" not in body:
-            raise ConfigError(f"{path}: section {section!r} has no ros__parameters mapping")
-        params.update(flatten(body["ros__parameters"]))
+        for p, doc in docs:
+            body = doc.get(section)
+            if body is None:
+                continue
+            if not isinstance(body, dict) or "ros__parameters" not in body:
+                raise ConfigError(f"{p}: section {section!r} has no ros__parameters mapping")
+            params.update(flatten(body["ros__parameters"]))
     return params
 
 
@@ -70,7 +89,7 @@ def subtree(params: dict[str, Any], prefix: str) -> dict[str, Any]:
     return {k[len(cut):]: v for k, v in params.items() if k.startswith(cut)}
 
 
-def drive_resolution(params_file: str | Path | None = None) -> float:
+def drive_resolution(params_file: ParamsFiles = None) -> float:
     """N·m per DAC code of the drives (the plant section of the parameter file): what a reported
     effort can differ from the command it applied. Read from the file, not a copy of the number."""
     d = load_node_params("plant", params_file)
@@ -81,7 +100,7 @@ def drive_resolution(params_file: str | Path | None = None) -> float:
         raise ConfigError(f"plant drive parameter missing: {exc}") from exc
 
 
-def sample_time(params_file: str | Path | None = None) -> float:
+def sample_time(params_file: ParamsFiles = None) -> float:
     """The control period (s): the shared (`/**`) sample_time every node reads, stated once."""
     try:
         return float(load_node_params(WILDCARD, params_file)["sample_time"])

@@ -12,13 +12,14 @@ from pathlib import Path
 
 import numpy as np
 
-from par4_control.config import ConfigError, drive_resolution, load_node_params
+from par4_control.config import ConfigError, ParamsFiles, drive_resolution, load_node_params
 from par4_control.controllers import Controller, Gains
 from par4_control.kinematics import Robot, solve_ik
 from par4_control.reference import JointReference
 from par4_control.trajectory import check_rates, path_from_params, plan
 
 from . import scenario as scen
+from .faults import FaultState
 from .plant import Plant
 
 
@@ -43,10 +44,14 @@ class OfflineRun:
     tau: np.ndarray  # commanded (after the controller's saturation)
     pose: np.ndarray  # true platform pose (K, 4)
     reference_end: float
+    # What the plant reported at each tick (its joint state, as the bag's /par4/joint_states holds it):
+    qd: np.ndarray | None = None  # measured velocity (K, 4)
+    effort: np.ndarray | None = None  # the drive's output over the period ending at the tick (K, 4)
+    faults: list[tuple[float, FaultState]] | None = None  # the schedule applied: (stamp, state)
 
 
 def run(controller_type: str | None = None, scenario_path: str | Path | None = None,
-        duration: float | None = None, params_file: str | Path | None = None, seed: int = 0) -> OfflineRun:
+        duration: float | None = None, params_file: ParamsFiles = None, seed: int = 0) -> OfflineRun:
     gen_p = load_node_params("trajectory_generator", params_file)
     ctrl_p = load_node_params("controller", params_file)
     plant_p = load_node_params("plant", params_file)
@@ -75,7 +80,7 @@ def run(controller_type: str | None = None, scenario_path: str | Path | None = N
     ctrl = Controller(gains, blend_ticks=max(0, int(round(float(ctrl_p["blend_time"]) / gains.sample_time))),
                       applied_tolerance=drive_resolution(params_file))
     n_ticks = int(np.floor((ref.end + 1e-9) / T)) + 1
-    rec = {k: np.zeros((n_ticks, 4)) for k in ("q_d", "q", "e", "e_s", "tau", "pose")}
+    rec = {k: np.zeros((n_ticks, 4)) for k in ("q_d", "q", "e", "e_s", "tau", "pose", "qd", "effort")}
     times = np.zeros(n_ticks)
     applied = None
     for k in range(n_ticks):
@@ -90,7 +95,8 @@ def run(controller_type: str | None = None, scenario_path: str | Path | None = N
         out = ctrl.update(q_d, qd_d, qdd_d, s.q, s.qd, s.effort)
         times[k] = now
         for name, val in (("q_d", q_d), ("q", s.q), ("e", out.e), ("e_s", out.e_s), ("tau", out.tau),
-                          ("pose", s.pose)):
+                          ("pose", s.pose), ("qd", s.qd), ("effort", s.effort)):
             rec[name][k] = val
         plant.step(out.tau)
-    return OfflineRun(times, rec["q_d"], rec["q"], rec["e"], rec["e_s"], rec["tau"], rec["pose"], ref.end)
+    return OfflineRun(times, rec["q_d"], rec["q"], rec["e"], rec["e_s"], rec["tau"], rec["pose"], ref.end,
+                      rec["qd"], rec["effort"], sorted(schedule.items(), key=lambda kv: kv[0]))

@@ -1,10 +1,11 @@
 """The `par4` command: run a node, start the graph, record, report, replay, run the experiment.
 
     par4 node <exe> [--ros-args ...]      one node, as `ros2 run par4 <exe>` would
-    par4 launch [--scenario F] [--controller C] [--mode M] [--bag DIR] [--namespace NS]
+    par4 launch [--scenario F] [--controller C] [--mode M] [--bag DIR] [--namespace NS] [--params-overlay F]
     par4 param list|get|set NODE [NAME [VALUE]]
     par4 record --ros-args -p bag_path:=DIR
     par4 report BAG... [--out DIR]
+    par4 identify BAG... [--out FILE]     friction, inertia scale, payload from bags (a params overlay)
     par4 play BAG [--rate R] [--loop] [--clock] [--prefix /ns | --allow-live]
     par4 bag info BAG                     topics, counts, duration, custom data, needs repair?
     par4 bag repair BAG                   make a killed recording readable again (in place)
@@ -24,6 +25,7 @@ COMMANDS = {
     "param": "par4_tools.param:main",
     "record": "par4_tools.recorder_node:main",
     "report": "par4_tools.report:main",
+    "identify": "par4_tools.identify:main",
     "play": "par4_tools.play:main",
     "bag": "par4_tools.bag_tool:main",
     "experiment": "par4_tools.experiment:main",

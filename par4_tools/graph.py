@@ -105,6 +105,14 @@ class GraphConfig:
     can_channel: str = ""  # drives=can: "GROUP:PORT" ("" = one derived from this process's id)
     can_inject: tuple[str, ...] = ()  # drives=can: bus faults the emulator injects (par4_can.emulator)
     namespace: str = CELL_NAMESPACE  # the cell's node namespace (`-r __ns:=`); see wiring.CELL_REMAPS
+    # Parameter files loaded after params_file (e.g. a `par4 identify` result): rcl merges them per
+    # section, later files winning, and a node's own section over `/**` (par4_control.config).
+    overlays: tuple[str, ...] = ()
+
+    @property
+    def params_files(self) -> list[str]:
+        """The params file (None: config/par4.yaml) and the overlays, in load order."""
+        return [str(self.params_file or find_params_file()), *self.overlays]
 
 
 
@@ -112,11 +120,13 @@ class GraphConfig:
 def run_metadata(cfg: GraphConfig, **extra: str) -> dict[str, str]:
     """What a bag's custom_data says about its run: scenario, controller, gains (the recorder adds
     the git revision)."""
-    params = load_node_params("controller", cfg.params_file)
+    params = load_node_params("controller", cfg.params_files)
     if cfg.controller:
         params["controller_type"] = cfg.controller
     return {"scenario": cfg.scenario or "nominal", "controller": str(params["controller_type"]),
-            "gains": json.dumps({k: params[k] for k in GAIN_SET}), "mode": cfg.mode, **extra}
+            "gains": json.dumps({k: params[k] for k in GAIN_SET}), "mode": cfg.mode,
+            **({"params_overlays": json.dumps([str(Path(f).resolve()) for f in cfg.overlays])} if cfg.overlays else {}),
+            **extra}
 
 
 def build(cfg: GraphConfig) -> list[NodeSpec]:
@@ -125,6 +135,7 @@ def build(cfg: GraphConfig) -> list[NodeSpec]:
         raise ValueError(f"mode must be one of {MODES}, got {cfg.mode!r}")
     ns = cell_namespace(cfg.namespace)
     params_file = str(Path(cfg.params_file or find_params_file()).resolve())
+    files = [params_file, *(str(Path(f).resolve()) for f in cfg.overlays)]
     lockstep = cfg.mode == "lockstep"
     recording = cfg.bag is not None
     extra = 1 if recording else 0
@@ -155,7 +166,7 @@ def build(cfg: GraphConfig) -> list[NodeSpec]:
                 "can.channel": cfg.can_channel or f"239.74.163.2:{43200 + os.getpid() % 2000}"}
         per_node["plant"].update(link)
         emulator = NodeSpec("cell_emulator", {"clock_mode": cfg.mode, "inject": list(cfg.can_inject), **link},
-                            [params_file], ns)
+                            files, ns)
     elif cfg.drives != "sim":
         raise ValueError(f"drives must be sim, can or cell, got {cfg.drives!r}")
     if cfg.duration is not None:
@@ -167,7 +178,7 @@ def build(cfg: GraphConfig) -> list[NodeSpec]:
             "metadata": json.dumps(cfg.metadata, sort_keys=True),
         }, namespace=ns))
     for name in GRAPH_NODES:
-        specs.append(NodeSpec(name, per_node[name], [params_file], ns))
+        specs.append(NodeSpec(name, per_node[name], list(files), ns))
     if emulator is not None:  # after the graph: it stops after the plant (the bridge waits for it at start)
         specs.append(emulator)
     return specs

@@ -193,6 +193,9 @@ def add_graph_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", choices=CONTROLLER_TYPES, help="override controller_type")
     parser.add_argument("--mode", choices=MODES, default="lockstep")
     parser.add_argument("--params", help="parameter file (default config/par4.yaml)")
+    parser.add_argument("--params-overlay", action="append", default=[], metavar="FILE",
+                        help="a parameter file loaded after --params, e.g. `par4 identify --out FILE` "
+                             "(its node sections win; repeatable)")
     parser.add_argument("--duration", type=float, help="circle duration in s (default: the params file's)")
     parser.add_argument("--drives", choices=("sim", "can", "cell"), default="sim",
                         help="sim: simulated drives; can: CAN bridge + emulated cell (host-only bus); "
@@ -222,7 +225,7 @@ def main(argv: list[str]) -> int:
     except ValueError as exc:
         parser.error(str(exc))
     cfg = GraphConfig(args.controller, args.scenario, args.mode, args.bag, args.params, args.duration,
-                      drives=args.drives, namespace=namespace)
+                      drives=args.drives, namespace=namespace, overlays=tuple(args.params_overlay))
     cfg.metadata = run_metadata(cfg)
     default_logs = Path(args.bag).parent / (Path(args.bag).name + "_logs") if args.bag else Path("out/logs")
     log_dir = Path(args.log_dir) if args.log_dir else default_logs
