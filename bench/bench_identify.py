@@ -2,6 +2,7 @@
 reproduces the original tracking.
 
     .venv/bin/python bench/bench_identify.py [--duration 40] [--controllers pd,spd_tde] [--noise]
+    .venv/bin/python bench/bench_identify.py --write-truth out/truth.yaml   # the same plant for par4 launch
 
 A "true" plant that differs from config/par4.yaml (friction x1.2-1.4 per joint, link masses x1.1,
 a 1.5 kg fixed payload; TRUTH below) runs the circle offline (par4_sim.offline, equal to a lockstep
@@ -11,7 +12,11 @@ recorder writes it (par4_tools.identify.write_offline_bag). Then, per controller
 identified jointly against config/par4.yaml and the figures printed: each estimate's error against
 the truth and its CI half-width; the tracking RMSE (deg, per joint) of the true plant, of the
 identified one (par4.yaml + the identify overlay, same scenario and controller) and of the nominal
-par4.yaml plant, so the last shows how much the RMSE depends on the parameters at all.
+par4.yaml plant, so the last shows how much the RMSE depends on the parameters at all; and the
+reproducibility floor: how far the true plant's own RMSE moves when its payload changes by +-0.01 %
+(far below any estimate's error). Where the loop is marginal (SPD-TDE with case 2's 2 kg on top of
+the 1.5 kg: 3.5 kg, beyond the 2 kg the damping was chosen for) that floor is already several per
+cent, and no estimate can reproduce the RMSE more closely than it.
 """
 
 from __future__ import annotations
@@ -40,9 +45,9 @@ TRUTH = {  # the "real" plant: what identify must find (mass_scale 1.1 applied t
 TRUE_THETA = np.array([1.1, 1.5, *TRUTH["viscous_friction"], *TRUTH["coulomb_friction"]])
 
 
-def truth_yaml(path: Path) -> Path:
+def truth_yaml(path: Path, payload_factor: float = 1.0) -> Path:
     lines = ["plant:", "  ros__parameters:", "    model:"]
-    lines += [f"      {k}: {v!r}" for k, v in TRUTH.items()]
+    lines += [f"      {k}: {v * payload_factor if k == 'payload_mass' else v!r}" for k, v in TRUTH.items()]
     path.write_text("\n".join(lines) + "\n")
     return path
 
@@ -56,7 +61,11 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=40.0, help="circle duration, s (paper: 40)")
     ap.add_argument("--controllers", default="pd,spd_tde")
     ap.add_argument("--noise", action="store_true", help="the sensor-noise scenario instead of cases 1 and 2")
+    ap.add_argument("--write-truth", metavar="FILE", help="only write the true plant's overlay (for par4 launch)")
     args = ap.parse_args()
+    if args.write_truth:
+        truth_yaml(Path(args.write_truth))
+        return 0
     scen = CONFIG_DIR / "scenarios"
     cases = {"sensor_noise": scen / "sensor_noise.yaml"} if args.noise else \
         {"case1": scen / "case1_nominal.yaml", "case2": scen / "case2_payload.yaml"}
@@ -96,8 +105,14 @@ def main() -> int:
                 rel = (r_id - rmse_true[case]) / rmse_true[case]
                 worst_rmse = max(worst_rmse, float(np.abs(rel).max()))
                 fmt = lambda a: ", ".join(f"{x:.4g}" for x in a)  # noqa: E731
+                floor = 0.0
+                for f in (1 + 1e-4, 1 - 1e-4):
+                    near = [base, str(truth_yaml(tmp / "near.yaml", f))]
+                    r = rmse_deg(offline.run(ctrl, path, duration=args.duration, params_file=near))
+                    floor = max(floor, float(np.abs((r - rmse_true[case]) / rmse_true[case]).max()))
                 print(f"  RMSE {case} (deg): true plant [{fmt(rmse_true[case])}], identified [{fmt(r_id)}] "
-                      f"({fmt(100 * rel)} %), nominal par4.yaml [{fmt(r_nom)}]")
+                      f"({fmt(100 * rel)} %), nominal par4.yaml [{fmt(r_nom)}]; floor (payload +-0.01 %) "
+                      f"{100 * floor:.2g} %")
     print(f"\nworst parameter error {100 * worst_err:.2f} %, worst RMSE difference identified vs true "
           f"{100 * worst_rmse:.2f} %")
     return 0

@@ -1,5 +1,6 @@
 """ros2 launch par4 par4.launch.py [controller:=spd_tde] [scenario:=FILE] [mode:=lockstep] [bag:=DIR]
-                                  [duration:=S] [params_file:=FILE] [namespace:=cell2]
+                                  [duration:=S] [params_file:=FILE] [params_overlay:=F1,F2]
+                                  [namespace:=cell2]
 
 The same graph as `par4 launch`: both read par4_tools.graph, so nodes and parameters cannot drift.
 Each node's overrides reach it in a params file under its own name (NodeSpec.params_file_list):
@@ -35,6 +36,8 @@ ARGUMENTS = {  # name: (default, description, choices or None)
     "bag": ("", "record the run to this folder (rosbag2, MCAP)", None),
     "duration": ("", "circle duration in s (default: the params file's)", None),
     "params_file": ("", "parameter file (default config/par4.yaml)", None),
+    "params_overlay": ("", "comma list of parameter files loaded after params_file (e.g. `par4 identify --out`)",
+                       None),
     "namespace": ("", "the cell's node namespace (cell2: /cell2/plant, /cell2/par4/..., /cell2/clock)", None),
 }
 RECORDER = "recorder"
@@ -46,7 +49,8 @@ def graph_config(context) -> GraphConfig:
     cfg = GraphConfig(controller=arg["controller"], scenario=arg["scenario"], mode=arg["mode"] or "lockstep",
                       bag=arg["bag"], params_file=arg["params_file"],
                       duration=float(arg["duration"]) if arg["duration"] else None,
-                      namespace=cell_namespace(arg["namespace"]))
+                      namespace=cell_namespace(arg["namespace"]),
+                      overlays=tuple(f for f in (arg["params_overlay"] or "").split(",") if f))
     cfg.metadata = run_metadata(cfg)
     return cfg
 

@@ -83,7 +83,7 @@ class Options:
     # sees): 10 s of SPD-TDE with 1e-4 rad noise gave +2 % at 20 Hz, +0.1 % at 10 Hz, +0.01 % at 5 Hz.
     cutoff_hz: float = 5.0
     taps: int = 81  # FIR length (odd): 81 taps = 0.4 s at 200 Hz
-    decimate: int = 2  # every n-th sample of the filtered signals enters the fit
+    decimate: int = 4  # every n-th sample of the filtered signals enters the fit (50 Hz > 2 x 5 Hz)
     reversal_band: float = 3.0  # x coulomb_velocity: a joint's rows below this |qd| are left out
     hac_lag_s: float = 1.0  # s, Newey-West bandwidth for the confidence intervals
 

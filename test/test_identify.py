@@ -84,13 +84,15 @@ def test_recovers_within_10_percent_with_sensor_noise(runs):
 
 
 def test_known_run_conditions_come_from_the_fault_state(runs):
-    """A bag under +2 kg (case 2) identifies the same fixed payload: the fault's part is known."""
-    run = offline.run("spd_tde", CONFIG_DIR / "scenarios" / "case2_payload.yaml", duration=DURATION,
+    """A bag under +2 kg (case 2) identifies the same fixed payload: the fault's part is known.
+    PD: SPD-TDE with 3.5 kg on the platform is a marginal loop (bench/bench_identify.py)."""
+    run = offline.run("pd", CONFIG_DIR / "scenarios" / "case2_payload.yaml", duration=DURATION,
                       params_file=runs["truth"])
     rec = Recording("case2", run.t, run.q, run.effort, run.faults)
+    assert any(state.payload_mass == 2.0 for _, state in rec.faults)
     res = identify([rec], NOMINAL)
-    assert abs(res.value("payload_mass") - 1.5) < 0.05 * 1.5
-    assert abs(res.value("mass_scale") - SCALE) < 0.05 * SCALE
+    err = np.abs(res.values - THETA) / THETA
+    assert np.all(err < 0.05), dict(zip(NAMES, np.round(100 * err, 2), strict=True))
 
 
 def test_regressor_is_the_model_split_linearly():

@@ -53,4 +53,4 @@ def test_ros_launch_file_builds_the_same_graph():
     arguments = next(n.value for n in ast.walk(tree) if isinstance(n, ast.Assign)
                      and getattr(n.targets[0], "id", "") == "ARGUMENTS")
     assert {k.value for k in arguments.keys} == {"controller", "scenario", "mode", "bag", "duration", "params_file",
-                                                "namespace"}
+                                                "params_overlay", "namespace"}
