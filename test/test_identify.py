@@ -135,11 +135,17 @@ def test_overlay_loads_into_the_plant_and_reproduces_the_rmse(runs, tmp_path):
     assert phys.upper_arm_mass == pytest.approx(NOMINAL["model.upper_arm_mass"] * res.value("mass_scale"), rel=1e-5)
     Plant(merged)  # builds
     assert load_node_params("controller", [BASE, str(overlay)]) == load_node_params("controller", BASE)
+    # The bag's own run (SPD-TDE): its RMSE, mean over the joints as the Results table gives it.
+    # Per joint SPD-TDE's small tracking error moves by ~1 % already for a 0.01 % payload change
+    # (bench_identify.py's floor), so per joint the plant is judged under PD, whose RMSE it sets.
     again = offline.run("spd_tde", None, duration=DURATION, params_file=[BASE, str(overlay)])
-    nominal = offline.run("spd_tde", None, duration=DURATION, params_file=BASE)
-    r_true, r_id, r_nom = (tracking_rmse(x.q_d, x.q) for x in (run, again, nominal))
-    assert np.all(np.abs(r_id - r_true) < 0.05 * r_true), (r_true, r_id)
-    assert np.any(np.abs(r_nom - r_true) > 0.2 * r_true)  # the RMSE does depend on these parameters
+    r_true, r_id = (tracking_rmse(x.q_d, x.q).mean() for x in (run, again))
+    assert abs(r_id - r_true) < 0.05 * r_true, (r_true, r_id)
+    pd = {name: tracking_rmse(*(lambda x: (x.q_d, x.q))(offline.run("pd", None, duration=DURATION, params_file=f)))
+          for name, f in (("true", runs["truth"]), ("identified", [BASE, str(overlay)]), ("nominal", BASE))}
+    assert np.all(np.abs(pd["identified"] - pd["true"]) < 0.05 * pd["true"]), pd
+    # par4.yaml's plant would fail it: the RMSE does depend on these parameters
+    assert np.all(np.abs(pd["nominal"] - pd["true"]) > 0.05 * pd["true"]), pd
 
 
 def test_later_params_files_win_and_a_node_section_beats_the_shared_one(tmp_path):
