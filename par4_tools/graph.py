@@ -10,7 +10,7 @@ from pathlib import Path
 
 import yaml
 
-from par4_control.config import find_params_file, load_node_params, sample_time
+from par4_control.config import ParamsFiles, find_params_file, load_node_params, sample_time
 from par4_control.controllers import GAIN_SET
 from par4_msgs_py.wiring import CELL_NAMESPACE, EXECUTABLES, GRAPH_NODES, cell_namespace, cell_remaps
 
@@ -106,6 +106,14 @@ class GraphConfig:
     can_inject: tuple[str, ...] = ()  # drives=can: bus faults the emulator injects (par4_can.emulator)
     namespace: str = CELL_NAMESPACE  # the cell's node namespace (`-r __ns:=`); see wiring.CELL_REMAPS
     compose: tuple[str, ...] = ()  # these nodes share one process (par4 compose); () = one process each
+    # Parameter files loaded after params_file (e.g. a `par4 identify` result): rcl merges them per
+    # section, later files winning, and a node's own section over `/**` (par4_control.config).
+    overlays: tuple[str, ...] = ()
+
+    @property
+    def params_files(self) -> list[str]:
+        """The params file (None: config/par4.yaml) and the overlays, in load order."""
+        return [str(self.params_file or find_params_file()), *self.overlays]
 
 
 def composed_args(specs: list[NodeSpec], override_dir: Path) -> list[str]:
@@ -129,13 +137,14 @@ def composed_args(specs: list[NodeSpec], override_dir: Path) -> list[str]:
 def run_metadata(cfg: GraphConfig, **extra: str) -> dict[str, str]:
     """What a bag's custom_data says about its run: scenario, controller, gains (the recorder adds
     the git revision)."""
-    params = load_node_params("controller", cfg.params_file)
+    params = load_node_params("controller", cfg.params_files)
     if cfg.controller:
         params["controller_type"] = cfg.controller
     return {"scenario": cfg.scenario or "nominal", "case": scenario_case(cfg.scenario),
             "controller": str(params["controller_type"]),
             "gains": json.dumps({k: params[k] for k in GAIN_SET}), "mode": cfg.mode,
-            **run_limits(cfg.params_file), **extra}
+            **({"params_overlays": json.dumps([str(Path(f).resolve()) for f in cfg.overlays])} if cfg.overlays else {}),
+            **run_limits(cfg.params_files), **extra}
 
 
 def scenario_case(scenario: str | None) -> str:
@@ -144,7 +153,7 @@ def scenario_case(scenario: str | None) -> str:
     return Path(scenario).stem if scenario else "nominal"
 
 
-def run_limits(params_file: str | None = None) -> dict[str, str]:
+def run_limits(params_file: ParamsFiles = None) -> dict[str, str]:
     """The limits the report measures and plots against, as they were at record time (a later edit
     of config/ must not change what an old bag's report says): the controller's torque limit, the
     drives' peak torque, the joint limits and the control period. JSON values, SI units."""
@@ -163,6 +172,7 @@ def build(cfg: GraphConfig) -> list[NodeSpec]:
         raise ValueError(f"mode must be one of {MODES}, got {cfg.mode!r}")
     ns = cell_namespace(cfg.namespace)
     params_file = str(Path(cfg.params_file or find_params_file()).resolve())
+    files = [params_file, *(str(Path(f).resolve()) for f in cfg.overlays)]
     lockstep = cfg.mode == "lockstep"
     recording = cfg.bag is not None
     extra = 1 if recording else 0
@@ -193,7 +203,7 @@ def build(cfg: GraphConfig) -> list[NodeSpec]:
                 "can.channel": cfg.can_channel or f"239.74.163.2:{43200 + os.getpid() % 2000}"}
         per_node["plant"].update(link)
         emulator = NodeSpec("cell_emulator", {"clock_mode": cfg.mode, "inject": list(cfg.can_inject), **link},
-                            [params_file], ns)
+                            files, ns)
     elif cfg.drives != "sim":
         raise ValueError(f"drives must be sim, can or cell, got {cfg.drives!r}")
     if cfg.duration is not None:
@@ -205,7 +215,7 @@ def build(cfg: GraphConfig) -> list[NodeSpec]:
             "metadata": json.dumps(cfg.metadata, sort_keys=True),
         }, namespace=ns))
     for name in GRAPH_NODES:
-        specs.append(NodeSpec(name, per_node[name], [params_file], ns))
+        specs.append(NodeSpec(name, per_node[name], list(files), ns))
     if emulator is not None:  # after the graph: it stops after the plant (the bridge waits for it at start)
         specs.append(emulator)
     return specs
