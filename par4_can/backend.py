@@ -316,6 +316,28 @@ class CanBackend(DriveBackend):
         values = faults.to_array(0.0).tolist()
         for i in range(1, len(FAULT_NAMES) + 1):
             self._send(self.codec.encode_fault(i, values[i]))
+        if self.lockstep and self._tick == 0 and not self._start_problem:
+            # Tick 0's sample again, with the faults in force: a held start reports the drives'
+            # holding torque, which a payload changes (the simulated backend computes it as read).
+            self._report_again()
+
+    def _report_again(self) -> None:
+        """CELL_CTRL REPORT and take the boards' answer as the current sample (as reset does: the
+        same period again, so not a repeat to drop); without a full answer the old one stays."""
+        before = (dict(self._sample), dict(self._lost), self.counts["lost_periods"])
+        self._pending = {b: {} for b in BOARDS}
+        deadline = time.monotonic() + self.response_timeout
+        while time.monotonic() < deadline:
+            self._ctrl(report=True)
+            self._drain(min(deadline, time.monotonic() + 0.2), None)
+            if all(any(self._complete(s, b) for s in self._pending[b].values()) for b in BOARDS):
+                break
+        self._sample = {b: None for b in BOARDS}
+        self._accept(None)
+        if any(self._sample[b] is None for b in BOARDS):
+            self._sample, self._lost, self.counts["lost_periods"] = before
+        else:
+            self._lost, self.counts["lost_periods"] = before[1], before[2]
 
     @property
     def time(self) -> float:

@@ -338,7 +338,9 @@ class SimBackend(DriveBackend):
         self._history.clear()
 
     def set_brake(self, engaged: bool) -> None:
-        self._held = self._held and not engaged  # the brakes carry the load now, not the servo
+        # Brakes on: they carry the load now, not the servo. Released before anything ran (tick 0,
+        # as a cell's boards are at its first enable): the servo holds it, as at a held start.
+        self._held = (self._held or (self._tick == 0 and self.drive.start_held)) and not engaged
         if engaged and not self._brake:  # locked where it is: at rest from now on
             self.integrator.reset(self.integrator.q, pose_hint=self._pose)
             self._history.clear()
