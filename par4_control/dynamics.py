@@ -49,7 +49,9 @@ import numpy as np
 import pinocchio as pin
 
 from .config import ConfigError, subtree
-from .kinematics import ALPHA, ON_UPPER_BAR, ClosureConstants, Robot, close_pose, solve_fk, solve_ik
+from .kinematics import (
+    ALPHA, FK_MAX_ITER, FK_TOL, ON_UPPER_BAR, ClosureConstants, Robot, _inv4, close_pose, solve_fk, solve_ik,
+)
 
 N_ACT = 4
 NV = 19
@@ -206,6 +208,7 @@ class ClosedChainModel:
         self._s = np.zeros((NV, N_ACT))
         self._s[self.act, np.arange(N_ACT)] = 1.0
         self._s_ok = False
+        self._generation = 0  # counts changes of the cache (a compiled integrator's copy is current while equal)
         self.configure(np.zeros(N_ACT))
 
     # ---------------------------------------------------------------------------------- build
@@ -320,10 +323,10 @@ class ClosedChainModel:
         x, y, z, th = sol.pose
         st, ct = sol.sc
         l1 = self._l1
-        try:  # (dPhi/dpose)^-1 at the solution, for the velocity map and the next predictor
-            self._inv = np.linalg.inv(np.array(rows)).tolist()
-        except np.linalg.LinAlgError:
+        inv = _inv4(rows)  # (dPhi/dpose)^-1 at the solution, for the velocity map and the next predictor
+        if inv is None:
             return False
+        self._inv = inv
         full, arms, bq = [], [], []
         for qi, (wx, wy, wz), (_ax, _ay, _az, s, c, ux, uy, uh) in zip(q_a, ws, elbows, strict=True):
             # Universal angles: the rod direction r = (D - A)/|D - A| in the shoulder frame
@@ -340,12 +343,57 @@ class ClosedChainModel:
         self._pose, self._bq, self._arms, self._sc = [x, y, z, th], bq, arms, (st, ct)
         self._key = list(q_a)
         self._s_ok = False
+        self._generation += 1
         return True
 
     @property
     def configured_q(self) -> list[float] | None:
         """q_a of the cached configuration (None before the first)."""
         return self._key
+
+    # The cache as plain data, for par4_sim's compiled integrator (par4_sim.model), which runs
+    # close_at / accelerations on its own copy of it and hands the result back.
+
+    @property
+    def cache_generation(self) -> int:
+        """Changes whenever the cached configuration does."""
+        return self._generation
+
+    def cache_state(self) -> tuple:
+        """(key, pose, inv rows, bq, arm tuples, (sin, cos) theta, q_full as a list): the cache."""
+        return self._key, self._pose, self._inv, self._bq, self._arms, self._sc, self._q.tolist()
+
+    def adopt_cache(self, state: tuple) -> int:
+        """Take a cache_state() computed elsewhere (the same closure, so the same floats); returns
+        the new cache_generation."""
+        key, pose, inv, bq, arms, sc, q_full = state
+        self._q[:] = q_full
+        self._key, self._pose, self._inv, self._bq, self._arms, self._sc = key, pose, inv, bq, arms, sc
+        self._s_ok = False
+        self._generation += 1
+        return self._generation
+
+    def core_spec(self) -> tuple:
+        """What a compiled copy of this model needs, as plain data: (Model.saveToString(), the
+        constraints as (joint1, placement1, joint2, placement2, Kp, Kd) with placements as the
+        rotation's rows then the translation, (L1, L2², h, per-arm closure constants, Newton tol,
+        max iterations), proximal (accuracy, mu, max_iter))."""
+        def se3(m: pin.SE3) -> list[float]:
+            return [*np.asarray(m.rotation, dtype=float).reshape(9).tolist(),
+                    *np.asarray(m.translation, dtype=float).tolist()]
+
+        cons = [(int(cm.joint1_id), se3(cm.joint1_placement), int(cm.joint2_id), se3(cm.joint2_placement),
+                 float(cm.m_baumgarte_parameters.Kp), float(cm.m_baumgarte_parameters.Kd)) for cm in self.cmodels]
+        k = self._closure
+        consts = (k.l1, k.l2sq, float(self._h), [list(a) for a in k.arms], FK_TOL, FK_MAX_ITER)
+        prox = (float(self.prox.absolute_accuracy), float(self.prox.mu), int(self.prox.max_iter))
+        return self.model.saveToString(), cons, consts, prox
+
+    def core_params(self) -> tuple:
+        """set_params' derived values for a compiled copy: (viscous, Coulomb, v_c, joint stops
+        (lo, hi, k, c) x 4, theta stop, free_lo, free_hi, end_stop_substeps)."""
+        return (self._visc, self._coul, self._vc, [list(st) for st in self._stops], list(self._theta_stop),
+                self._free_lo, self._free_hi, self.params.end_stop_substeps)
 
     def close_at(self, key: list[float]) -> None:
         """Close the chains at q_a (a list), warm-started by the last configuration (cached);

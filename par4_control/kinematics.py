@@ -704,6 +704,41 @@ def _solve4(a: list[list[float]], b: list[float]) -> list[float] | None:
     return x
 
 
+def _inv4(a: list[list[float]]) -> list[list[float]] | None:
+    """a^-1 (rows) for a 4x4 `a` (rows): _solve4's elimination on [a | I], then one back
+    substitution per column; None where a pivot vanishes.
+
+    Plain floats, an explicit order of operations: the simulator's compiled core
+    (native/plant_core) repeats it operation for operation, so both give the same bits (LAPACK's
+    result would depend on the BLAS kernel the machine picks).
+    """
+    m = [a[0] + [1.0, 0.0, 0.0, 0.0], a[1] + [0.0, 1.0, 0.0, 0.0],
+         a[2] + [0.0, 0.0, 1.0, 0.0], a[3] + [0.0, 0.0, 0.0, 1.0]]
+    for col in range(4):
+        piv = col
+        for r in range(col + 1, 4):
+            if abs(m[r][col]) > abs(m[piv][col]):
+                piv = r
+        if not abs(m[piv][col]) > 1e-300:  # also refuses NaN
+            return None
+        m[col], m[piv] = m[piv], m[col]
+        pr = m[col]
+        for r in range(col + 1, 4):
+            row = m[r]
+            f = row[col] / pr[col]
+            for k in range(col + 1, 8):
+                row[k] -= f * pr[k]
+    out = [[0.0] * 4 for _ in range(4)]
+    for j in range(4):
+        for r in range(3, -1, -1):
+            row = m[r]
+            acc = row[4 + j]
+            for k in range(r + 1, 4):
+                acc -= row[k] * out[k][j]
+            out[r][j] = acc / row[r]
+    return out
+
+
 def solve_fk(
     geo: Geometry, q: np.ndarray, guess: np.ndarray | None = None, tol: float = FK_TOL,
     max_iter: int = FK_MAX_ITER,

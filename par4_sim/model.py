@@ -12,15 +12,56 @@ End stops: a sub-step that is on a stop, or that would end on one, is integrated
 end_stop_substeps shorter steps (the rejected step is re-closed from its start, so it cannot switch
 assembly mode). Away from the stops every operation is the one without stops: those runs are
 bit-identical.
+
+Two implementations of advance, chosen by `backend` (the plant's dynamics_backend parameter):
+"python", the reference below, and "compiled", par4_sim._plant_core (native/plant_core, built by
+make setup against the pin wheel's Pinocchio): the same operations in the same order, so the same
+bits (test/test_plant_core.py), several times faster. "auto" takes the compiled one when it is built
+and importable (not after a colcon build, which does not compile it) and says which is in force
+(Integrator.backend, a log line).
 """
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numpy as np
 
+from par4_control.config import ConfigError
 from par4_control.dynamics import N_ACT, ClosedChainModel
+
+try:  # optional: built by make setup (tools/build_plant_core.sh)
+    from . import _plant_core
+    _CORE_ERROR = ""
+except ImportError as _exc:  # not built (a colcon build), or built for another Python / pin
+    _plant_core = None
+    _CORE_ERROR = str(_exc)
+
+BACKENDS = ("auto", "python", "compiled")
+_log = logging.getLogger("par4_sim.model")
+
+
+def compiled_backend() -> tuple[bool, str]:
+    """(whether par4_sim._plant_core can be used, what it is or why not)."""
+    if _plant_core is None:
+        return False, f"par4_sim._plant_core not importable ({_CORE_ERROR}); run `make setup`"
+    return True, f"par4_sim._plant_core (C++, Pinocchio {_plant_core.PINOCCHIO_VERSION})"
+
+
+def resolve_backend(requested: str) -> tuple[str, str]:
+    """("python" | "compiled", a line saying which and why) for a dynamics_backend value;
+    ConfigError for an unknown value or for "compiled" when it is not there."""
+    if requested not in BACKENDS:
+        raise ConfigError(f"dynamics_backend must be one of {', '.join(BACKENDS)}, got {requested!r}")
+    ok, what = compiled_backend()
+    if requested == "compiled" and not ok:
+        raise ConfigError(f"dynamics_backend compiled: {what}")
+    if requested == "python":
+        return "python", "dynamics backend: python (the reference integrator, as configured)"
+    if ok:
+        return "compiled", f"dynamics backend: compiled, {what}"
+    return "python", f"dynamics backend: python, since {what}"
 
 
 class SimulationError(RuntimeError):
@@ -30,9 +71,17 @@ class SimulationError(RuntimeError):
 class Integrator:
     """(q_a, qd_a) of the shoulders advanced by the scheme in the module docstring."""
 
-    def __init__(self, model: ClosedChainModel, step: float) -> None:
+    def __init__(self, model: ClosedChainModel, step: float, backend: str = "auto") -> None:
         self.model = model
         self.h = float(step)
+        self.backend, self.backend_info = resolve_backend(backend)  # "python" | "compiled", and why
+        _log.info(self.backend_info)
+        self._core = None
+        if self.backend == "compiled":
+            text, cons, consts, prox = model.core_spec()
+            self._core = _plant_core.Core(text, cons, consts, prox)
+            self._core_params = None  # the PhysicalParams the core was given (set_params makes new ones)
+            self._core_generation = -1  # the model's cache_generation the core holds
         self._q = list(model.configured_q) if model.configured_q is not None else [0.0] * N_ACT
         self._qd = [0.0] * N_ACT
         self._pose = model.pose
@@ -72,6 +121,9 @@ class Integrator:
         q, qd = self._q, self._qd
         if m.configured_q != q:  # someone used the model elsewhere (mass_matrix...): back on our branch
             m.configure(np.array(q), pose_hint=self._pose)
+        if self._core is not None:
+            self._advance_compiled(tau, n_steps, w)
+            return
         pose0 = m.pose
         try:
             m.close_at(q)
@@ -115,5 +167,26 @@ class Integrator:
         except (ValueError, ArithmeticError) as exc:  # no closure, or a universal joint locked up
             m.configure(np.array(self._q), pose_hint=pose0)
             raise SimulationError(f"simulation stopped near q = {np.round(q, 4).tolist()}: {exc}") from exc
+        self._q, self._qd, self._pose = q, qd, m.pose
+        self.q_before_last = q_prev
+
+    def _advance_compiled(self, tau: list[float], n_steps: int, w: list[float] | None) -> None:
+        """advance() by par4_sim._plant_core: the loop above, in C++, on a copy of the model's cache
+        (sent when the model's changed, taken back after)."""
+        m, core = self.model, self._core
+        if m.params is not self._core_params:  # set_params (faults): new inertias, friction, stops
+            core.set_model(m.model.saveToString())
+            core.set_params(*m.core_params())
+            self._core_params = m.params
+        if m.cache_generation != self._core_generation:
+            core.load(*m.cache_state())
+        pose0 = m.pose
+        try:
+            q, qd, q_prev, cache = core.advance(self._q, self._qd, tau, w, n_steps, self.h)
+        except (ValueError, ArithmeticError) as exc:  # (message, q it stopped near), as above
+            msg, q_at = exc.args
+            m.configure(np.array(self._q), pose_hint=pose0)
+            raise SimulationError(f"simulation stopped near q = {np.round(q_at, 4).tolist()}: {msg}") from exc
+        self._core_generation = m.adopt_cache(cache)
         self._q, self._qd, self._pose = q, qd, m.pose
         self.q_before_last = q_prev
