@@ -1,6 +1,7 @@
 # par4: `make run` (the paper's experiment) and `make test` do all set-up on a fresh machine.
 # The venv (.venv) is built from requirements.txt (the one place dependencies are pinned), the
-# interface package par4_msgs is built into it, par4 itself is installed editable, and the real
+# interface package par4_msgs is built into it, par4 itself is installed editable, the simulator's
+# compiled integrator (par4_sim._plant_core) is built next to its sources, and the real
 # launch / ros2cli are installed from source archives where present (tools/install_ros2_tools.sh).
 SHELL := /bin/bash
 PYTHON ?= python3
@@ -11,7 +12,7 @@ OUT ?= out/experiment
 
 .PHONY: setup ros2-tools run test lint bench clean
 
-setup: $(VENV)/.deps.stamp $(VENV)/.par4_msgs.stamp $(VENV)/.par4.stamp ros2-tools
+setup: $(VENV)/.deps.stamp $(VENV)/.par4_msgs.stamp $(VENV)/.par4.stamp $(VENV)/.plant_core.stamp ros2-tools
 
 $(VENV)/.deps.stamp: requirements.txt
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -26,6 +27,10 @@ $(VENV)/.par4.stamp: $(VENV)/.deps.stamp setup.py setup.cfg
 	@echo "[setup] installing par4 (editable) into $(VENV)"
 	@set -o pipefail; $(PY) -m pip install -q --no-deps --no-build-isolation -e . 2>&1 | $(PIP_FILTER)
 	@touch $@
+
+# The simulator's compiled integrator (optional at run time: par4_sim.model falls back to Python).
+$(VENV)/.plant_core.stamp: $(VENV)/.deps.stamp tools/build_plant_core.sh $(wildcard native/plant_core/*)
+	@bash tools/build_plant_core.sh $(VENV)
 
 # The real launch / launch_ros / ros2cli from their source archives, where those are on the machine
 # (the script skips, saying so, where they are not; it is a no-op when up to date).

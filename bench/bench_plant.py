@@ -1,13 +1,20 @@
-"""Plant speed: the simulator core free-running against an in-process PD loop (no ROS).
+"""Plant speed: the simulator core free-running against an in-process PD loop (no ROS), with the
+integrator's two implementations (par4_sim.model: python, the reference, and compiled,
+par4_sim._plant_core) and the cost floor, in one run.
 
     .venv/bin/python bench/bench_plant.py [--seconds 10] [--repeat 3] [--hold | --circle | --stops]
 
 --hold: PD holding the initial pose (the default); --circle: PD tracking the paper's circle (IK
 reference precomputed); --stops: all four drives at full torque, so the arms rest on their end
-stops (every sub-step then runs as model.end_stop_substeps shorter ones). Prints the best of
---repeat runs: us per internal step, us per control period and the real-time factor (by wall clock
-and by CPU time: other load on the machine slows the former), plus the closure error at the end.
-Plain figures, no assertions.
+stops (every sub-step then runs as model.end_stop_substeps shorter ones).
+
+The cost floor is Pinocchio's own dynamics alone: as many pin::constraintDynamics calls as the
+integrator made over the run (counted by the compiled core), at the run's last configuration,
+back to back in C++ with nothing else. Prints, best of --repeat runs, per backend: us per internal
+step and per control period, the real-time factor (wall clock / CPU time: other load on the machine
+slows the former), the share of the period spent in Integrator.advance, and the closure error at
+the end; then the floor and the ratios (plant / floor, python / compiled), and whether the two
+backends gave the same states bit for bit. Plain figures, no assertions.
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ import numpy as np  # noqa: E402
 
 from par4_control.config import load_node_params  # noqa: E402
 from par4_control.kinematics import Robot, solve_ik  # noqa: E402
+from par4_sim.model import compiled_backend  # noqa: E402
 from par4_sim.plant import Plant  # noqa: E402
 
 KP, KD = 650.0, 6.0  # N·m/rad, N·m·s/rad: the PD of config controller.kp / kd, rounded
@@ -39,19 +47,45 @@ def reference(params: dict, n: int, circle: bool) -> np.ndarray:
     return solve_ik(Robot.from_params(params), poses).q
 
 
-def run(seconds: float, circle: bool, stops: bool = False) -> tuple[float, float, int, float]:
-    params = load_node_params("plant")
-    plant = Plant(params, seed=0)
-    n = int(round(seconds / plant.sample_time))
-    q_ref = reference(params, n, circle)
-    s = plant.reset()
-    if stops:  # onto the stops first (100 periods, 0.5 s), then time resting on them
-        for _ in range(100):
-            s = plant.step(np.full(4, 95.0))
-    t0, c0 = time.perf_counter(), time.process_time()
-    for k in range(n):
-        s = plant.step(np.full(4, 95.0) if stops else KP * (q_ref[k] - s.q) - KD * s.qd)
-    return time.perf_counter() - t0, time.process_time() - c0, n, plant.closure_error()
+class Run:
+    """One free run of the plant with one backend: times, and what the floor needs."""
+
+    def __init__(self, backend: str, seconds: float, circle: bool, stops: bool) -> None:
+        params = dict(load_node_params("plant"), dynamics_backend=backend)
+        plant = Plant(params, seed=0)
+        n = int(round(seconds / plant.sample_time))
+        q_ref = reference(params, n, circle)
+        s = plant.reset()
+        if stops:  # onto the stops first (100 periods, 0.5 s), then time resting on them
+            for _ in range(100):
+                s = plant.step(np.full(4, 95.0))
+        it = plant.backend.integrator
+        inner, advance = [0.0], it.advance
+
+        def timed(*args: object) -> None:  # the integrator's share of the period
+            t = time.process_time()
+            advance(*args)
+            inner[0] += time.process_time() - t
+
+        it.advance = timed
+        core = it._core
+        calls0 = core.dynamics_calls if core is not None else 0
+        states = []
+        t0, c0 = time.perf_counter(), time.process_time()
+        for k in range(n):
+            s = plant.step(np.full(4, 95.0) if stops else KP * (q_ref[k] - s.q) - KD * s.qd)
+            states.append(s.q_true)
+        self.wall, self.cpu = time.perf_counter() - t0, time.process_time() - c0
+        self.inner, self.n, self.closure = inner[0], n, plant.closure_error()
+        self.calls = core.dynamics_calls - calls0 if core is not None else 0
+        self.core, self.states = core, np.array(states)
+
+
+def floor(run: Run) -> float:
+    """CPU seconds of run.calls bare constraintDynamics calls (the compiled core's Pinocchio)."""
+    c0 = time.process_time()
+    run.core.dynamics_only(run.calls)
+    return time.process_time() - c0
 
 
 def main() -> None:
@@ -65,14 +99,39 @@ def main() -> None:
     args = ap.parse_args()
     params = load_node_params("plant")
     period, steps = float(params["sample_time"]), int(params["internal_steps"])
-    wall, cpu, n, closure = min(run(args.seconds, args.circle, args.stops) for _ in range(args.repeat))
     name = "circle" if args.circle else "on the end stops" if args.stops else "hold"
-    print(f"plant bench: {name}, {args.seconds:g} s simulated, "
-          f"T = {period * 1e3:g} ms, {steps} internal steps, best of {args.repeat} (wall / CPU time)")
-    print(f"  us per internal step : {wall / n / steps * 1e6:8.1f} / {cpu / n / steps * 1e6:8.1f}")
-    print(f"  us per control period: {wall / n * 1e6:8.1f} / {cpu / n * 1e6:8.1f}")
-    print(f"  real-time factor     : {period * n / wall:8.1f} / {period * n / cpu:8.1f}")
-    print(f"  closure error at end : {closure:.2e} m")
+    ok, what = compiled_backend()
+    print(f"plant bench: {name}, {args.seconds:g} s simulated, T = {period * 1e3:g} ms, {steps} internal "
+          f"steps, best of {args.repeat} (wall / CPU time)")
+    backends = ["python", "compiled"] if ok else ["python"]
+    if not ok:
+        print(f"  (compiled backend unavailable: {what})")
+    best: dict[str, Run] = {}
+    for _ in range(args.repeat):  # interleaved, so that a burst of other load hits both alike
+        for b in backends:
+            r = Run(b, args.seconds, args.circle, args.stops)
+            if b not in best or r.cpu < best[b].cpu:
+                best[b] = r
+    for b in backends:
+        r = best[b]
+        n = r.n
+        print(f"  {b:8s} us per internal step : {r.wall / n / steps * 1e6:8.1f} / {r.cpu / n / steps * 1e6:8.1f}")
+        print(f"  {b:8s} us per control period: {r.wall / n * 1e6:8.1f} / {r.cpu / n * 1e6:8.1f}"
+              f"   (Integrator.advance {100 * r.inner / r.cpu:.0f} %)")
+        print(f"  {b:8s} real-time factor     : {period * n / r.wall:8.1f} / {period * n / r.cpu:8.1f}")
+        print(f"  {b:8s} closure error at end : {r.closure:.2e} m")
+    if not ok:
+        return
+    py, cc = best["python"], best["compiled"]
+    fl = min(floor(cc) for _ in range(args.repeat))
+    n = cc.n
+    print(f"  floor    us per control period: {'':8s}   {fl / n * 1e6:8.1f}   "
+          f"({cc.calls / n:.2f} constraintDynamics calls per period, {fl / cc.calls * 1e6:.1f} us each)")
+    print(f"  ratios (CPU time): compiled plant / floor {cc.cpu / fl:.2f}, compiled Integrator.advance / "
+          f"floor {cc.inner / fl:.2f}, python / compiled {py.cpu / cc.cpu:.1f}")
+    same = np.array_equal(py.states, cc.states)
+    print(f"  python and compiled states bit-identical: {'yes' if same else 'NO'}"
+          + ("" if same else f" (max |dq| {np.abs(py.states - cc.states).max():.1e} rad)"))
 
 
 if __name__ == "__main__":

@@ -127,6 +127,7 @@ plant:
     clock_mode: lockstep        # lockstep | realtime (read-only)
     backend: sim                # sim (the simulator) | can (the cell's boards on a CAN bus: can.* below)
     internal_steps: 5           # integration sub-steps per period (1 kHz; 2nd-order scheme, par4_sim.model)
+    dynamics_backend: auto      # auto | python | compiled: the integrator's implementation (same bits; auto = compiled if built)
     initial_pose: [0.1, 0.0, -0.5, 0.0]   # x, y, z, theta: start at rest on the circle's start
     watchdog_periods: 3         # periods without a valid command -> torque off, brakes on, latched (live, 1..20)
     wait_for_subscribers: [0, 0]  # tick 0 waits for this many joint_states, platform_pose subscribers (launchers set it)

@@ -201,6 +201,8 @@ plant:
             description: "what the bridge drives: the simulator, or the cell's boards over CAN (can.*)"}
   internal_steps: {type: integer, unit: steps, range: "[1, 100]", read_only: true,
                    description: "integration sub-steps per control period"}
+  dynamics_backend: {type: string, unit: "-", choices: [auto, python, compiled], read_only: true,
+                     description: "simulator integrator: python (reference), compiled (par4_sim._plant_core, same bits), auto = compiled if built"}
   initial_pose: {type: double_array, unit: "m, m, m, rad", length: 4, read_only: true,
                  description: "start pose x, y, z, theta, at rest (checked by IK at start)"}
   watchdog_periods: {type: integer, unit: periods, range: "[1, 20]", read_only: false,

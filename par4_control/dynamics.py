@@ -50,7 +50,16 @@ import pinocchio as pin
 
 from .config import ConfigError, subtree
 from .kinematics import (
-    ALPHA, FK_MAX_ITER, FK_TOL, ON_UPPER_BAR, ClosureConstants, Robot, _inv4, close_pose, solve_fk, solve_ik,
+    ALPHA,
+    FK_MAX_ITER,
+    FK_TOL,
+    ON_UPPER_BAR,
+    ClosureConstants,
+    Robot,
+    _inv4,
+    close_pose,
+    solve_fk,
+    solve_ik,
 )
 
 N_ACT = 4

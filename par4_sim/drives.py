@@ -126,7 +126,7 @@ def validate_command(tau_cmd: Any) -> np.ndarray:
         raise ValueError(f"torque command is not numeric: {tau_cmd!r}") from exc
     if tau.shape != (N_ACT,):
         raise ValueError(f"torque command must have {N_ACT} entries, got shape {tau.shape}")
-    if not np.all(np.isfinite(tau)):
+    if not all(map(math.isfinite, tau.tolist())):  # four floats: cheaper than numpy's ufuncs
         raise ValueError(f"torque command is not finite: {tau.tolist()}")
     return tau
 
@@ -264,7 +264,7 @@ class SimBackend(DriveBackend):
 
     def __init__(
         self, model: ClosedChainModel, drive: DriveParams, sample_time: float, internal_steps: int,
-        seed: int = 0, initial_pose: np.ndarray | None = None,
+        seed: int = 0, initial_pose: np.ndarray | None = None, dynamics_backend: str = "auto",
     ) -> None:
         if not (sample_time > 0 and internal_steps >= 1):
             raise ConfigError("sample_time must be > 0 and internal_steps >= 1")
@@ -277,7 +277,9 @@ class SimBackend(DriveBackend):
             np.asarray(initial_pose, dtype=float).reshape(4)
         self._nominal = model.params
         self._faults = FaultState()
-        self.integrator = Integrator(model, self.sample_time / self.internal_steps)
+        self._fault_terms()
+        # dynamics_backend: auto | python | compiled (par4_sim.model); integrator.backend is the one in force
+        self.integrator = Integrator(model, self.sample_time / self.internal_steps, dynamics_backend)
         self._brake = False
         self.reset()
 
@@ -341,16 +343,15 @@ class SimBackend(DriveBackend):
         # Servo off, timed out or braked: zero output at once, and nothing left in flight.
         live = self._cmd is not None and stale <= self.drive.command_timeout_periods and not self._brake
         cmd, clipped = (self._cmd, self._clipped) if live else (zero, unclipped)
-        delay = self.drive.transport_delay_steps + self._faults.command_delay_steps
+        delay = self._delay
         if delay == 0 or not live:
             out, sat = cmd, clipped
         else:  # _history holds (output, clipped) of the previous periods, newest last
             out, sat = self._history[-delay] if len(self._history) >= delay else (zero, unclipped)
         if not self._brake:  # braked: the joints stay locked at rest, the integrator is not advanced
-            applied = np.asarray(self._faults.alpha) * out if live else zero
-            f = self._faults.force
-            wrench = None if not any(f) else np.asarray(f)
-            self.integrator.advance(applied, self.internal_steps, wrench)  # SimulationError: nothing changed
+            # alpha = 1 is skipped: 1.0 * x is x, bit for bit
+            applied = (out if self._alpha is None else self._alpha * out) if live else zero
+            self.integrator.advance(applied, self.internal_steps, self._wrench)  # SimulationError: nothing changed
             self._pose = self.model.pose  # advance leaves the model closed at the new q
         self._stale = stale
         if not live:
@@ -365,20 +366,29 @@ class SimBackend(DriveBackend):
         step = self.drive.encoder_step
         return np.round(q / step) * step
 
+    def _fault_terms(self) -> None:
+        """What advance and _sense read of the fault state every period, read out of it once."""
+        f = self._faults
+        self._delay = self.drive.transport_delay_steps + f.command_delay_steps
+        alpha = f.alpha
+        self._alpha = None if all(a == 1.0 for a in alpha) else np.asarray(alpha)
+        self._wrench = None if not any(f.force) else np.asarray(f.force)
+        self._noise_std, self._dropout = f.sensor_noise_std, f.encoder_dropout
+
     def _sense(self) -> None:
         noise = self._rng.standard_normal(N_ACT).tolist()  # drawn every period: same stream
         draw = self._rng.random(N_ACT).tolist()  # whatever the faults
-        std, p, step, period = self._faults.sensor_noise_std, self._faults.encoder_dropout, \
-            self.drive.encoder_step, self.sample_time
+        std, p, step = self._noise_std, self._dropout, self.drive.encoder_step
         old = self._q_read.tolist()
+        q_true = self.integrator.q_list
         q = [o if u < p else round((x + std * n) / step) * step
-             for x, n, u, o in zip(self.integrator.q.tolist(), noise, draw, old, strict=True)]
+             for x, n, u, o in zip(q_true, noise, draw, old, strict=True)]
         # The amplifier's speed estimate: encoder counts differenced over the last internal step
         # (1 ms), not over the 5 ms period, whose half-period lag alone destabilises the TDE loop.
-        h = period / self.internal_steps
+        h = self.sample_time / self.internal_steps
         self._qd_read = np.array([
             0.0 if u < p else (round(x / step) - round(xp / step)) * step / h  # a frozen count reads still
-            for x, xp, u in zip(self.integrator.q.tolist(), self.integrator.q_before_last, draw, strict=True)])
+            for x, xp, u in zip(q_true, self.integrator.q_before_last, draw, strict=True)])
         self._q_read = np.array(q)
 
     def read(self) -> JointReading:
@@ -390,6 +400,7 @@ class SimBackend(DriveBackend):
 
     def set_faults(self, faults: FaultState) -> None:
         self._faults = faults
+        self._fault_terms()
         n = self._nominal
         self.model.set_params(replace(
             n, payload_mass=n.payload_mass + faults.payload_mass, mass_scale=n.mass_scale * faults.mass_scale,

@@ -95,6 +95,11 @@ class Integrator:
     def qd(self) -> np.ndarray:
         return np.array(self._qd)
 
+    @property
+    def q_list(self) -> list[float]:
+        """q as the integrator keeps it (a list; read it, do not change it): no array per read."""
+        return self._q
+
     def reset(
         self, q_a: np.ndarray, qd_a: np.ndarray | None = None, pose_hint: np.ndarray | None = None,
     ) -> None:

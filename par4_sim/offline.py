@@ -46,7 +46,9 @@ class OfflineRun:
 
 
 def run(controller_type: str | None = None, scenario_path: str | Path | None = None,
-        duration: float | None = None, params_file: str | Path | None = None, seed: int = 0) -> OfflineRun:
+        duration: float | None = None, params_file: str | Path | None = None, seed: int = 0,
+        dynamics_backend: str | None = None) -> OfflineRun:
+    """One run; dynamics_backend overrides the plant's parameter (auto | python | compiled)."""
     gen_p = load_node_params("trajectory_generator", params_file)
     ctrl_p = load_node_params("controller", params_file)
     plant_p = load_node_params("plant", params_file)
@@ -54,6 +56,8 @@ def run(controller_type: str | None = None, scenario_path: str | Path | None = N
         ctrl_p["controller_type"] = controller_type
     if duration is not None:
         gen_p["circle.duration"] = float(duration)
+    if dynamics_backend is not None:
+        plant_p["dynamics_backend"] = dynamics_backend
     plant = Plant(plant_p, seed=seed)
     s = plant.reset()
     th = s.pose[3]

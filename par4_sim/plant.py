@@ -58,7 +58,8 @@ class Plant:
                 raise ConfigError(f"backend {kind!r} needs a DriveBackend instance; only 'sim' is built in")
             self.model = ClosedChainModel(Robot.from_params(params), PhysicalParams.from_params(params))
             backend = SimBackend(self.model, DriveParams.from_params(params), self.sample_time,
-                                 self.internal_steps, seed=seed, initial_pose=self.initial_pose)
+                                 self.internal_steps, seed=seed, initial_pose=self.initial_pose,
+                                 dynamics_backend=str(params.get("dynamics_backend", "auto")))
         self.backend = backend
         self._faults = FaultState()
 
@@ -86,6 +87,17 @@ class Plant:
             self.backend.apply(tau_cmd)
         self.backend.advance()
         return self.state()
+
+    @property
+    def dynamics_backend(self) -> str:
+        """The simulator's integrator in force: "python" or "compiled" (par4_sim.model); "" for a
+        hardware backend."""
+        return self.backend.integrator.backend if isinstance(self.backend, SimBackend) else ""
+
+    @property
+    def dynamics_backend_info(self) -> str:
+        """A line saying which integrator is in force and why (for the node's log)."""
+        return self.backend.integrator.backend_info if isinstance(self.backend, SimBackend) else ""
 
     def holding_torque(self) -> np.ndarray:
         """Gravity at the current configuration, N·m at the joints: the constant command that

@@ -22,9 +22,10 @@ BUILD="$REPO/build/plant_core"
 STAMP="$VENV/.plant_core.stamp"
 PY="$VENV/bin/python"
 
-{ read -r SUFFIX; read -r PREFIX; } < <("$PY" -c 'import sysconfig, cmeel
+# The module's file suffix and the wheels' prefix (site-packages/cmeel.prefix).
+{ read -r SUFFIX; read -r PREFIX; } < <("$PY" -c 'import os, sysconfig
 print(sysconfig.get_config_var("EXT_SUFFIX"))
-print(cmeel.__path__[0] + ".prefix" if False else __import__("os").path.join(sysconfig.get_paths()["purelib"], "cmeel.prefix"))')
+print(os.path.join(sysconfig.get_paths()["purelib"], "cmeel.prefix"))')
 TARGET="$REPO/par4_sim/_plant_core$SUFFIX"
 [ -d "$PREFIX/lib/cmake/pinocchio" ] || die "no Pinocchio CMake package under $PREFIX (is pin installed?)"
 

@@ -153,6 +153,8 @@ class PlantNode(Node):
         self.get_logger().info(f"plant ({self.mode}) at {1 / self.period:.0f} Hz, "
                                f"{params['internal_steps']} internal steps per period; "
                                f"{'enabled' if self.enabled else NOT_ENABLED}")
+        if self.plant.dynamics_backend:
+            self.get_logger().info(self.plant.dynamics_backend_info)
 
     # ---- time -----------------------------------------------------------------------------------
     def now(self) -> float:
