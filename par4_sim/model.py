@@ -185,13 +185,13 @@ class Integrator:
             self._core_params = m.params
         if m.cache_generation != self._core_generation:
             core.load(*m.cache_state())
-        pose0 = m.pose
         try:
             q, qd, q_prev, cache = core.advance(self._q, self._qd, tau, w, n_steps, self.h)
         except (ValueError, ArithmeticError) as exc:  # (message, q it stopped near), as above
             msg, q_at = exc.args
-            m.configure(np.array(self._q), pose_hint=pose0)
+            # The model itself was not touched: its pose is still the one at the start.
+            m.configure(np.array(self._q), pose_hint=m.pose)
             raise SimulationError(f"simulation stopped near q = {np.round(q_at, 4).tolist()}: {msg}") from exc
         self._core_generation = m.adopt_cache(cache)
-        self._q, self._qd, self._pose = q, qd, m.pose
+        self._q, self._qd, self._pose = q, qd, cache[1]  # the pose as a list: only ever a pose_hint
         self.q_before_last = q_prev
