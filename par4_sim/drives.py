@@ -53,6 +53,7 @@ import math
 from abc import ABC, abstractmethod
 from collections import deque
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -111,6 +112,13 @@ class DriveParams:
         """rad at the joint per encoder count."""
         return 2.0 * math.pi / (self.encoder_counts * self.gear_ratio)
 
+    @cached_property
+    def _dac(self) -> tuple[int, float, float, float, float, float]:
+        """dac_codes' constants, computed once: (half the codes, full scale V, step V, N·m per V,
+        lowest and highest torque the codes reach)."""
+        half, step, tpv = 2 ** (self.command_bits - 1), self.dac_step, self.torque_per_volt
+        return half, self.command_full_scale, step, tpv, -half * step * tpv, (half - 1) * step * tpv
+
     @property
     def torque_limit(self) -> tuple[float, float]:
         """Lowest and highest joint torque the DAC can command, N·m."""
@@ -150,17 +158,15 @@ def _condition(tau: np.ndarray, drive: DriveParams) -> tuple[np.ndarray, np.ndar
 def dac_codes(tau: np.ndarray, drive: DriveParams) -> tuple[list[int], list[bool]]:
     """The DAC code per joint of a torque command (N·m), and whether it was clipped: the integers
     a drive bridge puts on the bus (par4_can), computed exactly as the simulator conditions."""
-    half, fs, step, tpv = 2 ** (drive.command_bits - 1), drive.command_full_scale, drive.dac_step, \
-        drive.torque_per_volt
+    half, fs, step, tpv, lo, hi = drive._dac
     values = tau.tolist()
     codes = [min(max(round(min(max(t / tpv, -fs), fs) / step), -half), half - 1) for t in values]
-    lo, hi = -half * step * tpv, (half - 1) * step * tpv
     return codes, [t < lo or t > hi for t in values]
 
 
 def code_torque(codes: list[int], drive: DriveParams) -> np.ndarray:
     """N·m of DAC codes (the drive's output torque for them): the one expression for it."""
-    step, tpv = drive.dac_step, drive.torque_per_volt
+    _, _, step, tpv, _, _ = drive._dac
     return np.array([c * step * tpv for c in codes])
 
 
@@ -278,6 +284,7 @@ class SimBackend(DriveBackend):
         self._nominal = model.params
         self._faults = FaultState()
         self._fault_terms()
+        self._encoder_step, self._h = drive.encoder_step, self.sample_time / self.internal_steps  # for _sense
         # dynamics_backend: auto | python | compiled (par4_sim.model); integrator.backend is the one in force
         self.integrator = Integrator(model, self.sample_time / self.internal_steps, dynamics_backend)
         self._brake = False
@@ -378,14 +385,14 @@ class SimBackend(DriveBackend):
     def _sense(self) -> None:
         noise = self._rng.standard_normal(N_ACT).tolist()  # drawn every period: same stream
         draw = self._rng.random(N_ACT).tolist()  # whatever the faults
-        std, p, step = self._noise_std, self._dropout, self.drive.encoder_step
+        std, p, step = self._noise_std, self._dropout, self._encoder_step
         old = self._q_read.tolist()
         q_true = self.integrator.q_list
         q = [o if u < p else round((x + std * n) / step) * step
              for x, n, u, o in zip(q_true, noise, draw, old, strict=True)]
         # The amplifier's speed estimate: encoder counts differenced over the last internal step
         # (1 ms), not over the 5 ms period, whose half-period lag alone destabilises the TDE loop.
-        h = self.sample_time / self.internal_steps
+        h = self._h
         self._qd_read = np.array([
             0.0 if u < p else (round(x / step) - round(xp / step)) * step / h  # a frozen count reads still
             for x, xp, u in zip(q_true, self.integrator.q_before_last, draw, strict=True)])
