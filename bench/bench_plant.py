@@ -8,9 +8,10 @@ par4_sim._plant_core) and the cost floor, in one run.
 reference precomputed); --stops: all four drives at full torque, so the arms rest on their end
 stops (every sub-step then runs as model.end_stop_substeps shorter ones).
 
-The cost floor is Pinocchio's own dynamics alone: as many pin::constraintDynamics calls as the
-integrator made over the run (counted by the compiled core), at the run's last configuration,
-back to back in C++ with nothing else. Prints, best of --repeat runs, per backend: us per internal
+The cost floor is Pinocchio's own dynamics alone: after each period of the compiled run, as many
+pin::constraintDynamics calls as the integrator made in it (counted by the compiled core), at
+that period's last configuration, back to back in C++ with nothing else (timed apart from the
+period itself). Prints, best of --repeat runs, per backend: us per internal
 step and per control period, the real-time factor (wall clock / CPU time: other load on the machine
 slows the former), the share of the period spent in Integrator.advance, and the closure error at
 the end; then the floor and the ratios (plant / floor, python / compiled), and whether the two
@@ -48,7 +49,9 @@ def reference(params: dict, n: int, circle: bool) -> np.ndarray:
 
 
 class Run:
-    """One free run of the plant with one backend: times, and what the floor needs."""
+    """One free run of the plant with one backend: times, and for the compiled one the floor,
+    measured period by period right after each period (so that a burst of other load on the
+    machine hits both alike)."""
 
     def __init__(self, backend: str, seconds: float, circle: bool, stops: bool) -> None:
         params = dict(load_node_params("plant"), dynamics_backend=backend)
@@ -69,23 +72,29 @@ class Run:
 
         it.advance = timed
         core = it._core
-        calls0 = core.dynamics_calls if core is not None else 0
-        states = []
-        t0, c0 = time.perf_counter(), time.process_time()
+        calls = core.dynamics_calls if core is not None else 0
+        self.calls = 0
+        states, cpu, floor = [], 0.0, 0.0
+        cpu_clock = time.process_time
+        t0 = time.perf_counter()
         for k in range(n):
-            s = plant.step(np.full(4, 95.0) if stops else KP * (q_ref[k] - s.q) - KD * s.qd)
+            tau = np.full(4, 95.0) if stops else KP * (q_ref[k] - s.q) - KD * s.qd
+            c0 = cpu_clock()
+            s = plant.step(tau)
+            c1 = cpu_clock()
+            cpu += c1 - c0
+            if core is not None:  # the same number of bare constraintDynamics calls, now
+                made = core.dynamics_calls - calls
+                calls += made
+                self.calls += made
+                c2 = cpu_clock()
+                core.dynamics_only(made)
+                floor += cpu_clock() - c2
             states.append(s.q_true)
-        self.wall, self.cpu = time.perf_counter() - t0, time.process_time() - c0
+        self.wall = time.perf_counter() - t0 - floor
+        self.cpu, self.floor = cpu, floor
         self.inner, self.n, self.closure = inner[0], n, plant.closure_error()
-        self.calls = core.dynamics_calls - calls0 if core is not None else 0
-        self.core, self.states = core, np.array(states)
-
-
-def floor(run: Run) -> float:
-    """CPU seconds of run.calls bare constraintDynamics calls (the compiled core's Pinocchio)."""
-    c0 = time.process_time()
-    run.core.dynamics_only(run.calls)
-    return time.process_time() - c0
+        self.states = np.array(states)
 
 
 def main() -> None:
@@ -123,8 +132,7 @@ def main() -> None:
     if not ok:
         return
     py, cc = best["python"], best["compiled"]
-    fl = min(floor(cc) for _ in range(args.repeat))
-    n = cc.n
+    fl, n = cc.floor, cc.n
     print(f"  floor    us per control period: {'':8s}   {fl / n * 1e6:8.1f}   "
           f"({cc.calls / n:.2f} constraintDynamics calls per period, {fl / cc.calls * 1e6:.1f} us each)")
     print(f"  ratios (CPU time): compiled plant / floor {cc.cpu / fl:.2f}, compiled Integrator.advance / "
