@@ -173,7 +173,7 @@ controller:
   wait_for_subscribers: {type: integer, unit: subscribers, range: "[0, 16]", read_only: true,
                          description: "lockstep: command subscribers (plant, recorder) before the first command"}
   auto_enable: {type: bool, unit: "-", read_only: false,
-                description: "ask the drive bridge to enable (/par4/enable) once, when first active with a plan"}
+                description: "ask the drive bridge for its first enable (/par4/start) once, when first active with a plan; never past an e-stop or trip"}
   reentry_time: {type: double, unit: s, range: "[0, inf)", read_only: false,
                  description: "after the drives were off, the path resumes from rest, its time ramping up to full speed over this"}
   realtime_priority: {type: integer, unit: "-", range: "[0, 99]", read_only: true,
@@ -223,6 +223,8 @@ plant:
                          description: "encoder counts per motor revolution (x gear_ratio at the joint)"}
   drive.transport_delay_steps: {type: integer, unit: periods, range: "[0, 100]", read_only: true,
                                 description: "periods between a command and its torque"}
+  drive.start_held: {type: bool, unit: "-", read_only: true,
+                     description: "the run starts held at rest by the servos: the first state's effort is their holding torque (lockstep; real time starts on the brakes)"}
   drive.command_timeout_periods: {type: integer, unit: periods, range: "[1, 100]", read_only: true,
                                   description: "the drives' own timeout: a latched command drives at most this many periods without a fresh one (above watchdog_periods)"}
   can.interface: {type: string, unit: "-", choices: [socketcan, udp_multicast, virtual, slcan, pcan, kvaser], read_only: true,

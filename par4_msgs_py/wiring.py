@@ -41,6 +41,15 @@ EXECUTABLES: dict[str, str] = {
     # launch --drives can` starts it beside the plant's can backend.
     "cell_emulator": "par4_can.emulator:main",
 }
+# The node classes that may share a process (`par4 compose`, `par4 launch --compose`): the ones
+# that neither end the process themselves (the trajectory generator does when its path is done)
+# nor run their own loop (the recorder).
+NODE_CLASSES: dict[str, str] = {
+    "plant": "par4_sim.nodes.plant_node:PlantNode",
+    "fault_injector": "par4_sim.nodes.fault_node:FaultInjector",
+    "ik_service": "par4_control.nodes.ik_node:IkService",
+    "controller": "par4_control.nodes.controller_node:ControllerNode",
+}
 # Drive backends of the plant node beyond the built-in simulator, as "module:class" (resolved at
 # start, like EXECUTABLES): the node, in par4_sim, must not import the layer above it (par4_can).
 DRIVE_BACKENDS: dict[str, str] = {"can": "par4_can.backend:CanBackend"}
@@ -265,10 +274,18 @@ SERVICES: dict[str, Service] = {
     # Servo enable / emergency stop at the drive bridge: false = torque off and brakes at once,
     # latched until true; true = release into control if a single fresh command stream exists.
     "enable": Service(
-        f"{NAMESPACE}/enable", "std_srvs/srv/SetBool", "plant", ("controller (auto_enable)", "operator"),
+        f"{NAMESPACE}/enable", "std_srvs/srv/SetBool", "plant", ("operator",),
         "data: true = enable, false = e-stop (latched)",
     ),
+    # The controller's automatic first enable (auto_enable): granted only while the drives have
+    # never been enabled since the bridge started, so it can never undo an e-stop or a trip; only
+    # the operator's `enable` true releases a latch.
+    "start": Service(
+        f"{NAMESPACE}/start", "std_srvs/srv/Trigger", "plant", ("controller (auto_enable)",),
+        "first enable only; refused (message starts 'latched') once enabled or e-stopped before",
+    ),
 }
+START_LATCHED = "latched"  # the start service's refusal that no retry can change (the operator's turn)
 
 # Diagnostic status names (the `name` of a DiagnosticStatus on /diagnostics), per node.
 DIAGNOSTIC_NAMES = {"plant": "par4/plant", "controller": "par4/controller"}

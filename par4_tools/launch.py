@@ -30,14 +30,16 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Collection
 from dataclasses import dataclass
 from pathlib import Path
 
-from par4_msgs_py.wiring import CONTROLLER_TYPES, GRAPH_NODES, cell_namespace
+from par4_msgs_py.wiring import CONTROLLER_TYPES, GRAPH_NODES, NODE_CLASSES, cell_namespace
 
-from .graph import MODES, GraphConfig, NodeSpec, build, run_metadata
+from .compose import parse as parse_compose
+from .graph import MODES, GraphConfig, NodeSpec, build, composed_args, run_metadata
 
 STOP_GRACE = 10.0  # s a node gets to exit after SIGINT before SIGTERM, then SIGKILL
 RECORDING_INCOMPLETE = 3  # exit status: the recorder ended early, nothing else failed
@@ -70,6 +72,18 @@ def start(spec: NodeSpec, log_dir: Path, env: dict[str, str]) -> Proc:
     return Proc(spec, popen, log)
 
 
+def start_composed(specs: list[NodeSpec], log_dir: Path, env: dict[str, str]) -> Proc:
+    """The specs' nodes in one `par4 compose` process; its Proc stands for all of them."""
+    label = "+".join(s.executable for s in specs)
+    log = log_dir / f"{label}.log"
+    cmd = [sys.executable, "-m", "par4_tools.compose", *composed_args(specs, log_dir)]
+    fh = log.open("w")
+    popen = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
+                             preexec_fn=_die_with_parent)
+    fh.close()
+    return Proc(NodeSpec(label, namespace=specs[0].namespace), popen, log)
+
+
 def stop(proc: Proc) -> int:
     if proc.popen.poll() is None:
         proc.popen.send_signal(signal.SIGINT)
@@ -98,7 +112,7 @@ def _sigint_ok(code: int) -> bool:
 
 
 def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None,
-              only: Collection[str] | None = None) -> int:
+              only: Collection[str] | None = None, env: dict[str, str] | None = None) -> int:
     """Start, supervise and stop the graph; returns the exit status (see the module doc).
 
     `only`: start just these of the graph's nodes (one host's share of a graph split across
@@ -106,16 +120,24 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None,
     Without the trajectory generator this launcher runs until stopped (SIGINT/SIGTERM, then 0) or
     a node fails."""
     log_dir.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    env = dict(os.environ, **(env or {}), PYTHONUNBUFFERED="1")
+    # Only the main thread may take signals (par4 experiment --jobs runs graphs from worker
+    # threads; its main thread stops them through `progress`, which raises KeyboardInterrupt).
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt) if main_thread else None
     procs: list[Proc] = []
     code = 0
     lost: Proc | None = None  # the recorder, once it has ended early
     generator: Proc | None = None
     try:
-        for spec in build(cfg):
-            if only is None or spec.executable in only:
+        specs = [spec for spec in build(cfg) if only is None or spec.executable in only]
+        together = [spec for spec in specs if spec.executable in cfg.compose]
+        for spec in specs:
+            if spec.executable not in cfg.compose:
                 procs.append(start(spec, log_dir, env))
+            elif spec is together[0]:  # the composed process starts where its first node would
+                procs.append(start_composed(together, log_dir, env) if len(together) > 1
+                             else start(spec, log_dir, env))
         generator = next((p for p in procs if p.spec.executable == "trajectory_generator"), None)
         deadline = time.monotonic() + timeout
         while True:
@@ -158,7 +180,8 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None,
                     and p.spec.executable != "trajectory_generator"):
                 print(f"[par4 launch] {p.spec.executable} stopped with {rc}:\n{tail(p.log)}", file=sys.stderr)
                 code = 1
-        signal.signal(signal.SIGTERM, previous)
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
         if lost is not None and cfg.bag:
             _report_bag_state(Path(cfg.bag))
     return code
@@ -193,10 +216,16 @@ def add_graph_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", choices=CONTROLLER_TYPES, help="override controller_type")
     parser.add_argument("--mode", choices=MODES, default="lockstep")
     parser.add_argument("--params", help="parameter file (default config/par4.yaml)")
+    parser.add_argument("--params-overlay", action="append", default=[], metavar="FILE",
+                        help="a parameter file loaded after --params, e.g. `par4 identify --out FILE` "
+                             "(its node sections win; repeatable)")
     parser.add_argument("--duration", type=float, help="circle duration in s (default: the params file's)")
     parser.add_argument("--drives", choices=("sim", "can", "cell"), default="sim",
                         help="sim: simulated drives; can: CAN bridge + emulated cell (host-only bus); "
                              "cell: CAN bridge on the params file's can.* link (a real cell)")
+    parser.add_argument("--compose", default="", metavar="NODES",
+                        help="put these nodes in one process (par4 compose), e.g. plant,controller; "
+                             f"composable: {', '.join(NODE_CLASSES)}")
     parser.add_argument("--namespace", default="", metavar="NS",
                         help="run the cell under this namespace (e.g. cell2: /cell2/plant, /cell2/par4/..., "
                              "its own /cell2/clock); default: the root, /par4/...")
@@ -221,8 +250,13 @@ def main(argv: list[str]) -> int:
         namespace = cell_namespace(args.namespace)
     except ValueError as exc:
         parser.error(str(exc))
+    try:
+        compose = tuple(parse_compose(args.compose)) if args.compose else ()
+    except ValueError as exc:
+        parser.error(str(exc))
     cfg = GraphConfig(args.controller, args.scenario, args.mode, args.bag, args.params, args.duration,
-                      drives=args.drives, namespace=namespace)
+                      drives=args.drives, namespace=namespace, compose=compose,
+                      overlays=tuple(args.params_overlay))
     cfg.metadata = run_metadata(cfg)
     default_logs = Path(args.bag).parent / (Path(args.bag).name + "_logs") if args.bag else Path("out/logs")
     log_dir = Path(args.log_dir) if args.log_dir else default_logs
