@@ -10,9 +10,9 @@ PY := $(VENV)/bin/python
 PIP_FILTER := grep -v "^WARNING: Location 'file:" || true
 OUT ?= out/experiment
 
-.PHONY: setup ros2-tools run test lint bench clean
+.PHONY: setup plant-core ros2-tools run test lint bench clean
 
-setup: $(VENV)/.deps.stamp $(VENV)/.par4_msgs.stamp $(VENV)/.par4.stamp $(VENV)/.plant_core.stamp ros2-tools
+setup: $(VENV)/.deps.stamp $(VENV)/.par4_msgs.stamp $(VENV)/.par4.stamp plant-core ros2-tools
 
 $(VENV)/.deps.stamp: requirements.txt
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -29,7 +29,9 @@ $(VENV)/.par4.stamp: $(VENV)/.deps.stamp setup.py setup.cfg
 	@touch $@
 
 # The simulator's compiled integrator (optional at run time: par4_sim.model falls back to Python).
-$(VENV)/.plant_core.stamp: $(VENV)/.deps.stamp tools/build_plant_core.sh $(wildcard native/plant_core/*)
+# Always asked: the script returns at once when the module (in par4_sim/, not in the venv) is
+# there and newer than its sources and the venv's dependencies.
+plant-core: $(VENV)/.deps.stamp
 	@bash tools/build_plant_core.sh $(VENV)
 
 # The real launch / launch_ros / ros2cli from their source archives, where those are on the machine
