@@ -188,7 +188,7 @@ class Integrator:
         try:
             q, qd, q_prev, cache = core.advance(self._q, self._qd, tau, w, n_steps, self.h)
         except (ValueError, ArithmeticError) as exc:  # (message, q it stopped near), as above
-            msg, q_at = exc.args
+            msg, q_at = exc.args if len(exc.args) == 2 else (str(exc), self._q)
             # The model itself was not touched: its pose is still the one at the start.
             m.configure(np.array(self._q), pose_hint=m.pose)
             raise SimulationError(f"simulation stopped near q = {np.round(q_at, 4).tolist()}: {msg}") from exc
