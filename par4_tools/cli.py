@@ -10,6 +10,7 @@
     par4 bag repair BAG                   make a killed recording readable again (in place)
     par4 experiment [--out DIR] [--cases 1,2,3] [--controllers pd,spd,spd_tde]
     par4 enable [on|off] [--namespace NS] servo enable / e-stop at the drive bridge (/par4/enable)
+    par4 calibrate [--out DIR] [--jobs 2]  fit the plant to the paper's PD rows, predict Tables 3-6
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ COMMANDS = {
     "bag": "par4_tools.bag_tool:main",
     "experiment": "par4_tools.experiment:main",
     "enable": "par4_tools.enable:main",
+    "calibrate": "par4_tools.calibrate:main",
 }
 
 
