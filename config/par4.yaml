@@ -23,22 +23,28 @@
     model:                      # rigid-body model used by the plant and by the controller's gain check
       rotor_inertia: 0.4e-4     # kg·m², 400 W servo rotor (motor side)
       gear_ratio: 25.0          # 1:25 reducer
-      upper_arm_mass: 0.35      # kg, aluminium
+      # Link masses, joint damping and Coulomb friction: fitted by `par4 calibrate` (2026-12-21) to the
+      # paper's PD tracking RMSE only (Tables 3 and 5, per joint, cases 1 and 2; README, Results:
+      # Calibration); every other entry of Tables 3-6 is then a prediction. The masses are the material
+      # estimates (aluminium arm 0.35 kg, carbon rod 0.12 kg, plastic platform 0.25 + 0.20 + 0.04 kg)
+      # x 3.268, the fitted link_mass_factor (range 0.5-4: hubs, clamps, bearings and the eight ball
+      # joints are not in the estimates); rotor and payload are not scaled.
+      upper_arm_mass: 1.14382   # kg
       upper_arm_com: 0.0905     # m from B_i along the arm (L1/2)
-      upper_arm_inertia: 1.2e-3 # kg·m² about its CoM, axis of rotation
-      lower_arm_mass: 0.12      # kg, carbon; a uniform rod in the plant (split 50/50 to its ends when lumped)
-      platform_base_mass: 0.25  # kg, lower bar (arms 3, 4) of the plastic platform
-      platform_top_mass: 0.20   # kg, upper bar (arms 1, 2), translates with the parallelogram
-      platform_bar_mass: 0.04   # kg, each parallelogram bar pair lumped as one rod of length h
+      upper_arm_inertia: 0.00392167  # kg·m² about its CoM, axis of rotation
+      lower_arm_mass: 0.392167  # kg; a uniform rod in the plant (split 50/50 to its ends when lumped)
+      platform_base_mass: 0.817015  # kg, lower bar (arms 3, 4) of the platform
+      platform_top_mass: 0.653612   # kg, upper bar (arms 1, 2), translates with the parallelogram
+      platform_bar_mass: 0.130722   # kg, each parallelogram bar pair lumped as one rod of length h
       payload_mass: 0.0         # kg, fixed payload shared by both bars; the fault state's payload adds to it
       gravity: 9.81             # m/s², along -z
-      # N·m·s/rad at the joint (gear + motor + amplifier). The paper's SPD-TDE gains sit on the discrete
-      # stability boundary (Kd*·T = 2), so the testbench must have had real joint damping; 3.5 is the
-      # smallest round value at which they stay stable on the circle with the 2 kg payload (gain check
-      # spectral radius < 0.995; M_jj 0.15-0.27 kg·m² there, 0.058-0.092 unloaded). At the motor that
-      # is 3.5 / 25² = 0.0056 N·m·s/rad, 0.59 N·m at 1000 rpm.
-      viscous_friction: [3.5, 3.5, 3.5, 3.5]
-      coulomb_friction: [0.30, 0.30, 0.30, 0.30]   # N·m at the joint
+      # N·m·s/rad at the joint (gear + motor + amplifier), fitted (range 2-15; 0.0099 at the motor). The
+      # fit is bounded by the paper's SPD-TDE gains, which sit on the discrete stability boundary
+      # (Kd*·T = 2) and ran on the testbench with 2 kg: gain-check spectral radius <= 0.996 on the circle
+      # with the payload (calibration.STABLE_RADIUS, the margin the hand-chosen 3.5 had), 0.9960 here.
+      viscous_friction: [6.18016, 6.18016, 6.18016, 6.18016]
+      # N·m at the joint, fitted (range 0-2): the PD rows put it at 0, the bound (README: Calibration).
+      coulomb_friction: [0.0, 0.0, 0.0, 0.0]
       coulomb_velocity: 0.01    # rad/s, width of the tanh smoothing of Coulomb friction (its slope
                                 # c/v_c sets the plant's step limit: h x friction_scale x c/(v_c M) < 2)
       # Mechanical end stops (the plant; par4_sim.model): unilateral spring-dampers acting only beyond these

@@ -44,8 +44,13 @@ CASES: dict[int, str] = {1: "case1_nominal", 2: "case2_payload"}  # the paper's 
 # The gain check's spectral radius the paper's gains must stay below on the circle with the 2 kg
 # payload: the hand-chosen plant's own margin there (0.9957 with 3.5 N·m·s/rad, today's links).
 STABLE_RADIUS = 0.996
-MASS_KEYS = ("upper_arm_mass", "upper_arm_inertia", "lower_arm_mass", "platform_base_mass",
-             "platform_top_mass", "platform_bar_mass")  # what link_mass_factor scales (not rotor, not payload)
+# What link_mass_factor scales (not the rotor, not the payload), and what it scales: the material
+# estimates the plant had before the calibration (aluminium arm, carbon rod, plastic platform), fixed
+# here so that a factor means the same whatever config/par4.yaml holds now.
+MATERIAL_ESTIMATES: dict[str, float] = {
+    "upper_arm_mass": 0.35, "upper_arm_inertia": 1.2e-3, "lower_arm_mass": 0.12,
+    "platform_base_mass": 0.25, "platform_top_mass": 0.20, "platform_bar_mass": 0.04}
+MASS_KEYS = tuple(MATERIAL_ESTIMATES)
 
 
 @dataclass(frozen=True)
@@ -58,11 +63,11 @@ class Parameter:
     hi: float
     why: str  # the physical argument for the range
 
-    def apply(self, model: dict[str, Any], base: dict[str, Any], value: float) -> None:
-        """Set `model` (the `/**` model mapping) for `value`; `base` is the uncalibrated one."""
+    def apply(self, model: dict[str, Any], value: float) -> None:
+        """Set `model` (the `/**` model mapping) for `value`."""
         if self.name == "link_mass_factor":
-            for k in MASS_KEYS:
-                model[k] = float(base[k]) * value
+            for k, estimate in MATERIAL_ESTIMATES.items():
+                model[k] = estimate * value
         elif self.name in ("viscous_friction", "coulomb_friction"):
             model[self.name] = [float(value)] * 4
         else:
@@ -95,10 +100,9 @@ def calibrated_doc(values: dict[str, float], base_file: str | Path | None = None
     """The whole parameter document (base file, default config/par4.yaml) with `values` applied."""
     doc = yaml.safe_load(Path(base_file or DEFAULT_PARAMS_FILE).read_text())
     model = doc[WILDCARD]["ros__parameters"]["model"]
-    base = dict(model)
     for p in PARAMETERS:
         if p.name in values:
-            p.apply(model, base, float(values[p.name]))
+            p.apply(model, float(values[p.name]))
     return doc
 
 
@@ -311,6 +315,43 @@ def fit(problem: Problem, x0: dict[str, float] | None = None, mapper: Mapper = s
         if not improved or gain < tolerance:
             break
     return FitResult(problem.values(x), r, float(r @ r), count, history)
+
+
+def best_start(problem: Problem, starts: Sequence[dict[str, float]], mapper: Mapper = serial_map,
+               progress: Callable[[str], None] = lambda s: None) -> dict[str, float]:
+    """The start with the lowest objective: the PD rows alone have more than one basin (heavy links
+    without Coulomb friction, lighter links with ~1.3 N·m of it), so the fit starts from the best of
+    a coarse scan rather than from wherever config happens to be."""
+    jobs = [j for v in starts for j in problem.jobs(problem.scaled(v))]
+    flat = mapper(problem.runner, jobs)
+    k = len(problem.cases)
+    costs = []
+    for i, v in enumerate(starts):
+        r = problem.residuals(problem.scaled(v), flat[i * k:(i + 1) * k])
+        costs.append(float(r @ r))
+        progress(f"scan {_fmt(v)}: cost {costs[-1]:.5f}")
+    return dict(starts[int(np.argmin(costs))])
+
+
+def config_values(params_file: str | Path | None = None) -> dict[str, float]:
+    """The fitted parameters as a parameter file (default config/par4.yaml) has them; ValueError
+    where it does not fit the parameterisation (masses not one factor of the estimates, friction
+    differing per joint)."""
+    model = (yaml.safe_load(Path(params_file or DEFAULT_PARAMS_FILE).read_text()) or {})[WILDCARD][
+        "ros__parameters"]["model"]
+    out: dict[str, float] = {}
+    if all(k in model for k in MASS_KEYS):
+        factors = [float(model[k]) / v for k, v in MATERIAL_ESTIMATES.items()]
+        if max(factors) - min(factors) > 1e-4 * max(factors):
+            raise ValueError(f"{params_file}: the link masses are not one factor of the material estimates")
+        out["link_mass_factor"] = factors[0]
+    for name in ("viscous_friction", "coulomb_friction"):
+        if name in model:
+            v = np.asarray(model[name], dtype=float)
+            if np.ptp(v) > 0:
+                raise ValueError(f"{params_file}: {name} differs per joint; the fit sets one value for all")
+            out[name] = float(v[0])
+    return out
 
 
 def _fmt(values: dict[str, float]) -> str:

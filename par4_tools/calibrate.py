@@ -1,7 +1,7 @@
 """`par4 calibrate`: fit the plant's free physical parameters to the paper's PD rows (Tables 3 and
 5), write them as a config/-style overlay, and print fitted vs predicted vs paper for Tables 3-6.
 
-    par4 calibrate [--out out/calibration] [--duration 10] [--check-duration 40] [--jobs 2]
+    par4 calibrate [--out out/calibration] [--duration 10] [--check-duration 40] [--jobs 2] [--no-scan]
     par4 calibrate --predict-only FILE     the table for an overlay (or a full parameter file)
 """
 
@@ -14,9 +14,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-import yaml
 
-from par4_control.config import WILDCARD
 from par4_sim import calibration as cal
 
 
@@ -51,18 +49,10 @@ def table_text(table: dict, values: dict[str, float]) -> str:
 
 def values_from_file(path: Path) -> dict[str, float]:
     """The fitted values back from an overlay (or full file) written by this command."""
-    model = (yaml.safe_load(path.read_text()) or {})[WILDCARD]["ros__parameters"]["model"]
-    base = yaml.safe_load(cal.DEFAULT_PARAMS_FILE.read_text())[WILDCARD]["ros__parameters"]["model"]
-    out: dict[str, float] = {}
-    if all(k in model for k in cal.MASS_KEYS):
-        out["link_mass_factor"] = float(model["upper_arm_mass"]) / float(base["upper_arm_mass"])
-    for name in ("viscous_friction", "coulomb_friction"):
-        if name in model:
-            v = np.asarray(model[name], dtype=float)
-            if np.ptp(v) > 0:
-                raise SystemExit(f"{path}: {name} differs per joint; the fit sets one value for all")
-            out[name] = float(v[0])
-    return out
+    try:
+        return cal.config_values(path)
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from exc
 
 
 def main(argv: list[str]) -> int:
@@ -74,6 +64,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--iterations", type=int, default=12)
     parser.add_argument("--start", default="", help="start values, e.g. link_mass_factor=3,coulomb_friction=0.1 "
                         "(default: today's config)")
+    parser.add_argument("--no-scan", action="store_true", help="start from --start / config, not the best of a "
+                        "coarse scan (link_mass_factor 1-4 x coulomb_friction 0, 1)")
     parser.add_argument("--predict-only", type=Path, help="skip the fit: the table for this overlay")
     args = parser.parse_args(argv)
     out = Path(args.out)
@@ -89,14 +81,16 @@ def main(argv: list[str]) -> int:
             problem = cal.Problem(duration=args.duration)
             log(f"fitting {', '.join(p.name for p in problem.parameters)} to the paper's PD tracking rows "
                 f"(cases {', '.join(map(str, problem.cases))}), {args.duration:g} s runs, {args.jobs} jobs")
-            base = cal.calibrated_doc({})[WILDCARD]["ros__parameters"]["model"]
-            x0 = {"link_mass_factor": 1.0, "viscous_friction": float(base["viscous_friction"][0]),
-                  "coulomb_friction": float(base["coulomb_friction"][0])}  # today's config
+            x0 = cal.config_values()  # today's config
             for item in filter(None, args.start.split(",")):
                 name, _, value = item.partition("=")
                 if name not in x0:
                     parser.error(f"--start: unknown parameter {name!r}")
                 x0[name] = float(value)
+            starts = [x0] + [{"link_mass_factor": m, "viscous_friction": 6.0, "coulomb_friction": c}
+                             for m in (1.0, 2.0, 3.0, 4.0) for c in (0.0, 1.0)]
+            if not args.no_scan:
+                x0 = cal.best_start(problem, starts, mapper, progress=log)
             res = cal.fit(problem, x0, mapper, max_iterations=args.iterations, progress=log)
             values = res.values
             dev = np.exp(res.residuals[:8]) - 1.0

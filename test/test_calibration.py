@@ -66,12 +66,20 @@ def test_the_overlay_loads_into_the_plant(tmp_path):
     base = load_node_params("plant")
     plant = Plant(load_node_params("plant", full))
     p = plant.model.params
-    assert p.upper_arm_mass == pytest.approx(2.0 * base["model.upper_arm_mass"])
-    assert p.platform_top_mass == pytest.approx(2.0 * base["model.platform_top_mass"])
+    assert p.upper_arm_mass == pytest.approx(2.0 * cal.MATERIAL_ESTIMATES["upper_arm_mass"])
+    assert p.platform_top_mass == pytest.approx(2.0 * cal.MATERIAL_ESTIMATES["platform_top_mass"])
     assert p.rotor_inertia == base["model.rotor_inertia"]  # not a link
     assert p.viscous_friction == (6.0,) * 4 and p.coulomb_friction == (0.8,) * 4
     # and the same plant as the fit's own runs use
     assert cal.calibrated_doc(VALUES) == cal.merge_overlay(yaml.safe_load(text))
+
+
+def test_config_holds_values_the_fit_can_state():
+    """config/par4.yaml's masses are one factor of the material estimates, inside its range, and its
+    friction inside theirs: the calibration can read back (and reproduce) what config holds."""
+    values = cal.config_values()
+    for p in cal.PARAMETERS:
+        assert p.lo <= values[p.name] <= p.hi, p.name
 
 
 def test_a_tiny_fit_recovers_the_link_mass_that_made_its_target():
@@ -79,7 +87,7 @@ def test_a_tiny_fit_recovers_the_link_mass_that_made_its_target():
     truth = {"link_mass_factor": 2.2}
     target = cal.run_job(cal.Job(tuple(truth.items()), "pd", 1, 0.2))[0]
     problem = cal.Problem(parameters=(mass,), targets=target[None, :], cases=(1,), duration=0.2, stability=False)
-    res = cal.fit(problem, {"link_mass_factor": 1.0}, max_iterations=8)
+    res = cal.fit(problem, {"link_mass_factor": 1.6}, max_iterations=8)  # in its basin: joints 3-4 are not monotone
     assert res.values["link_mass_factor"] == pytest.approx(2.2, rel=0.02)
     assert res.cost < 1e-4
 
