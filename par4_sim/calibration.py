@@ -36,6 +36,7 @@ from par4_control.controllers import Gains
 from par4_control.dynamics import ClosedChainModel, PhysicalParams, workspace_mass_matrices
 from par4_control.gain_check import validate
 from par4_control.kinematics import Robot, solve_ik
+from par4_msgs_py.wiring import CONTROLLER_TYPES as CONTROLLERS
 
 from . import offline
 from . import scenario as scen
@@ -212,7 +213,7 @@ def stability_radius(values: dict[str, float], payload: float, base_file: str | 
         else:
             masses, damping = workspace_mass_matrices(params)
     worst = 0.0
-    for ctrl in ("pd", "spd", "spd_tde"):
+    for ctrl in CONTROLLERS:
         verdict = validate(Gains.from_params({**params, "controller_type": ctrl}), masses, damping)
         worst = max(worst, verdict.spectral_radius if math.isfinite(verdict.spectral_radius) else math.inf)
     return worst
@@ -359,8 +360,6 @@ def _fmt(values: dict[str, float]) -> str:
 
 
 # --------------------------------------------------------------------------------- prediction
-
-CONTROLLERS = ("pd", "spd", "spd_tde")
 
 
 def predict(values: dict[str, float], duration: float = 40.0, mapper: Mapper = serial_map,

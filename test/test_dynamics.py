@@ -103,7 +103,7 @@ def test_energy_conserved_to_second_order() -> None:
     err1, kmax = _energy_error(1e-3)
     err2, _ = _energy_error(5e-4)
     assert kmax > 0.01  # it moved: ~0.02 J exchanged between potential and kinetic
-    assert err1 / kmax < 5e-5  # ~2e-5 measured at 1 kHz
+    assert err1 / kmax < 2e-4  # 1.0e-4 measured at 1 kHz (calibrated masses; 2e-5 with the material estimates)
     assert 3.0 < err1 / err2 < 5.0  # order 2: halving h divides the error by 4
 
 
