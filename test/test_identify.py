@@ -1,10 +1,11 @@
 """`par4 identify`: the plant's friction, inertia scale and payload from the simulator's own bags.
 
-A "true" plant unlike config/par4.yaml (friction x1.1-1.4 per joint, link masses x1.1, a 1.5 kg
-payload) runs 2 s of the circle offline (par4_sim.offline equals a lockstep ROS run to 1e-9), once
-nominal and once under config/scenarios/sensor_noise.yaml; each run goes into a bag as the recorder
-writes it. Identifying from the bag must recover the truth within 5 % (10 % with the noise), and a
-run on the identified overlay must reproduce the original tracking RMSE within 5 %.
+A "true" plant unlike config/par4.yaml (damping x1.1-1.4 per joint, Coulomb friction 0.33-0.42
+N·m, link masses x1.1, a 1.5 kg payload) runs 2 s of the circle offline (par4_sim.offline equals a
+lockstep ROS run to 1e-9), once nominal and once under config/scenarios/sensor_noise.yaml; each
+run goes into a bag as the recorder writes it. Identifying from the bag must recover the truth
+within 5 % (10 % with the noise), and a run on the identified overlay must reproduce the original
+tracking RMSE within 5 %.
 """
 
 from __future__ import annotations
@@ -33,8 +34,10 @@ BASE = str(DEFAULT_PARAMS_FILE)
 NOMINAL = load_node_params("plant")
 SCALE = 1.1
 TRUTH = {
-    "viscous_friction": [4.55, 4.2, 3.85, 4.9],  # x 1.3, 1.2, 1.1, 1.4
-    "coulomb_friction": [0.39, 0.36, 0.42, 0.33],  # x 1.3, 1.2, 1.4, 1.1
+    # x 1.3, 1.2, 1.1, 1.4 of the (calibrated) nominal damping
+    "viscous_friction": [f * float(v) for f, v in zip((1.3, 1.2, 1.1, 1.4), NOMINAL["model.viscous_friction"],
+                                                      strict=True)],
+    "coulomb_friction": [0.39, 0.36, 0.42, 0.33],  # N·m (the calibrated nominal has none)
     "payload_mass": 1.5,
     **{k: SCALE * float(NOMINAL[f"model.{k}"]) for k in SCALED_KEYS},
 }
@@ -144,8 +147,10 @@ def test_overlay_loads_into_the_plant_and_reproduces_the_rmse(runs, tmp_path):
     pd = {name: tracking_rmse(*(lambda x: (x.q_d, x.q))(offline.run("pd", None, duration=DURATION, params_file=f)))
           for name, f in (("true", runs["truth"]), ("identified", [BASE, str(overlay)]), ("nominal", BASE))}
     assert np.all(np.abs(pd["identified"] - pd["true"]) < 0.05 * pd["true"]), pd
-    # par4.yaml's plant would fail it: the RMSE does depend on these parameters
-    assert np.all(np.abs(pd["nominal"] - pd["true"]) > 0.05 * pd["true"]), pd
+    # par4.yaml's plant would fail it: the RMSE does depend on these parameters (27 % on the mean;
+    # joint 4 of the calibrated plant moves least, 4 %)
+    assert abs(pd["nominal"].mean() - pd["true"].mean()) > 0.1 * pd["true"].mean(), pd
+    assert np.sum(np.abs(pd["nominal"] - pd["true"]) > 0.05 * pd["true"]) >= 2, pd
 
 
 def test_later_params_files_win_and_a_node_section_beats_the_shared_one(tmp_path):
