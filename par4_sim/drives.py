@@ -317,6 +317,7 @@ class SimBackend(DriveBackend):
         self._qd_read = np.zeros(N_ACT)
         self._pose = self.model.configure(ik.q[0])
         self._held = self.drive.start_held and not self._brake
+        self._release_hold = False
 
     def _holding_effort(self) -> tuple[np.ndarray, np.ndarray]:
         """(effort, clipped) of drives holding the robot at rest where it is, with the faults in force."""
@@ -350,6 +351,12 @@ class SimBackend(DriveBackend):
         # Brakes on: they carry the load now, not the servo. Released before anything ran (tick 0,
         # as a cell's boards are at its first enable): the servo holds it, as at a held start.
         self._held = (self._held or (self._tick == 0 and self.drive.start_held)) and not engaged
+        # Released later (a real-time enable, a re-enable): the servo takes the load over from the
+        # brakes for one period at rest before the commands drive, as a servo-on-then-release
+        # sequence does, so the first effort the controller reads is the load, not zero (a
+        # released platform fell 1.2-1.5 mrad while a TDE starting from zero learnt it).
+        self._release_hold = (not engaged and self._brake and self._tick > 0 and self.drive.start_held) or (
+            self._release_hold and not engaged)
         if engaged and not self._brake:  # locked where it is: at rest from now on
             self.integrator.reset(self.integrator.q, pose_hint=self._pose)
             self._history.clear()
@@ -365,6 +372,15 @@ class SimBackend(DriveBackend):
 
     def advance(self) -> None:
         self._held = False  # from now on the commands drive
+        if self._release_hold:  # the handover period (set_brake): at rest, the servo holding the load
+            self._release_hold = False
+            self._stale += 1
+            self._history.clear()
+            self._tick += 1
+            self._t = self._tick * self.sample_time
+            self._effort, self._saturated = self._holding_effort()
+            self._sense()
+            return
         zero, unclipped = _ZERO, _NO_CLIP
         stale = self._stale + 1
         # Servo off, timed out or braked: zero output at once, and nothing left in flight.

@@ -2,9 +2,10 @@
 side by side on one ROS domain, in lockstep and in real time, each with its own clock, bag,
 controller and scenario, and each gives what it gives alone.
 
-The lockstep runs are made alone and then both at once (two `par4 launch --namespace` processes);
-every deterministic topic of each cell's bag is identical, message for message and in order, to the
-same run made alone. The real-time pair must each be in control: no source conflict at either
+The lockstep runs are made both at once (two `par4 launch --namespace` processes) and one of them
+alone: every deterministic topic of its bag is identical, message for message and in order, to the
+same run made alone; the other's is the in-process simulator's run to 1e-9. The real-time pair
+must each be in control: no source conflict at either
 plant (the single-source guard would turn torque off on cross-talk), one command publisher each.
 """
 
@@ -110,8 +111,9 @@ def _run(names: tuple[str, ...], mode: str, out: Path, env: dict[str, str], para
 def lockstep_runs(tmp_path_factory):
     env = dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1")  # conftest's domain and range
     base = tmp_path_factory.mktemp("cells")
-    for name in CELLS:
-        _run((name,), "lockstep", base / "alone", env)
+    # cell_b alone (cell_a's together-run is held to the in-process simulator instead, below: the
+    # suite's time), then both at once.
+    _run(("cell_b",), "lockstep", base / "alone", env)
     _run(tuple(CELLS), "lockstep", base / "together", env)
     return base
 
@@ -124,7 +126,7 @@ def _per_topic(path: Path) -> dict[str, list[tuple[int, bytes]]]:
 
 
 def test_two_lockstep_cells_side_by_side_give_the_bags_they_give_alone(lockstep_runs):
-    for name in CELLS:
+    for name in ("cell_b",):
         alone, together = _per_topic(lockstep_runs / "alone" / name), _per_topic(lockstep_runs / "together" / name)
         for key in DETERMINISTIC:
             topic = wiring.topic_name(key, name)

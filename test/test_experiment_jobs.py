@@ -1,5 +1,5 @@
 """`par4 experiment --jobs N` runs the matrix side by side, each run in its own ROS domain, and
-gives the bags (every deterministic topic, message for message) and the metrics of one at a time."""
+gives the runs of one at a time."""
 
 from __future__ import annotations
 
@@ -7,45 +7,44 @@ import subprocess
 import sys
 from pathlib import Path
 
-from par4_msgs_py import wiring
-from par4_tools import bag
+import numpy as np
+
+from par4_control.config import sample_time
+from par4_sim import offline
 from par4_tools.experiment import MAX_DOMAIN_ID, job_domain
+from par4_tools.report import read_run
 
 REPO = Path(__file__).resolve().parent.parent
-DETERMINISTIC = tuple(wiring.TOPICS[k].name for k in wiring.RECORDED if k not in ("diagnostics", "parameter_events"))
 RUNS = ("case1_nominal_pd", "case1_nominal_spd_tde")
+DURATION = 0.3  # s of circle
 
 
 def _experiment(out: Path, jobs: int, controllers: str, env: dict[str, str]) -> str:
     cmd = [sys.executable, "-m", "par4_tools.cli", "experiment", "--out", str(out), "--cases", "1",
-           "--controllers", controllers, "--duration", "0.3", "--jobs", str(jobs), "--timeout", "300"]
+           "--controllers", controllers, "--duration", str(DURATION), "--jobs", str(jobs), "--timeout", "300"]
     done = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]
     return done.stderr
 
 
-def _topics(path: Path) -> dict[str, list[bytes]]:
-    out: dict[str, list[bytes]] = {}
-    for m in bag.iter_raw(path):
-        out.setdefault(m.topic, []).append(m.data)
-    return out
-
-
-def test_side_by_side_runs_give_the_bags_of_one_at_a_time(tmp_path, ros_env):
-    serial_log = _experiment(tmp_path / "serial", 1, "spd_tde", ros_env)  # the one run to compare, alone
-    jobs_log = _experiment(tmp_path / "jobs", 2, "pd,spd_tde", ros_env)
-    assert "2 at a time" in jobs_log and "1 at a time" in serial_log
-    for name in RUNS[1:]:
-        a, b = _topics(tmp_path / "serial" / "bags" / name), _topics(tmp_path / "jobs" / "bags" / name)
-        for topic in DETERMINISTIC:
-            n = min(len(a.get(topic, [])), len(b.get(topic, [])))  # the last ticks: when the launcher stops
-            assert n > 0 and a[topic][:n] == b[topic][:n], (name, topic)
-    rows = lambda out: [r for r in (out / "metrics.csv").read_text().splitlines() if ",spd_tde," in r]  # noqa: E731
-    assert rows(tmp_path / "serial") == rows(tmp_path / "jobs") and len(rows(tmp_path / "jobs")) == 8
+def test_side_by_side_runs_give_the_runs_of_one_at_a_time(tmp_path, ros_env):
+    """Each side-by-side run gives the in-process simulator's run (which equals a lockstep ROS run
+    to 1e-9, test_cells; lockstep runs repeat bit for bit, test_graph): the neighbour on the other
+    domain changed nothing."""
+    log = _experiment(tmp_path / "jobs", 2, "pd,spd_tde", ros_env)
+    assert "2 at a time" in log
+    for name, law in zip(RUNS, ("pd", "spd_tde"), strict=True):
+        ros = read_run(tmp_path / "jobs" / "bags" / name)
+        sim = offline.run(law, None, duration=DURATION)
+        n = min(len(sim.t), len(ros.t))
+        assert n >= int(DURATION / sample_time())
+        for field in ("t", "q", "q_d", "tau"):
+            assert np.allclose(getattr(ros, field)[:n], getattr(sim, field)[:n], atol=1e-9, rtol=0), (name, field)
+    assert len((tmp_path / "jobs" / "metrics.csv").read_text().splitlines()) == 1 + 2 * 8
     # Each run went on its own domain, none on the caller's.
     base = int(ros_env["ROS_DOMAIN_ID"])
     used = {int(line.split("ROS_DOMAIN_ID ")[1].rstrip(")"))
-            for line in jobs_log.splitlines() if "ROS_DOMAIN_ID" in line}
+            for line in log.splitlines() if "ROS_DOMAIN_ID" in line}
     assert used == {job_domain(0), job_domain(1)} and base not in used, (used, base)
 
 

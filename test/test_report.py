@@ -179,9 +179,16 @@ def test_rmse_matches_analytic_values(bags):
     assert events["parameter"].t == pytest.approx(DURATION / 2)
 
 
-def test_report_files(bags, tmp_path):
-    out = tmp_path / "out"
+@pytest.fixture(scope="module")
+def report_out(bags, tmp_path_factory) -> Path:
+    """`par4 report` over the bags, once (its figures are most of this module's time)."""
+    out = tmp_path_factory.mktemp("report") / "out"
     assert report.main([str(bags), "--out", str(out)]) == 0
+    return out
+
+
+def test_report_files(report_out):
+    out = report_out
 
     with (out / "metrics.csv").open() as f:
         rows = list(csv.reader(f))
@@ -273,12 +280,10 @@ REPORT_DIGESTS = {"report.md": "2f550071193bd7872763b4298e85f6dd7bd49232808981e8
                   "metrics.csv": "ab25c8967ebadaee829574cc0dd838da7f60a9648f94fe66b1357a3e0db175c3"}
 
 
-def test_report_bytes_are_pinned(bags, tmp_path):
+def test_report_bytes_are_pinned(report_out):
     import hashlib
 
-    out = tmp_path / "out"
-    assert report.main([str(bags), "--out", str(out)]) == 0
-    got = {name: hashlib.sha256((out / name).read_bytes()).hexdigest() for name in REPORT_DIGESTS}
+    got = {name: hashlib.sha256((report_out / name).read_bytes()).hexdigest() for name in REPORT_DIGESTS}
     assert got == REPORT_DIGESTS
 
 

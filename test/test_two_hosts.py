@@ -93,7 +93,8 @@ def _cut_for_a_second(h: netns_hosts.Hosts, out: Path) -> None:
     h.link(True)
 
 
-@pytest.mark.parametrize("discovery,cut", [("SUBNET", False), ("static", False), ("SUBNET", True)])
+# SUBNET without a cut is the cut run's first half (the suite's time: 10 minutes for all of it).
+@pytest.mark.parametrize("discovery,cut", [("static", False), ("SUBNET", True)])
 def test_lockstep_across_two_hosts_gives_the_one_host_bag(hosts, tmp_path, discovery, cut):
     """Also with the link cut for a second mid-run: the lockstep plant waits for the period's
     command and carries on when the link returns, to the same bag."""
