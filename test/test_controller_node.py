@@ -36,15 +36,44 @@ def controller(tmp_path_factory):
         proc.kill()
 
 
-def param(*args: str) -> subprocess.CompletedProcess:
+def param_cli(*args: str) -> subprocess.CompletedProcess:
+    """`par4 param ...` as a user runs it, in its own process."""
     return subprocess.run([sys.executable, "-m", "par4_tools.cli", "param", *args], capture_output=True, text=True,
                           timeout=60)
+
+
+class Params:
+    """`par4 param get/set` on one client node for a whole test (each new node waits ~2 s for
+    discovery here): the same service calls as the CLI (par4_tools.param), its answers as text."""
+
+    def __init__(self) -> None:
+        rclpy.init()
+        self.node = rclpy.create_node("param_probe")
+
+    def __call__(self, verb: str, target: str, name: str, value: str | None = None) -> subprocess.CompletedProcess:
+        from rcl_interfaces.srv import GetParameters, SetParameters
+        from rclpy.parameter import Parameter, parameter_value_to_python
+
+        from par4_tools.param import _call, parse_value
+
+        t = "/" + target
+        if verb == "get":
+            res = _call(self.node, GetParameters, f"{t}/get_parameters", GetParameters.Request(names=[name]))
+            return subprocess.CompletedProcess([], 0, f"{parameter_value_to_python(res.values[0])}\n", "")
+        msg = Parameter(name, value=parse_value(value)).to_parameter_msg()
+        res = _call(self.node, SetParameters, f"{t}/set_parameters", SetParameters.Request(parameters=[msg]))
+        r = res.results[0]
+        return subprocess.CompletedProcess([], 0 if r.successful else 1, "", "" if r.successful else r.reason)
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        rclpy.try_shutdown()
 
 
 def wait_for_node() -> None:
     deadline = time.monotonic() + WAIT
     while time.monotonic() < deadline:
-        if param("get", "controller", "controller_type").returncode == 0:
+        if param_cli("get", "controller", "controller_type").returncode == 0:
             return
         time.sleep(0.5)
     raise AssertionError("controller did not come up")
@@ -52,7 +81,18 @@ def wait_for_node() -> None:
 
 def test_gains_change_live_and_bad_ones_are_refused_with_the_reason(controller):
     wait_for_node()
-    assert param("get", "controller", "controller_type").stdout.strip() == "spd_tde"
+    assert param_cli("get", "controller", "controller_type").stdout.strip() == "spd_tde"  # the CLI itself
+    param = Params()
+    try:
+        _gains_change_live(param)
+    finally:
+        param.close()
+    ro = param_cli("set", "controller", "sample_time", "0.001")  # and its refusal text
+    assert ro.returncode == 1 and "read-only" in ro.stderr.lower()
+    assert "geometry.l1" in param_cli("list", "controller").stdout
+
+
+def _gains_change_live(param: Params) -> None:
     ok = param("set", "controller", "kd_star", "[380.0, 380.0, 380.0, 380.0]")
     assert ok.returncode == 0, ok.stderr
     assert param("get", "controller", "kd_star").stdout.strip().startswith("[380.0, 380.0")
@@ -67,9 +107,6 @@ def test_gains_change_live_and_bad_ones_are_refused_with_the_reason(controller):
     assert bad.returncode == 1 and "controller_type" in bad.stderr
     assert param("set", "controller", "controller_type", "pd").returncode == 0
     assert param("get", "controller", "controller_type").stdout.strip() == "pd"
-    ro = param("set", "controller", "sample_time", "0.001")
-    assert ro.returncode == 1 and "read-only" in ro.stderr.lower()
-    assert "geometry.l1" in param("list", "controller").stdout
 
 
 def test_stale_state_gives_zero_torque(controller):
@@ -150,10 +187,14 @@ def test_a_second_joint_state_source_is_refused_with_zero_torque(controller):
         alone = run(2.0, spoof=False)
         assert sum(not np.allclose(m.data, 0.0) for m in alone) > 20  # controlling the one source
         # Take every command still queued here for the states sent so far (a loaded probe lags, and
-        # those answers would otherwise count as answers to the spoofed phase).
+        # those answers would otherwise count as answers to the spoofed phase), the genuine source
+        # sending on meanwhile: a source silent for longer than the guard's grace followed by
+        # another is a restarted publisher, not a second one (par4_msgs_py.sources).
         end = time.monotonic() + 0.5
         while time.monotonic() < end:
-            rclpy.spin_once(node, timeout_sec=0.01)
+            genuine.publish(state(0.44))
+            rclpy.spin_once(node, timeout_sec=0.005)
+        got.clear()
         both = run(2.0, spoof=True)
         assert len(both) > 20 and all(np.allclose(m.data, 0.0) for m in both[2:])
         deadline = time.monotonic() + WAIT
