@@ -28,7 +28,9 @@ CASES = {
 CONTROLLERS = CONTROLLER_TYPES
 # Domains 1..101 keep Fast DDS's ports (7400 + 250 x domain + ...) below Linux's ephemeral range.
 MAX_DOMAIN_ID = 101
-DEFAULT_JOBS = 1  # see the README's benchmarks: side by side vs one at a time on this machine
+# One run per core side by side: on the 2-core machine --jobs 2 took 90 s where one at a time took
+# 113 s (1.26x, bench/bench_experiment.py --duration 10 --jobs 1,2, README benchmarks).
+DEFAULT_JOBS = max(1, os.cpu_count() or 1)
 
 
 class ClockProgress:
