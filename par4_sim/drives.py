@@ -330,12 +330,20 @@ class SimBackend(DriveBackend):
     def apply(self, tau_cmd: np.ndarray) -> None:
         self._cmd, self._clipped = _condition(validate_command(tau_cmd), self.drive)
         self._stale = 0
+        self._release_hold = False  # a command after the handover: from now on the commands drive
+
+    @property
+    def handing_over(self) -> bool:
+        """After a release (set_brake): the servo holds the load until the next apply(); the
+        bridge applies only a command that answered a state of the handover (plant node)."""
+        return self._release_hold
 
     def apply_codes(self, codes: list[int], clipped: list[bool]) -> None:
         """Latch DAC codes as they arrive from a bus (the emulated cell): apply() without the
         conditioning, which the bridge did (`clipped` is its report of it)."""
         self._cmd, self._clipped = code_torque(codes, self.drive), np.array(clipped, dtype=bool)
         self._stale = 0
+        self._release_hold = False
 
     @property
     def latched(self) -> tuple[np.ndarray, np.ndarray] | None:
@@ -346,6 +354,7 @@ class SimBackend(DriveBackend):
     def torque_off(self) -> None:
         self._cmd = None
         self._history.clear()
+        self._release_hold = False
 
     def set_brake(self, engaged: bool) -> None:
         # Brakes on: they carry the load now, not the servo. Released before anything ran (tick 0,
@@ -372,8 +381,7 @@ class SimBackend(DriveBackend):
 
     def advance(self) -> None:
         self._held = False  # from now on the commands drive
-        if self._release_hold:  # the handover period (set_brake): at rest, the servo holding the load
-            self._release_hold = False
+        if self._release_hold:  # the handover (set_brake): at rest, the servo holding the load
             self._stale += 1
             self._history.clear()
             self._tick += 1

@@ -278,13 +278,14 @@ def test_brakes_lock_the_joints_cut_the_torque_and_keep_the_clock(plant: Plant) 
         readings.append(b.q)
     assert not all(np.array_equal(r, readings[0]) for r in readings)  # noise as usual
     assert all(np.abs(r - s.q_true).max() < 1e-3 for r in readings)
-    # Released: the servo takes the load over for one period at rest (its effort the holding
-    # torque), then the integrator starts from rest at the held angles.
+    # Released: the servo holds the load at rest (its effort the holding torque) until a fresh
+    # command, then the integrator starts from rest at the held angles.
     plant.set_brake(False)
     assert not plant.brake_engaged
     held, pose = plant.state().q_true, plant.state().pose
-    h = plant.step(np.full(4, 3.0))
-    assert np.array_equal(h.q_true, held) and np.array_equal(h.qd_true, np.zeros(4))
+    for _ in range(2):
+        h = plant.step(np.full(4, 3.0), fresh=False)
+        assert np.array_equal(h.q_true, held) and np.array_equal(h.qd_true, np.zeros(4))
     np.testing.assert_allclose(h.effort, condition_command(plant.holding_torque(), DRIVE), atol=1e-12)
     r = plant.step(np.full(4, 3.0))
     it = Integrator(ClosedChainModel(Robot.from_params(PARAMS), PhysicalParams.from_params(PARAMS)),
@@ -294,14 +295,15 @@ def test_brakes_lock_the_joints_cut_the_torque_and_keep_the_clock(plant: Plant) 
     assert np.array_equal(r.q_true, it.q) and np.array_equal(r.qd_true, it.qd)
 
 
-def test_release_within_the_timeout_resumes_the_latched_command(plant: Plant) -> None:
+def test_a_release_holds_until_a_fresh_command(plant: Plant) -> None:
     cmd = np.full(4, 1.5)
     plant.step(cmd)
     plant.set_brake(True)
     assert np.array_equal(plant.step(cmd, fresh=False).effort, np.zeros(4))
-    plant.set_brake(False)
-    plant.step(cmd, fresh=False)  # the handover period (test_brakes_lock_the_joints...)
-    assert np.array_equal(plant.step(cmd, fresh=False).effort, condition_command(cmd, DRIVE))
+    plant.set_brake(False)  # the servo holds until a fresh command (test_brakes_lock_the_joints...)
+    np.testing.assert_allclose(plant.step(cmd, fresh=False).effort, condition_command(plant.holding_torque(), DRIVE),
+                               atol=1e-12)
+    assert np.array_equal(plant.step(cmd).effort, condition_command(cmd, DRIVE))
     plant.set_brake(True)
     plant.set_brake(True)  # idempotent
     assert plant.brake_engaged
@@ -336,8 +338,7 @@ def test_reset_keeps_the_brakes(plant: Plant) -> None:
         b = plant.step(np.full(4, 5.0))
         assert np.array_equal(b.q_true, s.q_true) and np.array_equal(b.effort, np.zeros(4))
     plant.set_brake(False)
-    assert np.array_equal(plant.step(np.full(4, 5.0)).q_true, s.q_true)  # the servo's handover period
-    assert not np.array_equal(plant.step(np.full(4, 5.0)).q_true, s.q_true)
+    assert not np.array_equal(plant.step(np.full(4, 5.0)).q_true, s.q_true)  # a fresh command drives at once
 
 
 def _plant(held: bool) -> Plant:

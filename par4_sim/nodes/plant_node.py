@@ -126,6 +126,8 @@ class PlantNode(Node):
         self.faults_seen = False
         self.applied_fault_stamp: float | None = None
         self.last_cmd: np.ndarray | None = None
+        self.cmd_at = 0.0  # perf_counter s of the last valid command
+        self.handover_at: float | None = None  # when the first state of a release's handover went out
         self.fresh = False  # a valid command arrived since the last period began
         self.wd = Watchdog(int(params["watchdog_periods"]), self.period)
         self.guard = SourceGuard(grace=20 * self.period, hold=1.0)
@@ -219,6 +221,7 @@ class PlantNode(Node):
         self.enabled, self.disable_reason, self.ever_enabled = True, "", True
         self.extreme = self.plant.state().q  # beyond a soft limit, how far out it was re-enabled
         self.plant.set_brake(False)
+        self.handover_at = None
         self.enabled_pub.publish(Bool(data=True))
         self.get_logger().info("enabled: brakes released, commands applied")
         self.publish_diagnostics()
@@ -284,6 +287,7 @@ class PlantNode(Node):
         tau = self.valid_command(msg, info)
         if tau is not None:
             self.last_cmd, self.fresh = tau, True
+            self.cmd_at = time.perf_counter()
             self.wd.command()
         if self.sent_at is not None:
             self.wait_us.append((time.perf_counter() - self.sent_at) * 1e6)
@@ -330,6 +334,11 @@ class PlantNode(Node):
                     fresh = True
         if not self.enabled:
             tau = None
+        if tau is not None and getattr(self.plant.backend, "handing_over", False):
+            # After a release the servo holds the load until a command answers a state that
+            # reported it (a command computed from the braked, zero-effort states would drop it).
+            if self.handover_at is None or self.cmd_at < self.handover_at:
+                fresh = False
         t0 = time.perf_counter()
         try:
             s = self.plant.step(tau, fresh=fresh or tau is None)
@@ -381,6 +390,8 @@ class PlantNode(Node):
             self.clock_pub.publish(ClockMsg(clock=stamp))
         s = self.plant.state()
         self.js_pub.publish(joint_state(stamp, s.q, s.qd, s.effort))
+        if self.handover_at is None and getattr(self.plant.backend, "handing_over", False):
+            self.handover_at = time.perf_counter()  # the first state that carries the holding torque
         self.trace.event(STATE_OUT)
         pose = PoseStamped()
         pose.header.stamp, pose.header.frame_id = stamp, "par4_base"
