@@ -16,6 +16,7 @@ from rosbags.highlevel import AnyReader
 
 from par4_msgs_py.wiring import RECORDED, TOPICS
 from par4_sim import offline
+from par4_tools import bag
 from par4_tools.graph import GraphConfig
 from par4_tools.launch import run_graph
 from par4_tools.report import analyse_bag, read_run
@@ -66,11 +67,32 @@ def _payloads(bag: Path) -> dict[str, list[bytes]]:
     return out
 
 
+# Lockstep topics whose every record (log time, publish time, sequence, payload) is the same in two
+# identical runs: each names its own sim time (a header stamp, the controller state's tick time) or
+# is sent causally between clock k and clock k+1 (the command the plant waits for); /diagnostics,
+# /parameter_events and the fault injector's periodic re-publication run on wall-clock timers.
+CAUSAL = tuple(TOPICS[k].name for k in ("clock", "joint_states", "platform_pose", "torque_command",
+                                        "controller_state", "reference", "task_reference"))
+
+
 def test_identical_lockstep_runs_give_identical_bag_contents(runs):
     a, b = _payloads(runs["spd_tde"][0]), _payloads(runs["spd_tde_again"][0])
     for topic in DETERMINISTIC:
         n = min(len(a[topic]), len(b[topic]))  # the run's last ticks depend on when the launcher stops it
         assert n > 0 and a[topic][:n] == b[topic][:n], topic
+    # ... and the same records: sim time only, and the causal topics' log and publish times too.
+    records = []
+    for key in ("spd_tde", "spd_tde_again"):
+        msgs = list(bag.iter_raw(runs[key][0]))
+        assert all(m.publish_time_ns == m.log_time_ns < 10**12 for m in msgs)  # no wall time
+        records.append({(m.topic, m.sequence): (m.log_time_ns, m.data) for m in msgs})
+    ra, rb = records
+    for topic in CAUSAL:
+        # Keyed by sequence number: a sample one run missed at start-up shifts nothing.
+        common = {k for k in ra if k[0] == topic} & {k for k in rb if k[0] == topic}
+        assert len(common) > (0 if "reference" in topic else 100), topic
+        differ = [(k, ra[k][0], rb[k][0]) for k in sorted(common) if ra[k] != rb[k]]
+        assert not differ, (topic, differ[:5])
 
 
 def test_nothing_published_is_missing_from_the_bag(runs):

@@ -228,30 +228,3 @@ def test_realtime_bag_timing_equals_a_live_probe(tmp_path, monkeypatch):
     np.testing.assert_allclose(from_bag.latency_ms, live["latency_ms"], rtol=1e-9)
     # Every recorded message was received after it was sent (log = receive, publish = send).
     assert all(m.log_time_ns >= m.publish_time_ns > 0 for m in msgs)
-
-
-# Lockstep topics whose every record (log time, publish time, sequence, payload) is the same in two
-# identical runs: each names its own sim time (a header stamp, the controller state's tick time) or
-# is sent causally between clock k and clock k+1 (the command the plant waits for); /diagnostics,
-# /parameter_events and the fault injector's periodic re-publication run on wall-clock timers.
-CAUSAL = tuple(wiring.TOPICS[k].name for k in ("clock", "joint_states", "platform_pose", "torque_command",
-                                                "controller_state", "reference", "task_reference"))
-
-
-def test_identical_lockstep_runs_give_identical_records(tmp_path, monkeypatch):
-    monkeypatch.setenv("ROS_DOMAIN_ID", domain(5))
-    records = []
-    for name in ("a", "b"):
-        path = tmp_path / name
-        cfg = GraphConfig(mode="lockstep", bag=str(path), duration=1.0, metadata={"case": "case1_nominal"})
-        assert run_graph(cfg, tmp_path / f"{name}_logs", TIMEOUT) == 0
-        msgs = list(bag.iter_raw(path))
-        assert all(m.publish_time_ns == m.log_time_ns < 10**12 for m in msgs)  # sim time only: no wall time
-        records.append({(m.topic, m.sequence): (m.log_time_ns, m.data) for m in msgs})
-    a, b = records
-    for topic in CAUSAL:
-        # Keyed by sequence number: a sample one run missed at start-up shifts nothing.
-        common = {k for k in a if k[0] == topic} & {k for k in b if k[0] == topic}
-        assert len(common) > (0 if "reference" in topic else 100), topic
-        differ = [(k, a[k][0], b[k][0]) for k in sorted(common) if a[k] != b[k]]
-        assert not differ, (topic, differ[:5])
