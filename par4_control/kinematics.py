@@ -674,26 +674,36 @@ def close_pose(k: ClosureConstants, q: list[float], pose: list[float], tol: floa
     return Closure(False, [x, y, z, th], (st, ct), ws, rows, elbows, max_iter)
 
 
-def _solve4(a: list[list[float]], b: list[float]) -> list[float] | None:
-    """x with a x = b for a 4x4 `a` (rows), by Gauss elimination with partial pivoting.
-
-    Plain floats: for one 4x4 system numpy's call overhead is several times the arithmetic.
-    """
-    m = [a[0] + [b[0]], a[1] + [b[1]], a[2] + [b[2]], a[3] + [b[3]]]
+def _eliminate(m: list[list[float]]) -> bool:
+    """Gaussian elimination with partial pivoting of the 4 rows of `m` (4 x (4 + k), in place) to
+    upper triangular form; False where a pivot vanishes (or is NaN). One order of operations for
+    _solve4 and _inv4, which the compiled core repeats."""
+    width = len(m[0])
     for col in range(4):
         piv = col
         for r in range(col + 1, 4):
             if abs(m[r][col]) > abs(m[piv][col]):
                 piv = r
         if not abs(m[piv][col]) > 1e-300:  # also refuses NaN
-            return None
+            return False
         m[col], m[piv] = m[piv], m[col]
         pr = m[col]
         for r in range(col + 1, 4):
             row = m[r]
             f = row[col] / pr[col]
-            for k in range(col + 1, 5):
+            for k in range(col + 1, width):
                 row[k] -= f * pr[k]
+    return True
+
+
+def _solve4(a: list[list[float]], b: list[float]) -> list[float] | None:
+    """x with a x = b for a 4x4 `a` (rows), by Gauss elimination with partial pivoting.
+
+    Plain floats: for one 4x4 system numpy's call overhead is several times the arithmetic.
+    """
+    m = [a[0] + [b[0]], a[1] + [b[1]], a[2] + [b[2]], a[3] + [b[3]]]
+    if not _eliminate(m):
+        return None
     x = [0.0, 0.0, 0.0, 0.0]
     for r in range(3, -1, -1):
         row = m[r]
@@ -714,20 +724,8 @@ def _inv4(a: list[list[float]]) -> list[list[float]] | None:
     """
     m = [a[0] + [1.0, 0.0, 0.0, 0.0], a[1] + [0.0, 1.0, 0.0, 0.0],
          a[2] + [0.0, 0.0, 1.0, 0.0], a[3] + [0.0, 0.0, 0.0, 1.0]]
-    for col in range(4):
-        piv = col
-        for r in range(col + 1, 4):
-            if abs(m[r][col]) > abs(m[piv][col]):
-                piv = r
-        if not abs(m[piv][col]) > 1e-300:  # also refuses NaN
-            return None
-        m[col], m[piv] = m[piv], m[col]
-        pr = m[col]
-        for r in range(col + 1, 4):
-            row = m[r]
-            f = row[col] / pr[col]
-            for k in range(col + 1, 8):
-                row[k] -= f * pr[k]
+    if not _eliminate(m):
+        return None
     out = [[0.0] * 4 for _ in range(4)]
     for j in range(4):
         for r in range(3, -1, -1):

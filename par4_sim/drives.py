@@ -318,6 +318,7 @@ class SimBackend(DriveBackend):
         self._pose = self.model.configure(ik.q[0])
         self._held = self.drive.start_held and not self._brake
         self._release_hold = False
+        self._hold_cache = None
 
     def _holding_effort(self) -> tuple[np.ndarray, np.ndarray]:
         """(effort, clipped) of drives holding the robot at rest where it is, with the faults in force."""
@@ -366,6 +367,7 @@ class SimBackend(DriveBackend):
         # released platform fell 1.2-1.5 mrad while a TDE starting from zero learnt it).
         self._release_hold = (not engaged and self._brake and self._tick > 0 and self.drive.start_held) or (
             self._release_hold and not engaged)
+        self._hold_cache: tuple[np.ndarray, np.ndarray] | None = None
         if engaged and not self._brake:  # locked where it is: at rest from now on
             self.integrator.reset(self.integrator.q, pose_hint=self._pose)
             self._history.clear()
@@ -386,7 +388,9 @@ class SimBackend(DriveBackend):
             self._history.clear()
             self._tick += 1
             self._t = self._tick * self.sample_time
-            self._effort, self._saturated = self._holding_effort()
+            if self._hold_cache is None:  # at rest where the brakes left it: the same load every period
+                self._hold_cache = self._holding_effort()
+            self._effort, self._saturated = self._hold_cache
             self._sense()
             return
         zero, unclipped = _ZERO, _NO_CLIP
@@ -454,6 +458,7 @@ class SimBackend(DriveBackend):
 
     def set_faults(self, faults: FaultState) -> None:
         self._faults = faults
+        self._hold_cache = None  # a payload or efficiency change changes the holding torque
         self._fault_terms()
         n = self._nominal
         self.model.set_params(replace(

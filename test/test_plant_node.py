@@ -69,9 +69,13 @@ class Probe:
     def enable(self, on: bool = True, tries: int = 10) -> SetBool.Response:
         """Like an operator: ask again when the bridge refused for want of a fresh command (this
         probe answers from plain Python on a shared machine and may miss a period)."""
-        assert self.enable_client.wait_for_service(timeout_sec=WAIT)
+        return self.ask(self.enable_client, lambda: SetBool.Request(data=on), tries)
+
+    def ask(self, client, request, tries: int = 10):
+        """Call until answered other than 'no valid command in the last period' (at most `tries`)."""
+        assert client.wait_for_service(timeout_sec=WAIT)
         for _ in range(tries):
-            future = self.enable_client.call_async(SetBool.Request(data=on))
+            future = client.call_async(request())
             assert self.spin_until(future.done)
             res = future.result()
             if res.success or "last period" not in res.message:
@@ -295,16 +299,7 @@ def test_estop_bad_layouts_saturation_and_soft_limits(probe, ros_env):
 def _start(probe: Probe, tries: int = 10):
     """The controller's first enable (/par4/start, std_srvs/Trigger), asked again like it does when
     the stream was not live yet."""
-    client = probe.node.create_client(Trigger, SERVICES["start"].name)
-    assert client.wait_for_service(timeout_sec=WAIT)
-    for _ in range(tries):
-        future = client.call_async(Trigger.Request())
-        assert probe.spin_until(future.done)
-        res = future.result()
-        if res.success or "last period" not in res.message:
-            return res
-        probe.spin_until(lambda: False, limit=0.1)
-    return res
+    return probe.ask(probe.node.create_client(Trigger, SERVICES["start"].name), Trigger.Request, tries)
 
 
 def test_the_controllers_start_never_undoes_an_estop_or_a_trip(probe, ros_env):
