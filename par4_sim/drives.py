@@ -362,9 +362,10 @@ class SimBackend(DriveBackend):
         # as a cell's boards are at its first enable): the servo holds it, as at a held start.
         self._held = (self._held or (self._tick == 0 and self.drive.start_held)) and not engaged
         # Released later (a real-time enable, a re-enable): the servo takes the load over from the
-        # brakes for one period at rest before the commands drive, as a servo-on-then-release
-        # sequence does, so the first effort the controller reads is the load, not zero (a
-        # released platform fell 1.2-1.5 mrad while a TDE starting from zero learnt it).
+        # brakes and holds it at rest until the next apply() (the plant node applies only a command
+        # that answered a handover state), as a servo-on-then-release sequence does, so the first
+        # effort the controller reads is the load, not zero (a released platform fell 1.2-3 mrad
+        # while a TDE starting from zero learnt it).
         self._release_hold = (not engaged and self._brake and self._tick > 0 and self.drive.start_held) or (
             self._release_hold and not engaged)
         self._hold_cache: tuple[np.ndarray, np.ndarray] | None = None
