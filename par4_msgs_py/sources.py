@@ -66,6 +66,19 @@ class SourceGuard:
     def in_conflict(self, now: float) -> bool:
         return now < self.conflict_until
 
+    def expiring(self, now: float) -> bool:
+        """A conflict's hold has just ended (within one more hold): the moment to ask the graph
+        whether the second publisher is still there (see rearm)."""
+        return self.conflicts > 0 and self.conflict_until <= now < self.conflict_until + self.hold
+
+    def rearm(self, now: float) -> None:
+        """Refuse for another `hold`: after evidence of a second source, while the graph still
+        lists more than one publisher. A spoofer that sends right after every genuine sample can
+        starve the genuine one at a depth-1 reader, so the numbers alone would soon look like one
+        (restarted) stream again; a publisher that never sent still takes nothing away, since only
+        evidence starts a conflict."""
+        self.conflict_until = now + self.hold
+
     def active_senders(self, now: float) -> int:
         """Streams heard within `grace`: 1 in normal operation, 2+ while a second source sends."""
         return sum(1 for s in self.streams if now - s.last_time <= self.grace)

@@ -63,3 +63,22 @@ def test_a_resumed_old_sender_beside_a_new_one_is_a_conflict():
     verdict = feed(g, [(401, t), (101, t + 0.001), (402, t + T), (102, t + T + 0.001)])  # A resumes
     assert not verdict[1] and not verdict[2] and not verdict[3]
     assert g.conflicts >= 1
+
+
+def test_a_conflict_is_rearmed_while_the_graph_still_lists_two_publishers():
+    """A spoofer sending right after every genuine sample can starve the genuine one at a depth-1
+    reader: the numbers then look like one stream. After evidence, the node rearms the hold as it
+    expires while two publishers are matched (controller_node.on_state)."""
+    g = SourceGuard(grace=0.1, hold=1.0)
+    for k in range(1, 50):
+        assert g.admit(k, k * 0.005)
+    assert not g.admit(1, 0.25)  # a second counter while the first sends: evidence
+    t = 0.25
+    for s in range(2, 400):  # only the intruder is heard from now on
+        t += 0.005
+        if g.expiring(t):
+            g.rearm(t)  # the graph still lists two publishers
+        assert not g.admit(s, t), (s, t)
+    assert not g.expiring(t) and g.in_conflict(t)
+    t = g.conflict_until + 0.001  # the graph lists one publisher again: nothing rearms
+    assert g.expiring(t) and g.admit(400, t)
