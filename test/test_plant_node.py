@@ -395,6 +395,8 @@ def test_the_watchdog_counts_whole_periods_without_a_command(probe, ros_env):
             assert probe.spin_until(lambda: probe.answered >= 20)
             assert probe.enable().success
             assert probe.spin_until(lambda: np.allclose(probe.states[-1].effort, probe.answer, atol=0.05))
+            n = len(probe.states)  # past the release's handover (its effort is the holding torque too)
+            assert probe.spin_until(lambda n=n: len(probe.states) >= n + 20)
             for _ in range(3):
                 probe.skip = n_wd - 1
                 n = len(probe.states)
