@@ -11,13 +11,23 @@ source. Evidence refuses the input for `hold` seconds (every message, from which
 receiver cannot know which one is genuine).
 
 A restarted publisher starts a new stream after the old one fell silent (longer than `grace`),
-which is not evidence: a restarted controller is obeyed again without a conflict. The count of
-matched publishers (rclpy's get_publishers_info_by_topic) is reported beside this but never used to
-refuse: a publisher that exists and never sends does not take the cell away from the one that does.
+which is not evidence by the numbers alone: a restarted controller is obeyed again without a
+conflict. But the same picture arises when the *reader* was silent (its process stalled) and a
+spoofer that sends right after every genuine sample is all a depth-1 reader holds when it wakes:
+the genuine counter is then never heard again. So a node passes the graph's count of matched
+publishers (rclpy's get_publishers_info_by_topic) as `publishers`, and the guard asks it only at
+an ambiguous moment — a new counter after the followed one fell silent, a counter that jumped
+further over a gap than its own rate explains, or a hold about to end after evidence. With two or
+more publishers listed then, the input is refused as a conflict: the receiver cannot tell a
+restart from a takeover. A publisher that exists and never sends still takes nothing away from the
+stream that does, gaps or not, nor from the first stream a reader hears. A dead publisher the graph still lists (until
+its DDS lease ends) holds a restarted one off as long: safe, since the bridge latches torque off
+when its commander dies anyway.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 
@@ -25,6 +35,19 @@ from dataclasses import dataclass, field
 class _Stream:
     last_seq: int
     last_time: float
+    first_seq: int = 0
+    first_time: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.first_seq, self.first_time = self.last_seq, self.last_time
+
+    def explains(self, seq: int, now: float) -> bool:
+        """Whether `seq` at `now` is this stream's own continuation by its rate so far: after a
+        gap the reader skipped what the one publisher sent meanwhile, at most twice its own rate
+        (rate 0 on a short history) and ten numbers beyond that."""
+        span = self.last_time - self.first_time
+        rate = (self.last_seq - self.first_seq) / span if span >= 0.05 else 0.0
+        return seq - self.last_seq <= 2.0 * rate * (now - self.last_time) + 10
 
 
 @dataclass
@@ -36,23 +59,36 @@ class SourceGuard:
     conflicts: int = 0  # messages that were evidence of a second source
     refused: int = 0  # messages refused (evidence or inside a hold)
     _last: _Stream | None = None
+    _asked_for: float = float("nan")  # the hold whose expiry the graph was asked about
 
-    def admit(self, seq: int | None, now: float) -> bool:
+    def admit(self, seq: int | None, now: float, publishers: Callable[[], int] | None = None) -> bool:
         """Whether a message with publication sequence number `seq`, arriving at `now` (s, a
-        monotonic clock), may be used. A missing number (older middleware) is admitted."""
+        monotonic clock), may be used. A missing number (older middleware) is admitted.
+        `publishers` counts the topic's matched publishers; it is called only at an ambiguous
+        moment or an expiring hold (see the module's docstring)."""
+        if publishers is not None and self.expiring(now) and self._asked_for != self.conflict_until:
+            self._asked_for = self.conflict_until  # one graph query per expiring hold
+            if publishers() > 1:
+                self.rearm(now)  # evidence was seen and both publishers are still there
         if seq is None:
             return not self.in_conflict(now)
-        self.streams = [s for s in self.streams if now - s.last_time <= self.hold]
+        prev = self._last
+        gap = prev is not None and now - prev.last_time > self.grace
+        self.streams = [s for s in self.streams if now - s.last_time <= self.hold or s is prev]
         active = [s for s in self.streams if now - s.last_time <= self.grace]
         below = [s for s in self.streams if s.last_seq < seq]
         # Prefer the exact continuation, then the most recently heard, then the largest number.
         stream = max(below, key=lambda s: (s.last_seq == seq - 1, s.last_time, s.last_seq)) if below else None
         if stream is None:
             evidence = bool(active)  # a new counter while another one still sends
+            ambiguous = prev is not None  # a new counter after silence: a restart, or a takeover
             stream = _Stream(seq, now)
             self.streams.append(stream)
         else:  # back to another counter while the last one still sends
-            evidence = stream is not self._last and self._last in active and stream in active
+            evidence = stream is not prev and prev in active and stream in active
+            ambiguous = gap and not stream.explains(seq, now)  # a jump the gap does not explain
+        if not evidence and ambiguous and publishers is not None and not self.in_conflict(now):
+            evidence = publishers() > 1  # the graph lists another publisher that could have sent it
         stream.last_seq, stream.last_time = seq, now
         self._last = stream
         if evidence:
@@ -73,10 +109,9 @@ class SourceGuard:
 
     def rearm(self, now: float) -> None:
         """Refuse for another `hold`: after evidence of a second source, while the graph still
-        lists more than one publisher. A spoofer that sends right after every genuine sample can
-        starve the genuine one at a depth-1 reader, so the numbers alone would soon look like one
-        (restarted) stream again; a publisher that never sent still takes nothing away, since only
-        evidence starts a conflict."""
+        lists more than one publisher (admit asks as the hold expires). A spoofer that sends right
+        after every genuine sample can starve the genuine one at a depth-1 reader, so the numbers
+        alone would soon look like one (restarted) stream again."""
         self.conflict_until = now + self.hold
 
     def active_senders(self, now: float) -> int:

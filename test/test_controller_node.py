@@ -196,11 +196,39 @@ def test_a_second_joint_state_source_is_refused_with_zero_torque(controller):
             rclpy.spin_once(node, timeout_sec=0.005)
         got.clear()
         both = run(2.0, spoof=True)
-        assert len(both) > 20 and all(np.allclose(m.data, 0.0) for m in both[2:])
+        # The controller cannot refuse before the spoofer's first sample reaches it (a new writer's
+        # first samples can take tens of ms): the commands obeyed form a prefix, and from the
+        # first refusal on every command is zero for as long as both send.
+        zero = [bool(np.allclose(m.data, 0.0)) for m in both]
+        first = zero.index(True) if True in zero else len(zero)
+        assert len(both) > 20 and all(zero[first:]) and first < len(both) // 4, \
+            f"{len(both)} commands, non-zero at {[i for i, z in enumerate(zero) if not z][:40]}"
         deadline = time.monotonic() + WAIT
         while int(controller_diag().get("refused_source", 0)) == 0 and time.monotonic() < deadline:
             rclpy.spin_once(node, timeout_sec=0.05)
         assert int(controller_diag()["source_conflicts"]) >= 1
+
+        # A takeover: the genuine source falls silent and another one starts sending. By the numbers
+        # alone that is a restarted publisher; while the graph lists both the controller cannot tell
+        # which it is, and refuses. First the spoofer goes and the genuine source is obeyed again.
+        node.destroy_publisher(spoofer)
+        deadline = time.monotonic() + WAIT
+        while not any(not np.allclose(m.data, 0.0) for m in run(0.5, spoof=False)):
+            assert time.monotonic() < deadline, "never obeyed again after the spoofer left"
+        intruder = node.create_publisher(JointState, t["joint_states"].name, qos_profile(t["joint_states"].qos))
+        deadline = time.monotonic() + WAIT
+        while intruder.get_subscription_count() < 1 and time.monotonic() < deadline:
+            run(0.05, spoof=False)
+        run(0.5, spoof=False)  # the controller learns of the intruder, the genuine source sending on
+        time.sleep(0.3)  # the genuine source is silent for longer than the guard's grace (0.1 s)
+        got.clear()
+        end = time.monotonic() + 1.5
+        while time.monotonic() < end:
+            intruder.publish(state(0.49))
+            rclpy.spin_once(node, timeout_sec=0.005)
+        took = list(got)
+        assert len(took) > 20 and all(np.allclose(m.data, 0.0) for m in took), \
+            f"{len(took)} commands, non-zero at {[i for i, m in enumerate(took) if not np.allclose(m.data, 0.0)][:40]}"
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

@@ -229,7 +229,9 @@ def test_realtime_launch_is_controlled_and_ends_by_itself(ros_env, par4_prefix, 
     _assert_all_clean(out, CONTROL_NODES | {"recorder"})
     states = _bag_messages(bag, TOPICS["joint_states"].name)
     effort = np.array([m.effort for m in states])
-    assert len(states) > 200 and np.count_nonzero(np.abs(effort).max(axis=1) > 1e-6) > 100, "torque never applied"
+    why = "\n".join(ln for ln in out.splitlines() if re.search(r"enabl|start|latch|watchdog|disabl|refus", ln))
+    assert len(states) > 200 and np.count_nonzero(np.abs(effort).max(axis=1) > 1e-6) > 100, \
+        f"torque never applied ({len(states)} states); the enable's story:\n{why[-3000:]}"
     assert "no joint state: zero torque" not in out
 
 

@@ -82,3 +82,50 @@ def test_a_conflict_is_rearmed_while_the_graph_still_lists_two_publishers():
     assert not g.expiring(t) and g.in_conflict(t)
     t = g.conflict_until + 0.001  # the graph lists one publisher again: nothing rearms
     assert g.expiring(t) and g.admit(400, t)
+
+
+class Graph:
+    """The graph's publisher count as the node's callback gives it, with a log of every query."""
+
+    def __init__(self, count: int) -> None:
+        self.count, self.asked = count, 0
+
+    def __call__(self) -> int:
+        self.asked += 1
+        return self.count
+
+
+def test_a_takeover_after_the_readers_own_stall_is_refused_while_two_publishers_are_listed():
+    """The reader stalls past the grace; the spoofer sends right after every genuine sample, so a
+    depth-1 reader only ever holds the spoofer's from then on. By the numbers that is a restart;
+    with two publishers in the graph it is refused, for as long as both are there."""
+    for start in (1, 5000):  # the spoofer's counter below or above the genuine one's
+        g, graph = SourceGuard(grace=0.1, hold=1.0), Graph(2)
+        assert all(g.admit(k, k * T, graph) for k in range(1, 200))
+        t = 200 * T + 0.3  # the reader wakes 0.3 s later
+        verdicts = [g.admit(start + k, t + k * T, graph) for k in range(600)]
+        assert not any(verdicts), start  # three seconds, three holds: refused throughout
+        assert g.conflicts >= 1
+        graph.count = 1  # the spoofer is gone from the graph: its stream is the only one now
+        t += 600 * T + 1.0
+        assert g.admit(start + 600, t, graph)
+
+
+def test_a_restart_after_a_gap_is_obeyed_when_the_graph_lists_one_publisher():
+    g, graph = SourceGuard(grace=0.1, hold=1.0), Graph(1)
+    assert all(g.admit(k, k * T, graph) for k in range(1, 200))
+    t = 200 * T + 2.0
+    assert all(g.admit(k, t + k * T, graph) for k in range(1, 100))
+    assert g.conflicts == 0 and graph.asked == 1  # at the new counter only
+
+
+def test_a_silent_second_publisher_takes_nothing_from_the_stream_that_sends_gaps_or_not():
+    g, graph = SourceGuard(grace=0.1, hold=1.0), Graph(2)  # a publisher that exists and never sends
+    assert all(g.admit(k, k * T, graph) for k in range(1, 2000))
+    t = 2000 * T
+    for stall in (0.3, 2.5):  # the reader stalls; the one sender went on at its rate meanwhile
+        t += stall
+        k = round(t / T)
+        assert all(g.admit(k + j, t + j * T, graph) for j in range(100))
+        t += 100 * T
+    assert graph.asked == 0 and g.conflicts == 0

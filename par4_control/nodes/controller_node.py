@@ -113,7 +113,6 @@ class ControllerNode(Node):
         self.pending: float | None = None
         self.tick_index = 0
         self.guard = SourceGuard(grace=20 * self.sample_time, hold=1.0)
-        self._graph_checked = float("nan")  # the conflict hold whose end the graph was asked about
         self.counts = {"ticks": 0, "stale_state": 0, "stale_reference": 0, "bad_state": 0, "deadline_miss": 0,
                        "dropped_old_states": 0, "refused_source": 0, "reference_clamped": 0,
                        "source_conflicts": 0, "drive_disabled": 0, "reentries": 0}
@@ -183,11 +182,7 @@ class ControllerNode(Node):
     def on_state(self, msg, info) -> None:
         self.trace.event(STATE_IN, info)
         mono = time.monotonic()
-        if self.guard.expiring(mono) and self._graph_checked != self.guard.conflict_until:
-            self._graph_checked = self.guard.conflict_until  # one graph query per expiring hold
-            if len(self.get_publishers_info_by_topic(TOPICS["joint_states"].relative)) > 1:
-                self.guard.rearm(mono)  # evidence was seen and both publishers are still there
-        if not self.guard.admit(info.get("publication_sequence_number"), mono):
+        if not self.guard.admit(info.get("publication_sequence_number"), mono, self.count_state_publishers):
             self.counts["refused_source"] += 1
             self.counts["source_conflicts"] = self.guard.conflicts
             self.state = None  # whichever source is genuine, none can be trusted now
@@ -240,6 +235,10 @@ class ControllerNode(Node):
         elif not msg.data and self.drive_enabled is not False:
             self.disabled_at = now
         self.drive_enabled = bool(msg.data)
+
+    def count_state_publishers(self) -> int:
+        """Asked by the guard only after a gap or as a hold ends (par4_msgs_py.sources)."""
+        return len(self.get_publishers_info_by_topic(TOPICS["joint_states"].relative))
 
     def state_publishers(self) -> str:
         infos = self.get_publishers_info_by_topic(TOPICS["joint_states"].relative)
