@@ -3,6 +3,7 @@ gives the runs of one at a time."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -54,3 +55,59 @@ def test_job_domains_stay_in_the_safe_range(monkeypatch):
         domains = [job_domain(k) for k in range(8)]
         assert len(set(domains)) == 8 and int(base) not in domains
         assert all(1 <= d <= MAX_DOMAIN_ID for d in domains)
+
+
+def _descendants(pid: int) -> dict[int, str]:
+    """Every live process below `pid` (by parent links in /proc), with its command line."""
+    parents: dict[int, int] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                parents[int(entry.name)] = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+    found, frontier = {}, {pid}
+    while frontier:
+        frontier = {p for p, pp in parents.items() if pp in frontier and p not in found}
+        for p in frontier:
+            try:
+                found[p] = (Path("/proc") / str(p) / "cmdline").read_bytes().decode(errors="replace")
+            except OSError:
+                pass
+    return found
+
+
+def test_ctrl_c_stops_every_run_side_by_side_with_torque_off_and_leaves_no_process(tmp_path, ros_env):
+    """A terminal's Ctrl-C while two runs go side by side: both graphs are torn down (each bridge
+    commands torque off first), the command says it was interrupted, and no node is left behind."""
+    import signal
+    import time
+
+    out = tmp_path / "jobs"
+    cmd = [sys.executable, "-m", "par4_tools.cli", "experiment", "--out", str(out), "--cases", "1",
+           "--controllers", "pd,spd_tde", "--duration", "30", "--jobs", "2", "--timeout", "300"]
+    proc = subprocess.Popen(cmd, env=ros_env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)  # its own process group, as a terminal's foreground job
+    nodes: dict[int, str] = {}
+    try:
+        logs = [out / "bags" / f"{name}_logs" / "plant.log" for name in RUNS]
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and proc.poll() is None:  # both graphs are stepping
+            if all(p.exists() and "tick 0" in p.read_text() for p in logs):
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None and all("tick 0" in p.read_text() for p in logs), proc.stderr.read()[-3000:]
+        nodes = {p: c for p, c in _descendants(proc.pid).items() if "par4_" in c and "nodes" in c}
+        assert sum("plant_node" in c for c in nodes.values()) == 2, nodes
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, err[-3000:]
+    left = {p: c for p, c in nodes.items() if Path(f"/proc/{p}/cmdline").exists()
+            and Path(f"/proc/{p}/cmdline").read_bytes().decode(errors="replace") == c}
+    assert not left, left
+    for name in RUNS:
+        plant_log = (out / "bags" / f"{name}_logs" / "plant.log").read_text()
+        assert "torque off, brakes on: node stopping" in plant_log, (name, plant_log[-2000:])

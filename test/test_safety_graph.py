@@ -134,5 +134,7 @@ def test_a_real_time_bag_holds_tick_0_and_every_state(attacked_run):
 
     bag, _, log = attacked_run
     ticks = int(re.search(r"after (\d+) ticks", log).group(1))
-    assert len(bag[TOPICS["joint_states"].name]) == ticks + 1
+    stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in bag[TOPICS["joint_states"].name]]
+    gaps = [(round(a, 3), round(b, 3)) for a, b in zip(stamps, stamps[1:], strict=False) if b - a > 0.0075]
+    assert len(stamps) == ticks + 1, f"{len(stamps)} states, first {stamps[:1]}, last {stamps[-1:]}, gaps {gaps[:5]}"
     assert len(bag[TOPICS["platform_pose"].name]) == ticks + 1

@@ -180,12 +180,18 @@ def test_realtime_across_two_hosts_cut_link_turns_torque_off_and_stays_off_until
     first_on = [v for _, v in changes].index(True)
     assert [v for _, v in changes[first_on:first_on + 3]] == [True, False, True], enabled  # on, the cut, re-enabled
     t_off, t_on = changes[first_on + 1][0], changes[first_on + 2][0]
-    last_cmd = max(m.log_time_ns for m in raw if m.topic.endswith("torque_command") and m.log_time_ns < t_off)
-    states = [(m.log_time_ns, float(np.abs(bag.deserialize(m.data, m.msgtype).effort).max()))
-              for m in raw if m.topic.endswith("joint_states")]
+    efforts = [(m.log_time_ns, tuple(bag.deserialize(m.data, m.msgtype).effort))
+               for m in raw if m.topic.endswith("joint_states")]
+    states = [(t, float(np.abs(e).max())) for t, e in efforts]
     watchdog = 3
-    applied_after = [t for t, e in states if last_cmd < t < t_on and e > 1e-9]
-    assert len(applied_after) <= watchdog + 1, len(applied_after)  # the last command's own period, then 3
+    # The last command the plant received is the one its drives applied last: the run of states
+    # with that same applied effort is its own period and the watchdog's hold. (The recorder's
+    # copy of the commands cannot say when the last one reached the plant: the samples in flight
+    # across the link when it went down are lost to both, but not at the same one.)
+    before = [e for t, e in efforts if t < t_off and max(map(abs, e)) > 1e-9]
+    hold = next(k for k in range(1, len(before) + 1) if k == len(before) or before[-k - 1] != before[-1])
+    assert hold <= watchdog + 1, hold  # the last command's own period, then 3
+    assert all(e < 1e-9 for t, e in states if t_off < t < t_on)  # nothing applied after the trip
     held_off = [e for t, e in states if t_off < t < t_on]
     assert len(held_off) > 100 and max(held_off) < 1e-9  # latched off through the cut and after it
     # Reported on /diagnostics, in the bag.

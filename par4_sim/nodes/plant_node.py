@@ -49,6 +49,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -468,7 +469,19 @@ class PlantNode(Node):
             f"{np.percentile(self.step_us or [0.0], 50):.0f} us, command wait p50 "
             f"{np.percentile(self.wait_us or [0.0], 50):.0f} us")
         self.plant.backend.close()  # after the safe stop's torque off went out
+        self.flush()
         super().destroy_node()
+
+    def flush(self, limit: float = 0.5) -> None:
+        """Let every reliable reader (a recorder) have the last state and the torque off before this
+        node goes: a destroyed writer takes its unacknowledged samples with it. Bounded: a dead
+        reader costs `limit` at most."""
+        deadline = time.monotonic() + limit
+        for pub in (self.clock_pub, self.js_pub, self.pose_pub, self.enabled_pub, self.diag_pub):
+            if pub is not None and not pub.wait_for_all_acked(
+                    Duration(seconds=max(0.01, deadline - time.monotonic()))):
+                self.get_logger().warning(f"{pub.topic_name}: not every reader acknowledged the last samples")
+                return
 
     # ---- diagnostics ------------------------------------------------------------------------------
     def publish_diagnostics(self) -> None:
