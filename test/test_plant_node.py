@@ -55,9 +55,12 @@ class Probe:
         self.answered = 0
         self.skip = 0  # states left to leave unanswered (a commander silent for that many periods)
         self.cycle = 0.0  # N·m: when set, the n-th answer is answer + (n mod 4 - 1.5) x cycle
+        self.die_on_effort = False  # when set, the commander dies at the first state with effort
 
     def on_state(self, msg: JointState) -> None:
         self.states.append(msg)
+        if self.die_on_effort and np.any(np.abs(msg.effort) > 0):
+            self.answer, self.die_on_effort = None, False
         if self.skip > 0:
             self.skip -= 1
             return
@@ -410,3 +413,30 @@ def test_the_watchdog_counts_whole_periods_without_a_command(probe, ros_env):
             assert "watchdog" in probe.plant_diag()["disable_reason"] and diag_int(probe, "watchdog_trips") == 1
     finally:
         stop_node(proc)
+
+
+def test_a_commander_that_dies_in_the_release_handover_leaves_torque_off(probe, ros_env):
+    """At a release the servos hold the platform (effort = holding torque) until a command answers
+    such a state. A commander that dies right there (SIGSTOP, a crash) is a dead commander like any
+    other: the watchdog ends the hold within its periods, brakes on, and the platform never moved."""
+    n_wd = 6
+    proc = start_plant(ros_env, "clock_mode:=realtime", f"watchdog_periods:={n_wd}")
+    try:
+        with fifo_scheduling():
+            probe.answer = holding()
+            assert probe.spin_until(lambda: probe.answered >= 20)
+            n = len(probe.states)
+            probe.die_on_effort = True  # no answer to the first held state, nor to any after it
+            assert probe.enable().success
+            assert probe.spin_until(lambda: probe.plant_diag().get("enabled") == "false")
+            assert "watchdog" in probe.plant_diag()["disable_reason"] and diag_int(probe, "watchdog_trips") == 1
+            k = len(probe.states)
+            assert probe.spin_until(lambda: len(probe.states) >= k + 20)
+    finally:
+        stop_node(proc)
+    after = probe.states[n:]
+    held = [m for m in after if np.any(np.abs(m.effort) > 0)]
+    assert 1 <= len(held) <= n_wd + 1, len(held)  # the hold, ended by the watchdog
+    assert all(np.allclose(m.effort, 0.0) for m in after[-20:])  # torque off, latched
+    start = np.array(probe.states[0].position)
+    assert all(np.allclose(m.position, start, atol=1e-4) for m in after)  # held, then braked: no fall
