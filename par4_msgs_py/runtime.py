@@ -17,6 +17,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
 
 from .convert import msg_class, qos_profile
 from .errors import ConfigError
@@ -29,9 +30,41 @@ def publisher(node: Node, key: str):
 
 
 def subscription(node: Node, key: str, callback: Callable, raw: bool = False, qos: QoS | None = None):
-    """A reader of wiring topic `key`, with the topic's QoS or another of the wiring's (qos)."""
+    """A reader of wiring topic `key`, with the topic's QoS or another of the wiring's (qos). A
+    callback that takes (msg, info) works under either executor (with_message_info)."""
     t = TOPICS[key]
-    return node.create_subscription(msg_class(t), t.relative, callback, qos_profile(qos or t.qos), raw=raw)
+    return with_message_info(
+        node.create_subscription(msg_class(t), t.relative, callback, qos_profile(qos or t.qos), raw=raw))
+
+
+class _InfoCallback:
+    """A (msg, info) callback as both executors call it: the classic one as callback(msg, info),
+    rclpy 7.1's EventsExecutor with the (msg, info) tuple as its one argument (a two-parameter
+    callback there fails with "SystemError: null argument to internal routine")."""
+
+    __slots__ = ("fn",)
+
+    def __init__(self, fn: Callable) -> None:
+        self.fn = fn
+
+    def __call__(self, *args):
+        return self.fn(*(args[0] if len(args) == 1 else args))
+
+
+def with_message_info(sub):
+    """Make a subscription whose callback takes the message info callable by either executor
+    (make_executor then may pick the EventsExecutor); others are returned as they are."""
+    info_type = Subscription.CallbackType.WithMessageInfo
+    if sub._callback_type is info_type and not isinstance(sub.callback, _InfoCallback):
+        sub.callback = _InfoCallback(sub.callback)  # the setter reads *args as message-only...
+        sub._callback_type = info_type  # ...which it is not: both executors pass the info
+    return sub
+
+
+def _events_ready(nodes: Sequence[Node]) -> bool:
+    """Every message-info callback of these nodes adapted for the EventsExecutor."""
+    return all(sub._callback_type is not Subscription.CallbackType.WithMessageInfo
+               or isinstance(sub.callback, _InfoCallback) for n in nodes for sub in n.subscriptions)
 
 
 def realtime_scheduling(priority: int) -> str:
@@ -54,17 +87,17 @@ def realtime_scheduling(priority: int) -> str:
             return f"default (SCHED_FIFO refused: {exc}; nice refused: {exc2})"
 
 
-def make_executor(message_info: bool = False):
+def make_executor(nodes: Sequence[Node] = ()):
     """rclpy's EventsExecutor (rclpy.experimental in Jazzy's 7.1): it reacts to a message without
     rebuilding a wait set per callback, which halves the lockstep round trip here (1.07 -> 0.45 ms
     p50 state -> command). PAR4_EXECUTOR=single selects the classic SingleThreadedExecutor.
 
-    A node that judges its inputs by their message info (publication sequence numbers: see
-    par4_msgs_py.sources) gets the classic executor: rclpy 7.1's EventsExecutor fails on
-    subscription callbacks that take the message info ("SystemError: null argument to internal
-    routine"), and a guard that ran beside the loop instead of on the sample itself would let the
-    first message of a second source through."""
-    if message_info or os.environ.get("PAR4_EXECUTOR", "events") == "single":
+    Nodes that judge their inputs by their message info (publication sequence numbers: see
+    par4_msgs_py.sources) need their info callbacks made for it (with_message_info, which
+    `subscription` does); a node with one that is not gets the classic executor, as a guard that
+    ran beside the loop instead of on the sample itself would let the first message of a second
+    source through."""
+    if os.environ.get("PAR4_EXECUTOR", "events") == "single" or not _events_ready(nodes):
         return SingleThreadedExecutor()
     from rclpy.experimental import EventsExecutor
 
@@ -143,7 +176,7 @@ def _spin(factories: Sequence[Callable[[], Node]] | Callable[[], Node], stop: li
         # objects less often, so a 200 Hz loop is not paused by full collections of them.
         gc.freeze()
         gc.set_threshold(50_000, 20, 100)
-        executor = make_executor(any(bool(getattr(n, "MESSAGE_INFO", False)) for n in nodes))
+        executor = make_executor(nodes)
         for node in nodes:
             executor.add_node(node)
         own_loop = getattr(nodes[0], "run", None) if len(nodes) == 1 else None

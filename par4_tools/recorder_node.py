@@ -102,7 +102,8 @@ def _received(info: dict) -> int:
 
 
 class Recorder(Node):
-    MESSAGE_INFO = True  # its callbacks take the message info: the classic executor (runtime.make_executor)
+    # Its raw (data, info) callbacks are not made for the EventsExecutor: it gets the classic one
+    # (runtime.make_executor), which its poll loop (run) only asks for parameters.
 
     def __init__(self, **kwargs) -> None:
         super().__init__("recorder", **kwargs)

@@ -74,3 +74,40 @@ def test_the_recorder_and_the_player_use_the_shared_node_main():
         calls = {ast.unparse(n.func) for n in ast.walk(tree) if isinstance(n, ast.Call)}
         assert "run_node" in calls, name
         assert not calls & {"rclpy.init", "rclpy.try_shutdown", "stop_on_signals", "signals.enter_context"}, name
+
+
+def test_message_info_callbacks_run_under_the_events_executor():
+    """The source guards read each sample's message info; made for it (runtime.subscription), their
+    callbacks get (msg, info) under rclpy's EventsExecutor too, so the loop nodes run on it. An info
+    callback that is not made for it keeps the classic executor."""
+    import time
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import JointState
+
+    from par4_msgs_py.wiring import TOPICS
+
+    rclpy.init()
+    try:
+        node = rclpy.create_node("info_probe")
+        got: list[tuple[object, dict]] = []
+        runtime.subscription(node, "joint_states", lambda msg, info: got.append((msg, info)))
+        executor = runtime.make_executor([node])
+        assert type(executor) is not SingleThreadedExecutor
+        executor.add_node(node)
+        pub = runtime.publisher(node, "joint_states")
+        deadline = time.monotonic() + 10
+        while len(got) < 3 and time.monotonic() < deadline:
+            pub.publish(JointState(name=["a"]))
+            executor.spin_once(timeout_sec=0.05)
+        assert len(got) >= 3 and all(isinstance(m, JointState) for m, _ in got)
+        seqs = [info["publication_sequence_number"] for _, info in got]
+        assert seqs == sorted(seqs) and seqs[0] >= 1
+        executor.shutdown()
+        t = TOPICS["joint_states"]
+        node.create_subscription(JointState, t.relative, lambda msg, info: None, 1)  # not made for it
+        assert type(runtime.make_executor([node])) is SingleThreadedExecutor
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()

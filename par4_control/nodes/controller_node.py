@@ -79,7 +79,6 @@ def stamp_seconds(stamp) -> float:
 
 
 class ControllerNode(Node):
-    MESSAGE_INFO = True  # on_state judges the sender by its message info (runtime.make_executor)
 
     def __init__(self) -> None:
         super().__init__("controller", start_parameter_services=False)

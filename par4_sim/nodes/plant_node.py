@@ -85,7 +85,6 @@ SOFT_LIMIT_TOLERANCE = 0.01
 
 
 class PlantNode(Node):
-    MESSAGE_INFO = True  # on_command judges the sender by its message info (runtime.make_executor)
 
     def __init__(self) -> None:
         super().__init__("plant")
