@@ -220,7 +220,9 @@ def test_a_second_joint_state_source_is_refused_with_zero_torque(controller):
         while intruder.get_subscription_count() < 1 and time.monotonic() < deadline:
             run(0.05, spoof=False)
         run(0.5, spoof=False)  # the controller learns of the intruder, the genuine source sending on
-        time.sleep(0.3)  # the genuine source is silent for longer than the guard's grace (0.1 s)
+        end = time.monotonic() + 0.3  # the genuine source is silent for longer than the guard's grace
+        while time.monotonic() < end:  # (0.1 s), and the answers to its last states are taken
+            rclpy.spin_once(node, timeout_sec=0.005)
         got.clear()
         end = time.monotonic() + 1.5
         while time.monotonic() < end:
