@@ -17,6 +17,7 @@ from par4_control.config import CONFIG_DIR, load_node_params
 from par4_msgs_py.wiring import CONTROLLER_TYPES, TOPICS
 
 from .bag import git_revision
+from .compose import parse as parse_compose
 from .graph import GraphConfig, run_metadata
 from .launch import run_graph
 
@@ -31,6 +32,11 @@ MAX_DOMAIN_ID = 101
 # One run per core side by side: on the 2-core machine --jobs 2 took 90 s where one at a time took
 # 113 s (1.26x, bench/bench_experiment.py --duration 10 --jobs 1,2, README benchmarks).
 DEFAULT_JOBS = max(1, os.cpu_count() or 1)
+# The lockstep runs' layout: the plant and the controller in one process, 1.6x the graph's speed of
+# one process each on the EventsExecutor (bench_graph --layouts), the same bags (test_compose). Only
+# for simulation: in real time the bridge keeps a process of its own, so a stalled controller never
+# stalls the watchdog that guards against it.
+LOCKSTEP_COMPOSE = ("plant", "controller")
 
 
 class ClockProgress:
@@ -119,7 +125,16 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--jobs", type=int, default=DEFAULT_JOBS,
                         help=f"runs side by side, each in its own ROS domain (ROS_DOMAIN_ID + 1 ...); "
                              f"the bags are the same as one at a time (default {DEFAULT_JOBS})")
+    parser.add_argument("--compose", default=None, metavar="NODES",
+                        help="nodes that share one process in every run (par4 compose); '' = one process "
+                             f"each; default {','.join(LOCKSTEP_COMPOSE)} with the simulated drives (README, "
+                             "Benchmarks: the lockstep graph's fastest layout, the same bags)")
     args = parser.parse_args(argv)
+    try:
+        compose = (tuple(parse_compose(args.compose)) if args.compose else ()) if args.compose is not None else (
+            LOCKSTEP_COMPOSE if args.drives == "sim" else ())
+    except ValueError as exc:
+        parser.error(str(exc))
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     ctrls = [c.strip() for c in args.controllers.split(",") if c.strip()]
     bad = [c for c in cases if c not in CASES] + [c for c in ctrls if c not in CONTROLLERS]
@@ -145,7 +160,7 @@ def main(argv: list[str]) -> int:
             shutil.rmtree(bag)
         shutil.rmtree(out / "bags" / f"{name}_logs", ignore_errors=True)
         cfg = GraphConfig(ctrl, str(CONFIG_DIR / "scenarios" / f"{CASES[case]}.yaml"), "lockstep", str(bag), None,
-                          args.duration, drives=args.drives)
+                          args.duration, drives=args.drives, compose=compose)
         cfg.metadata = run_metadata(cfg, case=CASES[case], git_revision=revision)
         return name, bag, cfg
 

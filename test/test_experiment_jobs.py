@@ -90,15 +90,18 @@ def test_ctrl_c_stops_every_run_side_by_side_with_torque_off_and_leaves_no_proce
                             start_new_session=True)  # its own process group, as a terminal's foreground job
     nodes: dict[int, str] = {}
     try:
-        logs = [out / "bags" / f"{name}_logs" / "plant.log" for name in RUNS]
+        def plant_log(name: str) -> str:  # the plant's own process, or the one it is composed into
+            logs = sorted((out / "bags" / f"{name}_logs").glob("plant*.log"))
+            return logs[0].read_text() if logs else ""
+
         deadline = time.monotonic() + 240
         while time.monotonic() < deadline and proc.poll() is None:  # both graphs are stepping
-            if all(p.exists() and "tick 0" in p.read_text() for p in logs):
+            if all("tick 0" in plant_log(name) for name in RUNS):
                 break
             time.sleep(0.2)
-        assert proc.poll() is None and all("tick 0" in p.read_text() for p in logs), proc.stderr.read()[-3000:]
-        nodes = {p: c for p, c in _descendants(proc.pid).items() if "par4_" in c and "nodes" in c}
-        assert sum("plant_node" in c for c in nodes.values()) == 2, nodes
+        assert proc.poll() is None and all("tick 0" in plant_log(name) for name in RUNS), proc.stderr.read()[-3000:]
+        nodes = {p: c for p, c in _descendants(proc.pid).items() if "par4_" in c and ("nodes" in c or "compose" in c)}
+        assert sum("plant_node" in c or "par4_tools.compose" in c for c in nodes.values()) == 2, nodes
         os.killpg(proc.pid, signal.SIGINT)
         _, err = proc.communicate(timeout=120)
     finally:
@@ -109,5 +112,4 @@ def test_ctrl_c_stops_every_run_side_by_side_with_torque_off_and_leaves_no_proce
             and Path(f"/proc/{p}/cmdline").read_bytes().decode(errors="replace") == c}
     assert not left, left
     for name in RUNS:
-        plant_log = (out / "bags" / f"{name}_logs" / "plant.log").read_text()
-        assert "torque off, brakes on: node stopping" in plant_log, (name, plant_log[-2000:])
+        assert "torque off, brakes on: node stopping" in plant_log(name), (name, plant_log(name)[-2000:])
