@@ -194,11 +194,11 @@ def circle_poses(params_file: str | Path, n: int = 16) -> np.ndarray:
     return np.column_stack([c[0] + r * np.cos(a), c[1] + r * np.sin(a), np.full(n, c[2]), np.zeros(n)])
 
 
-def stability_radius(values: dict[str, float], payload: float, base_file: str | Path | None = None,
-                     on_circle: bool = True) -> float:
-    """The largest gain-check spectral radius of the configured gains (pd, spd, spd_tde) on the
-    plant with `values` and `payload` kg on the platform, at poses on the circle (on_circle) or on
-    the controller node's own grid (gain_check.grid_*; with payload 0 that is the node's check)."""
+def mass_matrices(values: dict[str, float], payload: float, base_file: str | Path | None = None,
+                  on_circle: bool = True) -> tuple[list[np.ndarray], np.ndarray, dict[str, Any]]:
+    """(M(q) at the poses, joint damping B, the controller's flat parameters) of the plant with
+    `values` and `payload` kg on the platform: poses on the circle (on_circle) or on the controller
+    node's own grid (gain_check.grid_*; with payload 0 that is the node's check)."""
     doc = calibrated_doc(values, base_file)
     doc[WILDCARD]["ros__parameters"]["model"]["payload_mass"] = float(payload)
     with tempfile.TemporaryDirectory(prefix="par4_calib_") as tmp:
@@ -212,6 +212,14 @@ def stability_radius(values: dict[str, float], payload: float, base_file: str | 
             damping = np.asarray(phys.viscous_friction, dtype=float)
         else:
             masses, damping = workspace_mass_matrices(params)
+    return masses, damping, params
+
+
+def stability_radius(values: dict[str, float], payload: float, base_file: str | Path | None = None,
+                     on_circle: bool = True) -> float:
+    """The largest gain-check spectral radius of the configured gains (pd, spd, spd_tde) on the
+    plant with `values` and `payload` kg on the platform (poses: mass_matrices)."""
+    masses, damping, params = mass_matrices(values, payload, base_file, on_circle)
     worst = 0.0
     for ctrl in CONTROLLERS:
         verdict = validate(Gains.from_params({**params, "controller_type": ctrl}), masses, damping)
