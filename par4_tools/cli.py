@@ -13,6 +13,7 @@
     par4 experiment [--out DIR] [--cases 1,2,3] [--controllers pd,spd,spd_tde]
     par4 enable [on|off] [--namespace NS] servo enable / e-stop at the drive bridge (/par4/enable)
     par4 calibrate [--out DIR] [--jobs 2]  fit the plant to the paper's PD rows, predict Tables 3-6
+    par4 tune [--out DIR] [--jobs N]       search SPD-TDE / SPD gains with proven margins (an overlay)
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ COMMANDS = {
     "enable": "par4_tools.enable:main",
     "compose": "par4_tools.compose:main",
     "calibrate": "par4_tools.calibrate:main",
+    "tune": "par4_tools.tune:main",
 }
 
 
