@@ -385,18 +385,36 @@ def markdown(final: Sequence[Result], paper_result: Result | None, chosen: Resul
                     f"{'' if m.accepted else ' (rejected)'} | {m.rho[p[0]]:.4f} / {m.rho[p[-1]]:.4f} | "
                     f"{m.tde[p[0]]:.4f} / {m.tde[p[-1]]:.4f} | {' | '.join(cells)} | {r.score:.3f} |")
     out = head + rows
+    if chosen is not None and paper_result is not None:
+        law = chosen.candidate.controller
+        out += ["", f"Per joint (deg, {chosen.duration:g} s): the paper's {law} entry, the paper's gains on the twin, "
+                "the chosen gains.", "",
+                "| case | paper J1..J4 | paper's gains J1..J4 | chosen J1..J4 | chosen / paper |",
+                "| --- | --- | --- | --- | --- |"]
+        fmt = lambda v: " ".join(f"{x:.4f}" for x in v)  # noqa: E731
+        for c in TUNED:
+            ref = reference(c, law)
+            note = "" if REFERENCE_CASE[c] == c else f" (case {REFERENCE_CASE[c]}'s, printed as case {c}'s)"
+            out.append(f"| {c} | {fmt(ref)}{note} | {fmt(paper_result.tracking[c])} | {fmt(chosen.tracking[c])} | "
+                       f"{' '.join(f'{x:.2f}' for x in chosen.tracking[c] / ref)} |")
     if unseen:
         out += ["", "| unseen scenario | paper gains track (deg, worst joint) | tuned | tuned / paper gains | "
                 "tuned / paper table |", "| --- | --- | --- | --- | --- |"]
+        no_worse = True
         for name, (ref, tuned) in unseen.items():
             a, b = float(np.max(ref.tracking[0])), float(np.max(tuned.tracking[0]))
             table = reference(UNSEEN[name], tuned.candidate.controller)
-            out.append(f"| {name} | {a:.4f} | {b:.4f} | {b / a:.2f} | "
-                       f"{float(np.max(tuned.tracking[0] / table)):.2f} |")
+            ratio = float(np.max(tuned.tracking[0] / table))
+            no_worse &= b <= a and (tuned.candidate.controller != "spd_tde" or ratio <= GOAL)
+            out.append(f"| {name} | {a:.4f} | {b:.4f} | {b / a:.2f} | {ratio:.2f} |")
+        law_goal = chosen is not None and chosen.candidate.controller == "spd_tde"
+        goal = f" and within {GOAL:g} x the paper's table" if law_goal else ""
+        out += ["", f"Unseen scenarios: the tuned gains are {'no worse' if no_worse else 'WORSE'} "
+                f"(worst joint not above the paper's gains{goal})."]
     return "\n".join(out) + "\n"
 
 
-def plot(results: Sequence[Result], path: Path, chosen: Result | None, paper_results: Sequence[Result]) -> Path:
+def plot(results: Sequence[Result], path: Path, chosen: Sequence[Result], paper_results: Sequence[Result]) -> Path:
     """Worst tracking RMSE / paper against the margin, one panel per law: every simulated candidate,
     the Pareto front, the paper's gains (even if rejected) and the chosen ones marked."""
     from matplotlib.figure import Figure  # Agg through the object API, as par4_tools.report
@@ -418,9 +436,10 @@ def plot(results: Sequence[Result], path: Path, chosen: Result | None, paper_res
             if r.candidate.controller == law and r.simulated:
                 ax.plot([r.margins.margin(law)], [r.score], "*", ms=14, color="red",
                         label=f"paper's gains ({r.duration:g} s)")
-        if chosen is not None and chosen.candidate.controller == law:
-            ax.plot([chosen.margins.margin(law)], [chosen.score], "s", ms=10, mfc="none", mec="black", mew=2,
-                    label=f"chosen: {chosen.candidate.label}")
+        for c in chosen:
+            if c.candidate.controller == law:
+                ax.plot([c.margins.margin(law)], [c.score], "s", ms=10, mfc="none", mec="black", mew=2,
+                        label=f"chosen: {c.candidate.label}")
         ax.axvline(1.0 - RHO_MAX, color="black", ls="--", lw=0.8, label=f"margin {1 - RHO_MAX:.2f}")
         if law == "spd_tde":
             ax.axhline(GOAL, color="red", ls=":", lw=0.8, label="goal: half the paper")

@@ -137,7 +137,7 @@ def _search(args, laws, grids, base, out: Path, imap, log, t0: float) -> int:
         if chosen is not None:
             chosen_all.append(chosen)
     tu.write_csv(everything, out / "candidates.csv", base)
-    tu.plot(everything, out / "tradeoff.png", chosen_all[0] if chosen_all else None, papers)
+    tu.plot(everything, out / "tradeoff.png", chosen_all, papers)
     (out / "table.md").write_text("\n".join(lines))
     print("\n".join(lines))
     log(f"wrote {out / 'table.md'}, {out / 'tradeoff.png'}, {out / 'candidates.csv'}; "
@@ -148,6 +148,10 @@ def _search(args, laws, grids, base, out: Path, imap, log, t0: float) -> int:
 def _simulate(results: list[tu.Result], duration: float, stage: str, imap, log, base) -> None:
     if results:
         tu.simulate(results, duration, imap, tu.Progress(f"{stage}: {duration:g} s runs", log), base_file=base)
+        top = tu.best(results)
+        if top is not None:
+            log(f"{stage}: best {top.candidate.controller} {top.candidate.label}: worst RMSE / paper {top.score:.3f}, "
+                f"margin {top.margins.margin(top.candidate.controller):.4f}")
 
 
 def _unseen(chosen: tu.Result, paper: tu.Result, duration: float, imap, log,
