@@ -1,7 +1,7 @@
 """How much `par4 tune` gains from its pool: screened candidates per second (margin check plus the
 three cases' offline runs) with jobs=1 and with jobs=N, and their ratio.
 
-    .venv/bin/python bench/bench_tune.py [--candidates 4] [--duration 4] [--jobs N]
+    .venv/bin/python bench/bench_tune.py [--candidates 6] [--duration 4] [--jobs N]
 
 The candidates are accepted ones around the README's search result (so every one is simulated);
 the runs are independent, so the ratio is bounded by the cores that are free, not by the code.
@@ -29,7 +29,7 @@ def screen(cands: list[tu.Candidate], duration: float, imap) -> float:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--candidates", type=int, default=4)
+    ap.add_argument("--candidates", type=int, default=6)
     ap.add_argument("--duration", type=float, default=4.0, help="s of circle per run")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     args = ap.parse_args()
@@ -39,7 +39,10 @@ def main() -> int:
     _, pool = _pool_mapper(args.jobs)
     try:
         imap = (lambda f, items: pool.imap(f, list(items), chunksize=1)) if pool else map
-        screen(cands[:1], 0.2, imap)  # the workers' imports and the plant core's first load: not counted
+        # Not counted, as the serial pass has them already: each worker's imports, the plant core's
+        # first load and its cached workspace masses (margin_masses, ~1 s per payload).
+        list(imap(tu.check, cands[:1] * 4 * args.jobs))
+        list(imap(tu.run, [tu.Run(cands[0], "case1_nominal", 0.2)] * 2 * args.jobs))
         parallel = screen(cands, args.duration, imap)
     finally:
         if pool is not None:
