@@ -28,7 +28,7 @@ from par4_tools.calibrate import _pool_mapper
 # Modest defaults (a few minutes on 2 cores); the README's search passes a larger grid.
 DEFAULT_GRIDS: dict[str, str] = {
     "spd_tde": "m_bar=8,10,12;kd_star=0.3,0.4,0.5;kp_star=0.4,0.6;beta=1",
-    "spd": "kp=0.5,1;kd=1,2;beta=1",
+    "spd": "kp=2,4,6;kd=2,4;beta=1",
 }
 
 
