@@ -125,6 +125,9 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--jobs", type=int, default=DEFAULT_JOBS,
                         help=f"runs side by side, each in its own ROS domain (ROS_DOMAIN_ID + 1 ...); "
                              f"the bags are the same as one at a time (default {DEFAULT_JOBS})")
+    parser.add_argument("--params-overlay", action="append", default=[], metavar="FILE",
+                        help="a params file loaded over config/par4.yaml in every run (repeatable), "
+                             "e.g. config/tuned/spd_tde.yaml from par4 tune; recorded in each bag's metadata")
     parser.add_argument("--compose", default=None, metavar="NODES",
                         help="nodes that share one process in every run (par4 compose); '' = one process "
                              f"each; default {','.join(LOCKSTEP_COMPOSE)} with the simulated drives (README, "
@@ -135,6 +138,9 @@ def main(argv: list[str]) -> int:
             LOCKSTEP_COMPOSE if args.drives == "sim" else ())
     except ValueError as exc:
         parser.error(str(exc))
+    missing = [f for f in args.params_overlay if not Path(f).is_file()]
+    if missing:
+        parser.error(f"--params-overlay: no such file: {', '.join(missing)}")
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     ctrls = [c.strip() for c in args.controllers.split(",") if c.strip()]
     bad = [c for c in cases if c not in CASES] + [c for c in ctrls if c not in CONTROLLERS]
@@ -160,7 +166,7 @@ def main(argv: list[str]) -> int:
             shutil.rmtree(bag)
         shutil.rmtree(out / "bags" / f"{name}_logs", ignore_errors=True)
         cfg = GraphConfig(ctrl, str(CONFIG_DIR / "scenarios" / f"{CASES[case]}.yaml"), "lockstep", str(bag), None,
-                          args.duration, drives=args.drives, compose=compose)
+                          args.duration, drives=args.drives, compose=compose, overlays=tuple(args.params_overlay))
         cfg.metadata = run_metadata(cfg, case=CASES[case], git_revision=revision)
         return name, bag, cfg
 

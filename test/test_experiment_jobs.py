@@ -113,3 +113,31 @@ def test_ctrl_c_stops_every_run_side_by_side_with_torque_off_and_leaves_no_proce
     assert not left, left
     for name in RUNS:
         assert "torque off, brakes on: node stopping" in plant_log(name), (name, plant_log(name)[-2000:])
+
+
+def test_the_matrix_runs_with_a_gain_overlay_from_par4_tune(tmp_path, ros_env):
+    """`--params-overlay` (what `par4 tune` writes) reaches every run: the bag is the in-process
+    simulator's run on the same two files, and its metadata names the overlay."""
+    import json
+
+    from par4_control.config import CONFIG_DIR
+    from par4_tools.bag import read_info
+
+    overlay = CONFIG_DIR / "tuned" / "spd_tde.yaml"
+    out = tmp_path / "tuned"
+    cmd = [sys.executable, "-m", "par4_tools.cli", "experiment", "--out", str(out), "--cases", "1",
+           "--controllers", "spd_tde", "--duration", str(DURATION), "--jobs", "1", "--timeout", "300",
+           "--params-overlay", str(overlay)]
+    done = subprocess.run(cmd, env=ros_env, cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    bag = out / "bags" / "case1_nominal_spd_tde"
+    assert json.loads(read_info(bag).custom_data["params_overlays"]) == [str(overlay.resolve())]
+    ros = read_run(bag)
+    sim = offline.run("spd_tde", None, duration=DURATION, params_file=[str(CONFIG_DIR / "par4.yaml"), str(overlay)])
+    paper = offline.run("spd_tde", None, duration=DURATION)
+    n = min(len(sim.t), len(ros.t))
+    assert np.allclose(ros.tau[:n], sim.tau[:n], atol=1e-9, rtol=0)
+    assert not np.allclose(ros.tau[:n], paper.tau[:n], atol=1e-6)  # the overlay's gains, not the config's
+    bad = subprocess.run(cmd[:-1] + [str(tmp_path / "none.yaml")], env=ros_env, cwd=REPO, capture_output=True,
+                         text=True, timeout=120)
+    assert bad.returncode == 2 and "no such file" in bad.stderr
