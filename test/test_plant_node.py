@@ -440,3 +440,46 @@ def test_a_commander_that_dies_in_the_release_handover_leaves_torque_off(probe, 
     assert all(np.allclose(m.effort, 0.0) for m in after[-20:])  # torque off, latched
     start = np.array(probe.states[0].position)
     assert all(np.allclose(m.position, start, atol=1e-4) for m in after)  # held, then braked: no fall
+
+
+COMMANDER = """
+import sys, time, rclpy
+from par4_msgs_py.convert import msg_class, pack, qos_profile
+from par4_msgs_py.wiring import COMMAND_LAYOUT, TOPICS
+rclpy.init()
+node = rclpy.create_node("doomed_commander")
+t = TOPICS["torque_command"]
+pub = node.create_publisher(msg_class(t), t.name, qos_profile(t.qos))
+value = [float(v) for v in sys.argv[1:5]]
+print("sending", flush=True)
+while True:
+    pub.publish(pack(COMMAND_LAYOUT, value))
+    time.sleep(0.005)
+"""
+
+
+def test_a_commander_restarted_after_a_sigkill_is_obeyed_while_the_dead_one_is_still_listed(probe, ros_env):
+    """A SIGKILLed process stays in the graph until its DDS lease ends (seconds). The bridge sees
+    every command's number, so a new commander after the dead one is a restart, not a second
+    source: once the operator enables again, it drives the cell."""
+    proc = start_plant(ros_env, "clock_mode:=realtime", "watchdog_periods:=20")
+    doomed = subprocess.Popen([sys.executable, "-c", COMMANDER, *map(str, holding())], env=ros_env,
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert doomed.stdout.readline().strip() == "sending"
+        assert probe.spin_until(lambda: probe.plant_diag().get("command_publishers", "").count("doomed") == 1)
+        assert probe.enable().success
+        doomed.kill()
+        doomed.wait(timeout=10)
+        assert probe.spin_until(lambda: probe.plant_diag().get("enabled") == "false")  # the watchdog
+        assert "doomed_commander" in probe.plant_diag()["command_publishers"]  # still listed
+        probe.answer = holding()
+        assert probe.spin_until(lambda: probe.answered >= 20)
+        res = probe.enable()
+        assert res.success, res.message
+        assert probe.spin_until(lambda: np.allclose(probe.states[-1].effort, probe.answer, atol=0.05))
+        assert diag_int(probe, "source_conflicts") == 0
+    finally:
+        if doomed.poll() is None:
+            doomed.kill()
+        stop_node(proc)

@@ -262,8 +262,10 @@ class PlantNode(Node):
         self.faults_seen = True
 
     def valid_command(self, msg, info) -> np.ndarray | None:
-        if not self.guard.admit(info.get("publication_sequence_number"), time.monotonic(),
-                                self.count_command_publishers):
+        # Every command reaches this callback (a stream reader 1000 deep), so the guard sees every
+        # sender's numbers: no graph count is asked. A commander that takes over after the old one
+        # fell silent is a restart by the numbers, and the watchdog has latched torque off by then.
+        if not self.guard.admit(info.get("publication_sequence_number"), time.monotonic()):
             self.counts["refused_source"] += 1
             if self.counts["source_conflicts"] != self.guard.conflicts:
                 self.counts["source_conflicts"] = self.guard.conflicts
@@ -278,10 +280,6 @@ class PlantNode(Node):
             self.counts["rejected"] += 1
             self.get_logger().warning(f"command rejected: {exc}", throttle_duration_sec=1.0)
             return None
-
-    def count_command_publishers(self) -> int:
-        """Asked by the guard only after a gap or as a hold ends (par4_msgs_py.sources)."""
-        return len(self.get_publishers_info_by_topic(TOPICS["torque_command"].relative))
 
     def command_publishers(self) -> str:
         infos = self.get_publishers_info_by_topic(TOPICS["torque_command"].relative)
