@@ -20,10 +20,10 @@ an ambiguous moment — a new counter after the followed one fell silent, a coun
 further over a gap than its own rate explains, or a hold about to end after evidence. With two or
 more publishers listed then, the input is refused as a conflict: the receiver cannot tell a
 restart from a takeover. A publisher that exists and never sends still takes nothing away from the
-stream that does, gaps or not, nor from the first stream a reader hears. A dead publisher the graph still lists (until
-its DDS lease ends) holds a restarted one off as long. Only a reader that can miss samples needs
-the graph (the controller's depth-1 joint states); one that gets every sample (the bridge's
-commands, a stream 1000 deep) sees every counter and passes no `publishers`.
+stream that does, gaps or not, nor from the first stream a reader hears. A dead publisher the
+graph still lists (until its DDS lease ends) holds a restarted one off as long. Only a reader that
+can miss samples needs the graph (the controller's depth-1 joint states); one that gets every
+sample (the bridge's commands, a stream 1000 deep) sees every counter and passes no `publishers`.
 """
 
 from __future__ import annotations

@@ -10,7 +10,8 @@
     par4 play BAG [--rate R] [--loop] [--clock] [--prefix /ns | --allow-live]
     par4 bag info BAG                     topics, counts, duration, custom data, needs repair?
     par4 bag repair BAG                   make a killed recording readable again (in place)
-    par4 experiment [--out DIR] [--cases 1,2,3] [--controllers pd,spd,spd_tde]
+    par4 experiment [--out DIR] [--cases 1,2,3] [--controllers pd,spd,spd_tde] [--jobs N]
+                    [--params-overlay FILE] [--compose NODES]
     par4 enable [on|off] [--namespace NS] servo enable / e-stop at the drive bridge (/par4/enable)
     par4 calibrate [--out DIR] [--jobs 2]  fit the plant to the paper's PD rows, predict Tables 3-6
     par4 tune [--out DIR] [--jobs N]       search SPD-TDE / SPD gains with proven margins (an overlay)

@@ -133,11 +133,12 @@ def main(argv: list[str]) -> int:
                              f"each; default {','.join(LOCKSTEP_COMPOSE)} with the simulated drives (README, "
                              "Benchmarks: the lockstep graph's fastest layout, the same bags)")
     args = parser.parse_args(argv)
-    try:
-        compose = (tuple(parse_compose(args.compose)) if args.compose else ()) if args.compose is not None else (
-            LOCKSTEP_COMPOSE if args.drives == "sim" else ())
-    except ValueError as exc:
-        parser.error(str(exc))
+    compose: tuple[str, ...] = LOCKSTEP_COMPOSE if args.drives == "sim" else ()
+    if args.compose is not None:
+        try:
+            compose = tuple(parse_compose(args.compose)) if args.compose else ()
+        except ValueError as exc:
+            parser.error(str(exc))
     missing = [f for f in args.params_overlay if not Path(f).is_file()]
     if missing:
         parser.error(f"--params-overlay: no such file: {', '.join(missing)}")

@@ -79,7 +79,6 @@ def stamp_seconds(stamp) -> float:
 
 
 class ControllerNode(Node):
-
     def __init__(self) -> None:
         super().__init__("controller", start_parameter_services=False)
         self.trace = Trace("controller")
@@ -236,7 +235,7 @@ class ControllerNode(Node):
         self.drive_enabled = bool(msg.data)
 
     def count_state_publishers(self) -> int:
-        """Asked by the guard only after a gap or as a hold ends (par4_msgs_py.sources)."""
+        """Asked by the guard only at an ambiguous moment or as a hold ends (par4_msgs_py.sources)."""
         return len(self.get_publishers_info_by_topic(TOPICS["joint_states"].relative))
 
     def state_publishers(self) -> str:

@@ -85,7 +85,6 @@ SOFT_LIMIT_TOLERANCE = 0.01
 
 
 class PlantNode(Node):
-
     def __init__(self) -> None:
         super().__init__("plant")
         self.trace = Trace("plant")
