@@ -37,6 +37,15 @@ DEFAULT_JOBS = max(1, os.cpu_count() or 1)
 # for simulation: in real time the bridge keeps a process of its own, so a stalled controller never
 # stalls the watchdog that guards against it.
 LOCKSTEP_COMPOSE = ("plant", "controller")
+_SAY = threading.Lock()
+
+
+def say(text: str) -> None:
+    """One whole line on stderr in one write: runs side by side report from their own threads, and
+    print's separate write of the newline let two of them run into one line."""
+    with _SAY:
+        sys.stderr.write(text + "\n")
+        sys.stderr.flush()
 
 
 class ClockProgress:
@@ -95,7 +104,7 @@ class JobsProgress:
                     return
                 self.last_print = now
                 text = ", ".join(f"{n} {now - t0:.0f} s" for n, t0 in self.running.items())
-            print(f"  running: {text}", file=sys.stderr, flush=True)
+            say(f"  running: {text}")
         return tick
 
     def done(self, name: str) -> None:
@@ -219,13 +228,12 @@ def _run_side_by_side(prepared: list[tuple[str, Path, GraphConfig]], domains: li
         try:
             if stop.is_set():
                 return 130
-            print(f"[{i}/{total}] {name} (ROS_DOMAIN_ID {domain})", file=sys.stderr, flush=True)
+            say(f"[{i}/{total}] {name} (ROS_DOMAIN_ID {domain})")
             t0 = time.monotonic()
             code = run_graph(cfg, out / "bags" / f"{name}_logs", timeout, progress.for_run(name),
                              env={"ROS_DOMAIN_ID": str(domain)})
             progress.done(name)
-            print(f"  {name}: {'ok' if code == 0 else 'FAILED'} in {time.monotonic() - t0:.1f} s",
-                  file=sys.stderr, flush=True)
+            say(f"  {name}: {'ok' if code == 0 else 'FAILED'} in {time.monotonic() - t0:.1f} s")
             if code != 0:
                 stop.set()
             return code
