@@ -122,6 +122,7 @@ class Recorder(Node):
         self._clock_sim: list[int] = []  # their sim times
         self._clock_floor = 0  # sim time before the oldest remembered /clock
         self._held: list[tuple[str, bytes, dict, int]] = []  # lockstep samples awaiting a later /clock
+        self.oldest_taken_ns: int | None = None  # received time of the first sample of the last sweep (drain)
         # Topics go into the bag under the names this node resolves (its namespace and remaps: a
         # namespaced cell's /cell2/par4/joint_states, /cell2/clock); par4.namespace tells readers
         # which cell it was (par4_tools.bag.cell_topics maps the names back to the wiring's keys).
@@ -203,6 +204,7 @@ class Recorder(Node):
             if not taken_this_pass:
                 break
         batch.sort(key=lambda t: _received(t[2]))  # stable: take order among equal timestamps
+        self.oldest_taken_ns = _received(batch[0][2]) if batch else None
         held_before = len(self._held)
         for name, data, info in batch:
             self._record(name, data, info)
@@ -334,9 +336,15 @@ def parse_metadata(text: str) -> dict[str, str]:
 
 
 def drain(rec: Recorder, settle_s: float = 0.05, limit_s: float = 10.0) -> None:
-    """Take what the middleware already holds, until a short settle brings nothing new."""
+    """Take what the middleware already holds, until a short settle brings nothing new. In a graph
+    that still runs (a recorder stopped mid-run) new samples never stop coming: once a sweep holds
+    only samples received after the stop, what was there at the stop is in, and the recorder goes
+    (before, it followed a fast lockstep run for up to `limit_s` instead of ending)."""
+    stop_ns = time.time_ns()  # rmw's received timestamps are system time
     deadline = time.monotonic() + limit_s
     while rec.sweep() and time.monotonic() < deadline:
+        if rec.oldest_taken_ns is not None and rec.oldest_taken_ns > stop_ns:
+            break
         time.sleep(settle_s)
 
 
