@@ -227,9 +227,14 @@ def stability_radius(values: dict[str, float], payload: float, base_file: str | 
     return worst
 
 
+def scenario_payload(name: str) -> float:
+    """The payload (kg) the scenario config/scenarios/<name>.yaml puts on the platform from the start."""
+    return float(scen.load(CONFIG_DIR / "scenarios" / f"{name}.yaml").schedule(0.0)[0][1].payload_mass)
+
+
 def case_payload(case: int) -> float:
     """The payload (kg) a case's scenario puts on the platform from the start."""
-    return float(scen.load(CONFIG_DIR / "scenarios" / f"{CASES[case]}.yaml").schedule(0.0)[0][1].payload_mass)
+    return scenario_payload(CASES[case])
 
 
 # ---------------------------------------------------------------------------------- objective

@@ -318,7 +318,7 @@ class SimBackend(DriveBackend):
         self._pose = self.model.configure(ik.q[0])
         self._held = self.drive.start_held and not self._brake
         self._release_hold = False
-        self._hold_cache = None
+        self._hold_cache: tuple[np.ndarray, np.ndarray] | None = None  # (effort, clipped) of the handover
 
     def _holding_effort(self) -> tuple[np.ndarray, np.ndarray]:
         """(effort, clipped) of drives holding the robot at rest where it is, with the faults in force."""
@@ -368,7 +368,7 @@ class SimBackend(DriveBackend):
         # while a TDE starting from zero learnt it).
         self._release_hold = (not engaged and self._brake and self._tick > 0 and self.drive.start_held) or (
             self._release_hold and not engaged)
-        self._hold_cache: tuple[np.ndarray, np.ndarray] | None = None
+        self._hold_cache = None
         if engaged and not self._brake:  # locked where it is: at rest from now on
             self.integrator.reset(self.integrator.q, pose_hint=self._pose)
             self._history.clear()

@@ -164,13 +164,7 @@ class Margins:
 
 def tuned_payloads() -> tuple[float, ...]:
     """0 and the largest payload (kg) a tuned case carries: the masses the margins hold for."""
-    return tuple(sorted({0.0, *(_scenario_payload(name) for name in TUNED.values())}))
-
-
-def _scenario_payload(name: str) -> float:
-    from . import scenario as scen
-
-    return float(scen.load(SCENARIOS / f"{name}.yaml").schedule(0.0)[0][1].payload_mass)
+    return tuple(sorted({0.0, *(cal.scenario_payload(name) for name in TUNED.values())}))
 
 
 @lru_cache(maxsize=4)
