@@ -83,8 +83,10 @@ def test_realtime_start_holds_then_ramps_in_without_a_kick(attacked_run):
     assert np.ptp(q[:first_torque + 1], axis=0).max() < 1e-3  # no fall at the release: < 0.06 deg
     # The start, enable to half a second into the path, within 1.2x the steady-state peak of the same
     # path and law (lockstep, from a second in): the path is ramped into, where lockstep starts with the
-    # velocity step of eq. 38 (1.35x); before, a wound-up TDE gave 66-95 N·m here.
-    path_start = stamp(bag[TOPICS["reference"].name][0])
+    # velocity step of eq. 38 (1.35x); before, a wound-up TDE gave 66-95 N·m here. On a loaded machine
+    # the enable may come after the planned start: the plan waits for the drives, so the path starts
+    # at the enable.
+    path_start = max(stamp(bag[TOPICS["reference"].name][0]), t[first_torque])
     window = (t >= t[first_torque]) & (t <= path_start + 0.5)
     sim = offline.run("spd_tde", None, duration=DURATION)
     steady = np.abs(sim.tau[sim.t > 1.0]).max()

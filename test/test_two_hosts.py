@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from par4_control.config import sample_time
-from par4_msgs_py import wiring
+from par4_msgs_py import trace, wiring
 from par4_tools import bag
 from tools import netns_hosts
 from tools.netns_hosts import launch_cmd
@@ -58,9 +58,10 @@ def _finish(proc: subprocess.Popen, what: str, timeout: float = TIMEOUT + 60) ->
 
 
 def split_run(h: netns_hosts.Hosts, mode: str, out: Path, discovery: str, duration: float = DURATION,
-              during=None) -> Path:
-    """The graph split across the two hosts; `during(h, out)` runs while it does. -> the bag."""
-    base = _base_env()
+              during=None, trace_dir: Path | None = None) -> Path:
+    """The graph split across the two hosts; `during(h, out)` runs while it does; with `trace_dir`, the
+    loop nodes write their event traces there (par4_msgs_py.trace). -> the bag."""
+    base = dict(_base_env(), **({"PAR4_TRACE_DIR": str(trace_dir)} if trace_dir else {}))
     plant = h.popen(h.PLANT, launch_cmd(mode, out / "bag", out / "plant_logs", h.PLANT, duration),
                     h.env(base, h.PLANT, discovery), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     ctrl = h.popen(h.CONTROLLER, launch_cmd(mode, out / "bag", out / "controller_logs", h.CONTROLLER,
@@ -167,7 +168,8 @@ def test_realtime_across_two_hosts_cut_link_turns_torque_off_and_stays_off_until
         seen["still_off"] = plant_log.read_text().count("enabled: brakes released") == 1
         seen["enable"] = _enable(h, h.PLANT, "SUBNET")
 
-    path = split_run(hosts, "realtime", tmp_path, "SUBNET", duration=12.0, during=cut_and_restore)
+    path = split_run(hosts, "realtime", tmp_path, "SUBNET", duration=12.0, during=cut_and_restore,
+                     trace_dir=tmp_path / "trace")
     assert seen["still_off"], "the bridge re-enabled by itself after the link returned"
     enable = seen["enable"]
     assert enable.returncode == 0 and "enabled" in enable.stdout, enable.stdout + enable.stderr
@@ -184,13 +186,19 @@ def test_realtime_across_two_hosts_cut_link_turns_torque_off_and_stays_off_until
                for m in raw if m.topic.endswith("joint_states")]
     states = [(t, float(np.abs(e).max())) for t, e in efforts]
     watchdog = 3
-    # The last command the plant received is the one its drives applied last: the run of states
-    # with that same applied effort is its own period and the watchdog's hold. (The recorder's
-    # copy of the commands cannot say when the last one reached the plant: the samples in flight
-    # across the link when it went down are lost to both, but not at the same one.)
-    before = [e for t, e in efforts if t < t_off and max(map(abs, e)) > 1e-9]
-    hold = next(k for k in range(1, len(before) + 1) if k == len(before) or before[-k - 1] != before[-1])
-    assert hold <= watchdog + 1, hold  # the last command's own period, then 3
+    # The hold, from the plant's own trace: the periods that began after the last command reached it,
+    # up to the one that turned torque off. (Not from the bag: the drives' DAC steps are 0.046 N·m,
+    # so consecutive commands often give the same applied effort on all four joints; and the
+    # recorder's copy of the commands cannot say when the last one reached the plant, the samples in
+    # flight when the link went down being lost to both, but not at the same one.)
+    rows = np.load(tmp_path / "trace" / "plant.trace.npz")["rows"]
+    off = rows[rows[:, 0] == trace.DISABLE, 1]
+    cut = int(off[0])  # the first time torque went off after the enable: the trip
+    last_cmd = int(rows[(rows[:, 0] == trace.CMD_IN) & (rows[:, 1] < cut), 1].max())
+    ticks = int(np.count_nonzero((rows[:, 0] == trace.TICK) & (rows[:, 1] > last_cmd) & (rows[:, 1] <= cut)))
+    # The command taken at the start of a tick serves it, one that came between ticks the next; then
+    # `watchdog` silent periods; one period more where the bridge itself was frozen (par4_sim.watchdog).
+    assert ticks <= watchdog + 2, ticks
     assert all(e < 1e-9 for t, e in states if t_off < t < t_on)  # nothing applied after the trip
     held_off = [e for t, e in states if t_off < t < t_on]
     assert len(held_off) > 100 and max(held_off) < 1e-9  # latched off through the cut and after it

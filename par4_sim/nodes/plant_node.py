@@ -182,11 +182,11 @@ class PlantNode(Node):
         """Torque off and brakes on from now, latched until /par4/enable true."""
         was = self.enabled
         self.enabled = False
-        self.trace.event(DISABLE)
         self.disable_reason = reason
         self.plant.backend.torque_off()
         self.plant.set_brake(True)
         if was:
+            self.trace.event(DISABLE)
             self.enabled_pub.publish(Bool(data=False))
             self.get_logger().error(f"torque off, brakes on: {reason}")
             self.publish_diagnostics()
