@@ -147,6 +147,13 @@ def test_a_second_joint_state_source_is_refused_with_zero_torque(controller):
     node.create_subscription(Float64MultiArray, t["torque_command"].name, got.append,
                              qos_profile(t["torque_command"].qos))
     node.create_subscription(msg_class(t["diagnostics"]), t["diagnostics"].name, diags.append, 10)
+    # Each tick's time and torque (the controller's state: row 0 starts with the tick's time, the
+    # last row is the torque): answers are judged by the tick they answer, not by when a loaded
+    # probe gets round to reading them.
+    ticks: list[tuple[float, np.ndarray]] = []
+    node.create_subscription(Float64MultiArray, t["controller_state"].name,
+                             lambda m: ticks.append((m.data[0], np.asarray(m.data[-4:]))),
+                             qos_profile(t["controller_state"].qos))
     ref_pub = node.create_publisher(JointTrajectory, t["reference"].name, qos_profile(t["reference"].qos))
     genuine = node.create_publisher(JointState, t["joint_states"].name, qos_profile(t["joint_states"].qos))
     spoofer = node.create_publisher(JointState, t["joint_states"].name, qos_profile(t["joint_states"].qos))
@@ -186,23 +193,22 @@ def test_a_second_joint_state_source_is_refused_with_zero_torque(controller):
         time.sleep(0.5)  # a writer can see a reader before the reader knows the writer
         alone = run(2.0, spoof=False)
         assert sum(not np.allclose(m.data, 0.0) for m in alone) > 20  # controlling the one source
-        # Take every command still queued here for the states sent so far (a loaded probe lags, and
-        # those answers would otherwise count as answers to the spoofed phase), the genuine source
-        # sending on meanwhile: a source silent for longer than the guard's grace followed by
-        # another is a restarted publisher, not a second one (par4_msgs_py.sources).
-        end = time.monotonic() + 0.5
-        while time.monotonic() < end:
-            genuine.publish(state(0.44))
+        # The genuine source sends on as the spoofer starts (a source silent for longer than the
+        # guard's grace followed by another is a restarted publisher, not a second one).
+        began = node.get_clock().now().nanoseconds * 1e-9
+        run(2.0, spoof=True)
+        ended = node.get_clock().now().nanoseconds * 1e-9
+        settle = time.monotonic() + 0.5  # the last answers of the phase reach the probe
+        while time.monotonic() < settle:
             rclpy.spin_once(node, timeout_sec=0.005)
-        got.clear()
-        both = run(2.0, spoof=True)
+        both = [tau for stamp, tau in ticks if began <= stamp <= ended]
         # The controller cannot refuse before the spoofer's first sample reaches it (a new writer's
         # first samples can take tens of ms): the commands obeyed form a prefix, and from the
         # first refusal on every command is zero for as long as both send.
-        zero = [bool(np.allclose(m.data, 0.0)) for m in both]
+        zero = [bool(np.allclose(tau, 0.0)) for tau in both]
         first = zero.index(True) if True in zero else len(zero)
         assert len(both) > 20 and all(zero[first:]) and first < len(both) // 4, \
-            f"{len(both)} commands, non-zero at {[i for i, z in enumerate(zero) if not z][:40]}"
+            f"{len(both)} ticks, non-zero at {[i for i, z in enumerate(zero) if not z][:40]}"
         deadline = time.monotonic() + WAIT
         while int(controller_diag().get("refused_source", 0)) == 0 and time.monotonic() < deadline:
             rclpy.spin_once(node, timeout_sec=0.05)
