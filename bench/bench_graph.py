@@ -4,10 +4,12 @@ mode period jitter, state -> command latency and deadline misses. Prints figures
 
     .venv/bin/python bench/bench_graph.py [--lockstep-seconds 10] [--realtime-seconds 50]
         [--layouts "-;plant,controller;plant,controller,fault_injector,ik_service"]
+        [--cpus="-1,-1;0,1;1,1"] [--no-lockstep]
 
 Each layout ("-" = one process per node; else the nodes `par4 launch --compose` puts in one
 process) runs the lockstep graph, then the real-time one, one after the other in this run; the
-lockstep real-time factors are printed as ratios to the first layout's.
+lockstep real-time factors are printed as ratios to the first layout's. `--cpus` repeats the
+real-time run per pair "plant CPU, controller CPU" (their `realtime_cpu`; -1 = any), in this run.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 from par4_control.controllers import Controller, Gains  # noqa: E402
 from par4_control.reference import JointReference  # noqa: E402
-from par4_msgs_py.convert import pack  # noqa: E402
+from par4_msgs_py.convert import Packer  # noqa: E402
 from par4_msgs_py.wiring import COMMAND_LAYOUT, CONTROLLER_STATE_LAYOUT, TOPICS  # noqa: E402
 
 
@@ -39,14 +41,16 @@ def controller_compute(n: int = 20000) -> None:
     q = 0.1 * np.sin(np.outer(t, np.ones(4)))
     ref = JointReference(0.0, t, q, q, q)
     rng = np.random.default_rng(0)
+    pack_cmd, pack_state = Packer(COMMAND_LAYOUT), Packer(CONTROLLER_STATE_LAYOUT)  # as the node packs
+    rows = np.zeros(CONTROLLER_STATE_LAYOUT.shape)
     times = []
     for k in range(n):
         q_m, qd_m = rng.normal(size=4) * 1e-3, rng.normal(size=4) * 1e-3
         t0 = time.perf_counter()
         a, b, c = ref.sample((k % 8000) * 0.005)
         out = ctrl.update(a, b, c, q_m, qd_m)
-        pack(COMMAND_LAYOUT, out.tau)
-        pack(CONTROLLER_STATE_LAYOUT, np.zeros(CONTROLLER_STATE_LAYOUT.shape))
+        pack_cmd(out.tau)
+        pack_state(rows)
         times.append(time.perf_counter() - t0)
     us = np.array(times) * 1e6
     print(f"controller compute per tick (SPD-TDE, reference lookup + law + 2 messages packed): "
@@ -84,11 +88,19 @@ class Probe:
         self.rclpy.try_shutdown()
 
 
-def run(mode: str, seconds: float, probe: Probe, log: Path, compose: tuple[str, ...] = ()) -> None:
+def run(mode: str, seconds: float, probe: Probe, log: Path, compose: tuple[str, ...] = (),
+        cpus: tuple[int, int] = (-1, -1)) -> None:
     from par4_tools.graph import GraphConfig
     from par4_tools.launch import run_graph
 
-    cfg = GraphConfig(controller="spd_tde", mode=mode, duration=seconds, compose=compose)
+    overlays: tuple[str, ...] = ()
+    if cpus != (-1, -1):  # the loop nodes pinned: a parameter overlay, as an operator would
+        log.mkdir(parents=True, exist_ok=True)
+        overlay = log / "cpus.yaml"
+        overlay.write_text(f"plant:\n  ros__parameters:\n    realtime_cpu: {cpus[0]}\n"
+                           f"controller:\n  ros__parameters:\n    realtime_cpu: {cpus[1]}\n")
+        overlays = (str(overlay),)
+    cfg = GraphConfig(controller="spd_tde", mode=mode, duration=seconds, compose=compose, overlays=overlays)
     code = run_graph(cfg, log, timeout=20 * seconds + 120)
     if code != 0:
         print(f"  {mode} run failed ({code}); logs in {log}")
@@ -100,12 +112,31 @@ def plant_log(log: Path) -> str:
     return files[0].read_text() if files else ""
 
 
+def realtime_figures(probe: Probe, cpus: tuple[int, int]) -> None:
+    plant, ctrl = probe.diag.get("par4/plant", {}), probe.diag.get("par4/controller", {})
+    ticks = max(int(plant.get("ticks", "0")), 1)
+    late = int(plant.get("late_commands", "0"))
+    print(f"realtime, plant CPU {cpus[0]}, controller CPU {cpus[1]} (-1 = any): scheduling plant "
+          f"{plant.get('scheduling')}, controller {ctrl.get('scheduling')}")
+    print(f"realtime: plant period p50 {plant.get('period_ms_p50')} ms, p99 {plant.get('period_ms_p99')} ms; "
+          f"state -> command p50 {plant.get('state_to_command_us_p50')} us, p99 "
+          f"{plant.get('state_to_command_us_p99')} us (target < 1 ms)")
+    print(f"realtime: {late} periods without a fresh command in {ticks} ticks = "
+          f"{late * 10000 / ticks:.1f} per 10,000 (target <= 10); controller compute p99 "
+          f"{ctrl.get('compute_us_p99')} us wall, {ctrl.get('compute_cpu_us_p99')} us on its CPU (p50 "
+          f"{ctrl.get('compute_us_p50')} / {ctrl.get('compute_cpu_us_p50')}); deadline misses "
+          f"{ctrl.get('deadline_miss')}, watchdog trips {plant.get('watchdog_trips')}", flush=True)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lockstep-seconds", type=float, default=10.0)
     ap.add_argument("--realtime-seconds", type=float, default=50.0)
     ap.add_argument("--layouts", default="-;plant,controller;plant,controller,fault_injector,ik_service")
+    ap.add_argument("--cpus", default="-1,-1", help='real time: "plant,controller" CPU pairs, ";"-separated')
+    ap.add_argument("--no-lockstep", action="store_true", help="the real-time runs only")
     args = ap.parse_args()
+    pairs = [tuple(int(c) for c in part.split(",")) for part in args.cpus.split(";")]
     layouts = [() if part.strip() == "-" else tuple(n.strip() for n in part.split(","))
                for part in args.layouts.split(";")]
     controller_compute()
@@ -117,9 +148,10 @@ def main() -> int:
             tag = "_".join(compose) or "per_process"
             print(f"== layout: {name}", flush=True)
             log = REPO / "out" / "bench_graph" / f"lockstep_{tag}"
-            run("lockstep", args.lockstep_seconds, probe, log, compose)
+            if not args.no_lockstep:
+                run("lockstep", args.lockstep_seconds, probe, log, compose)
             # From the plant's own log: wall stamps of tick 0 and of its stop, and the sim time reached.
-            text = plant_log(log)
+            text = plant_log(log) if not args.no_lockstep else ""
             start = re.search(r"\[INFO\] \[([\d.]+)\] \[plant\]: subscribers and fault state present", text)
             end = re.search(r"\[INFO\] \[([\d.]+)\] \[plant\]: stopping at t = ([\d.]+) s", text)
             if start and end:
@@ -127,18 +159,12 @@ def main() -> int:
                 factors[name] = sim / wall
                 print(f"lockstep real-time factor of the whole graph: {sim / wall:.2f}x ({sim:.1f} s simulated in "
                       f"{wall:.1f} s wall, plant tick 0 to stop; target >= 10x)", flush=True)
-            probe.diag.clear()
-            run("realtime", args.realtime_seconds, probe, REPO / "out" / "bench_graph" / f"realtime_{tag}", compose)
-            plant, ctrl = probe.diag.get("par4/plant", {}), probe.diag.get("par4/controller", {})
-            ticks = max(int(plant.get("ticks", "0")), 1)
-            late = int(plant.get("late_commands", "0"))
-            print(f"realtime: plant period p50 {plant.get('period_ms_p50')} ms, p99 {plant.get('period_ms_p99')} ms; "
-                  f"state -> command p50 {plant.get('state_to_command_us_p50')} us, p99 "
-                  f"{plant.get('state_to_command_us_p99')} us (target < 1 ms)")
-            print(f"realtime: {late} periods without a fresh command in {ticks} ticks = "
-                  f"{late * 10000 / ticks:.1f} per 10,000 (target <= 10); controller compute p99 "
-                  f"{ctrl.get('compute_us_p99')} us, controller deadline misses {ctrl.get('deadline_miss')}, "
-                  f"watchdog trips {plant.get('watchdog_trips')}", flush=True)
+            for cpus in pairs:
+                probe.diag.clear()
+                pin = "" if cpus == (-1, -1) else f"_cpus_{cpus[0]}_{cpus[1]}"
+                run("realtime", args.realtime_seconds, probe, REPO / "out" / "bench_graph" / f"realtime_{tag}{pin}",
+                    compose, cpus)
+                realtime_figures(probe, cpus)
         if len(factors) > 1:
             first = next(iter(factors.values()))
             print("lockstep real-time factor vs one process per node (same run): "

@@ -116,6 +116,7 @@ controller:
     reentry_time: 1.0           # s over which the reference blends from the held pose back into the plan after the drives were off
     wait_for_subscribers: 1     # lockstep: command subscribers (plant, recorder) before the first command
     realtime_priority: 50       # real time: SCHED_FIFO priority of every thread (0 = off; falls back to nice -10)
+    realtime_cpu: -1            # real time: pin every thread to this CPU (-1 = any; see README, Real time)
     auto_enable: true           # ask the drive bridge for its first enable (/par4/start) once, when first active with a plan
     gain_check:                 # poses (theta = 0) where the gain check evaluates the model's M(q): a grid
       grid_x: [-0.12, 0.0, 0.12]    # around the paper's working circle (z = -0.5 m, radius 0.1 m)
@@ -138,6 +139,7 @@ plant:
     watchdog_periods: 3         # periods without a valid command -> torque off, brakes on, latched (live, 1..20)
     wait_for_subscribers: [0, 0]  # tick 0 waits for this many joint_states, platform_pose subscribers (launchers set it)
     realtime_priority: 60       # real time: SCHED_FIFO priority of every thread (0 = off; falls back to nice -10)
+    realtime_cpu: -1            # real time: pin every thread to this CPU (-1 = any; see README, Real time)
     wait_for_faults: true       # lockstep: tick 0 waits for the fault injector's first state
     drive:
       torque_per_volt: 11.875   # N·m at the joint per volt of analog command

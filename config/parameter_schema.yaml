@@ -178,6 +178,8 @@ controller:
                  description: "after the drives were off, the path resumes from rest, its time ramping up to full speed over this"}
   realtime_priority: {type: integer, unit: "-", range: "[0, 99]", read_only: true,
                       description: "real time: SCHED_FIFO priority of the loop's threads (0 = off; falls back to nice -10)"}
+  realtime_cpu: {type: integer, unit: "-", range: "[-1, 1023]", read_only: true,
+                 description: "real time: pin the node's threads to this CPU (-1 = any; refused -> any, reported)"}
   gain_check.grid_x: {type: double_array, unit: m, length: "[1, inf)", read_only: true,
                       description: "x of the poses (a grid, theta = 0) where the gain check evaluates M(q)"}
   gain_check.grid_y: {type: double_array, unit: m, length: "[1, inf)", read_only: true,
@@ -211,6 +213,8 @@ plant:
                          description: "tick 0 (both modes) waits for this many joint_states, platform_pose subscribers"}
   realtime_priority: {type: integer, unit: "-", range: "[0, 99]", read_only: true,
                       description: "real time: SCHED_FIFO priority of every thread (0 = off; falls back to nice -10)"}
+  realtime_cpu: {type: integer, unit: "-", range: "[-1, 1023]", read_only: true,
+                 description: "real time: pin the node's threads to this CPU (-1 = any; refused -> any, reported)"}
   wait_for_faults: {type: bool, unit: "-", read_only: true,
                     description: "lockstep: tick 0 waits for the fault injector's first state"}
   drive.torque_per_volt: {type: double, unit: N·m/V, range: "(0, inf)", read_only: true,

@@ -120,7 +120,18 @@ class Controller:
         self.applied_tolerance = applied_tolerance  # N·m: the drive's command resolution
         self._previous: Gains | None = None
         self._blend_left = 0
+        # Per gain set, what the law derives from it (coupling, -limit): built once, not per tick.
+        self._derived_of: dict[int, tuple[Gains, np.ndarray, np.ndarray]] = {}
         self.reset()
+
+    def _derived(self, g: Gains) -> tuple[np.ndarray, np.ndarray]:
+        entry = self._derived_of.get(id(g))
+        if entry is None or entry[0] is not g:
+            entry = (g, g.coupling(), -g.torque_limit)
+            live = {id(x) for x in (self.gains, self._previous) if x is not None}
+            self._derived_of = {k: v for k, v in self._derived_of.items() if k in live}
+            self._derived_of[id(g)] = entry
+        return entry[1], entry[2]
 
     def reset(self) -> None:
         depth = max(self.gains.delay_steps, 1) + 2
@@ -158,7 +169,7 @@ class Controller:
         e = q_d - q
         e_dot = qd_d - qd
         e_s = T_SYNC @ e
-        c = g.coupling()
+        c = self._derived(g)[0]
         big_e, big_e_dot = c @ e, c @ e_dot
         zero = np.zeros(N)
         if g.controller_type in ("pd", "spd"):
@@ -193,8 +204,10 @@ class Controller:
             w = 1.0 - self._blend_left / (self.blend_ticks + 1)
             out.tau = (1.0 - w) * old.tau + w * out.tau
             self._blend_left -= 1
-        limit = self.gains.torque_limit
-        out.tau = np.clip(np.nan_to_num(out.tau, nan=0.0, posinf=0.0, neginf=0.0), -limit, limit)
+        # Saturated, and a non-finite value zeroed (np.clip and np.nan_to_num give the same bits
+        # at 4x the cost on a 4-vector).
+        finite = np.where(np.isfinite(out.tau), out.tau, 0.0)
+        out.tau = np.minimum(np.maximum(finite, self._derived(self.gains)[1]), self.gains.torque_limit)
         self._pending_tau = out.tau.copy()
         return out
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,19 +21,22 @@ class JointReference:
     qd: np.ndarray
     qdd: np.ndarray
 
+    def __post_init__(self) -> None:
+        self._times = [float(v) for v in self.t]  # the same doubles, searched without numpy's call cost
+
     @property
     def end(self) -> float:
-        return self.t0 + float(self.t[-1])
+        return self.t0 + self._times[-1]
 
     def sample(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        rel = now - self.t0
-        if rel <= self.t[0]:
+        rel, t = now - self.t0, self._times
+        if rel <= t[0]:
             return self.q[0].copy(), np.zeros(4), np.zeros(4)
-        if rel >= self.t[-1]:
+        if rel >= t[-1]:
             return self.q[-1].copy(), np.zeros(4), np.zeros(4)
-        k = int(np.searchsorted(self.t, rel, side="right")) - 1
-        span = self.t[k + 1] - self.t[k]
-        w = (rel - self.t[k]) / span
+        k = bisect.bisect_right(t, rel) - 1
+        span = t[k + 1] - t[k]
+        w = (rel - t[k]) / span
         if w < ON_GRID:
             return self.q[k].copy(), self.qd[k].copy(), self.qdd[k].copy()
         if w > 1 - ON_GRID:

@@ -5,6 +5,7 @@ Imports ROS message packages (not rclpy's node API); the pure core never imports
 
 from __future__ import annotations
 
+import array
 from collections.abc import Sequence
 
 import numpy as np
@@ -47,6 +48,24 @@ def pack(layout: Layout, values: np.ndarray | Sequence[float]) -> Float64MultiAr
     return msg
 
 
+class Packer:
+    """`pack` for one publisher of one layout, at a tick's rate: the message and its layout are
+    built once and the message is refilled for each publication (rclpy serialises it inside
+    publish, so nothing keeps it), its data as a float64 array.array, which the message takes
+    without checking each value. Four times cheaper than `pack` for a 4-vector; the same bytes."""
+
+    def __init__(self, layout: Layout) -> None:
+        self.layout = layout
+        self.msg = pack(layout, np.zeros(layout.size))
+
+    def __call__(self, values: np.ndarray | Sequence[float]) -> Float64MultiArray:
+        arr = np.ascontiguousarray(values, dtype=float)
+        if arr.size != self.layout.size:
+            raise LayoutError(f"expected {self.layout.size} values for layout {self.layout.dims}, got {arr.size}")
+        self.msg.data = doubles(arr)
+        return self.msg
+
+
 def check_layout(layout: Layout, msg: Float64MultiArray) -> None:
     """A message's layout must be empty (plain data, row-major) or exactly the wiring's: the same
     labels, sizes and strides, no data_offset. Anything else says the data means something else."""
@@ -82,27 +101,43 @@ def rows(layout: Layout, arr: np.ndarray) -> dict[str, np.ndarray]:
     return {name: arr[i] for i, name in enumerate(layout.rows)}
 
 
+def doubles(values: np.ndarray | Sequence[float]) -> array.array:
+    """A float64 array.array of `values`: what a message's float64 sequence field takes as it is
+    (a list is checked value by value, which costs more than the rest of a 200 Hz tick's packing)."""
+    out = array.array("d")
+    out.frombytes(np.ascontiguousarray(values, dtype=float).tobytes())
+    return out
+
+
+_NAMES = list(JOINT_NAMES)
+
+
 def joint_state(stamp, position, velocity, effort) -> JointState:
     msg = JointState()
     msg.header.stamp = stamp
-    msg.name = list(JOINT_NAMES)
-    msg.position = [float(v) for v in position]
-    msg.velocity = [float(v) for v in velocity]
-    msg.effort = [float(v) for v in effort]
+    msg.name = list(_NAMES)
+    msg.position = doubles(position)
+    msg.velocity = doubles(velocity)
+    msg.effort = doubles(effort)
     return msg
 
 
 def joint_arrays(msg: JointState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(q, qd, effort) in JOINT_NAMES order, whatever order the message lists them in."""
-    if len(msg.name) == 0:
-        order = list(range(len(JOINT_NAMES)))
+    names = list(msg.name)
+    if not names or names == _NAMES:
+        order = None  # already in JOINT_NAMES order
     else:
         try:
-            order = [list(msg.name).index(n) for n in JOINT_NAMES]
+            order = [names.index(n) for n in _NAMES]
         except ValueError as exc:
             raise LayoutError(f"joint state lacks a joint: {exc}") from exc
+    n = len(_NAMES)
     out = []
     for field in (msg.position, msg.velocity, msg.effort):
-        vals = np.asarray(field, dtype=float)
-        out.append(vals[order] if vals.size >= len(JOINT_NAMES) else np.full(len(JOINT_NAMES), np.nan))
+        vals = np.array(field, dtype=float)
+        if vals.size < n:
+            out.append(np.full(n, np.nan))
+        else:
+            out.append(vals[:n] if order is None else vals[order])
     return out[0], out[1], out[2]

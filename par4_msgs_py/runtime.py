@@ -67,24 +67,34 @@ def _events_ready(nodes: Sequence[Node]) -> bool:
                or isinstance(sub.callback, _InfoCallback) for n in nodes for sub in n.subscriptions)
 
 
-def realtime_scheduling(priority: int) -> str:
+def realtime_scheduling(priority: int, cpu: int = -1) -> str:
     """Put every thread of this process (the executor's and the middleware's) on SCHED_FIFO at
     `priority`, so a 200 Hz loop is not starved by ordinary work on a small machine; fall back to
-    a raised nice value, then to nothing. Returns what is in force, for /diagnostics and the log.
-    The kernel's RT throttling (sched_rt_runtime_us) keeps a runaway from locking the machine."""
-    if priority <= 0:
-        return "default (realtime_priority 0)"
+    a raised nice value, then to nothing. With `cpu` >= 0, also pin those threads to that CPU
+    (refused where the CPU is not this process's to use: the threads stay where they were).
+    Returns what is in force, for /diagnostics and the log. The kernel's RT throttling
+    (sched_rt_runtime_us) keeps a runaway from locking the machine."""
     tids = [int(t) for t in os.listdir("/proc/self/task")] if os.path.isdir("/proc/self/task") else [0]
+    pinned = ""
+    if cpu >= 0:
+        try:
+            for tid in tids:
+                os.sched_setaffinity(tid, {cpu})
+            pinned = f", CPU {cpu}"
+        except (OSError, AttributeError) as exc:
+            pinned = f", any CPU (CPU {cpu} refused: {exc})"
+    if priority <= 0:
+        return f"default (realtime_priority 0){pinned}"
     try:
         for tid in tids:
             os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(min(priority, 99)))
-        return f"SCHED_FIFO {min(priority, 99)}"
+        return f"SCHED_FIFO {min(priority, 99)}{pinned}"
     except (OSError, AttributeError) as exc:
         try:
             os.setpriority(os.PRIO_PROCESS, 0, -10)
-            return f"nice -10 (SCHED_FIFO refused: {exc})"
+            return f"nice -10 (SCHED_FIFO refused: {exc}){pinned}"
         except OSError as exc2:
-            return f"default (SCHED_FIFO refused: {exc}; nice refused: {exc2})"
+            return f"default (SCHED_FIFO refused: {exc}; nice refused: {exc2}){pinned}"
 
 
 def make_executor(nodes: Sequence[Node] = ()):

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 from rclpy.node import Node
 
@@ -111,3 +115,27 @@ def test_message_info_callbacks_run_under_the_events_executor():
         node.destroy_node()
     finally:
         rclpy.try_shutdown()
+
+
+def test_the_loop_threads_are_pinned_to_the_asked_cpu_or_left_where_they_were():
+    """realtime_cpu: every thread of the process on that CPU; a CPU the process may not use is
+    refused, reported, and changes nothing. (In a child process: pinning is per thread, for good.)"""
+    script = (
+        "import os, threading, time\n"
+        "from par4_msgs_py.runtime import realtime_scheduling\n"
+        "ev = threading.Event(); t = threading.Thread(target=ev.wait); t.start()\n"  # a middleware thread
+        "before = os.sched_getaffinity(0)\n"
+        "bad = realtime_scheduling(0, 1023)\n"
+        "print(bad); print(os.sched_getaffinity(0) == before)\n"
+        "good = realtime_scheduling(0, 0)\n"
+        "print(good); print(os.sched_getaffinity(0), os.sched_getaffinity(t.native_id))\n"
+        "ev.set()\n"
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60,
+                         cwd=Path(__file__).resolve().parent.parent)
+    lines = out.stdout.splitlines()
+    assert out.returncode == 0, out.stderr
+    assert lines[0].startswith("default (realtime_priority 0), any CPU (CPU 1023 refused:"), lines
+    assert lines[1] == "True"
+    assert lines[2] == "default (realtime_priority 0), CPU 0"
+    assert lines[3] == "{0} {0}"

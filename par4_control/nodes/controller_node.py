@@ -49,7 +49,7 @@ from par4_control.gain_check import validate
 from par4_control.nodes.parameters import declare_from_config
 from par4_control.reference import JointReference, Reentry
 from par4_msgs_py.aux_thread import AuxThread
-from par4_msgs_py.convert import LayoutError, joint_arrays, pack
+from par4_msgs_py.convert import LayoutError, Packer, joint_arrays
 from par4_msgs_py.runtime import publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
 from par4_msgs_py.trace import CMD_OUT, STATE_IN, TICK, Trace
@@ -100,6 +100,8 @@ class ControllerNode(Node):
 
         self.cmd_pub = publisher(self, "torque_command")
         self.state_pub = publisher(self, "controller_state")
+        self.pack_cmd, self.pack_state = Packer(COMMAND_LAYOUT), Packer(CONTROLLER_STATE_LAYOUT)
+        self.rows = np.zeros(CONTROLLER_STATE_LAYOUT.shape)  # refilled each tick
         self.diag_pub = publisher(self, "diagnostics")
         self.state_sub = subscription(self, "joint_states", self.on_state, qos=LATEST)
         subscription(self, "drive_enabled", self.on_drive_enabled)
@@ -114,7 +116,10 @@ class ControllerNode(Node):
         self.counts = {"ticks": 0, "stale_state": 0, "stale_reference": 0, "bad_state": 0, "deadline_miss": 0,
                        "dropped_old_states": 0, "refused_source": 0, "reference_clamped": 0,
                        "source_conflicts": 0, "drive_disabled": 0, "reentries": 0}
-        self.compute_us: deque[float] = deque(maxlen=2000)
+        self.compute_us: deque[float] = deque(maxlen=2000)  # wall time per tick
+        # The tick thread's own CPU time per tick: the wall time less what preemption (the bridge's
+        # higher priority, the host) and blocking took from it.
+        self.compute_cpu_us: deque[float] = deque(maxlen=2000)
         self.periods: deque[float] = deque(maxlen=2000)
         self.last_wall: float | None = None
         self.last_verdict = str(verdict)
@@ -147,7 +152,7 @@ class ControllerNode(Node):
             self.create_timer(self.sample_time, self.on_timer)
         self.create_timer(1.0, self.publish_diagnostics, clock=steady)
         self.scheduling = ("default (lockstep)" if self.lockstep
-                           else realtime_scheduling(int(params["realtime_priority"])))
+                           else realtime_scheduling(int(params["realtime_priority"]), int(params["realtime_cpu"])))
         self.aux.start()  # after: its thread leaves real-time scheduling to the loop (AuxThread._spin)
         self.get_logger().info(
             f"{self.gains.controller_type} at {1 / self.sample_time:.0f} Hz "
@@ -285,7 +290,7 @@ class ControllerNode(Node):
             self.gains = gains
 
     def tick(self, now: float) -> None:
-        wall = time.perf_counter()
+        wall, cpu = time.perf_counter(), time.thread_time()
         if self.last_wall is not None:
             self.periods.append(wall - self.last_wall)
         self.last_wall = wall
@@ -351,6 +356,7 @@ class ControllerNode(Node):
         self.publish(now, out.tau, (q_d, q, out))
         spent = time.perf_counter() - wall
         self.compute_us.append(spent * 1e6)
+        self.compute_cpu_us.append((time.thread_time() - cpu) * 1e6)
         if spent > self.sample_time:
             self.counts["deadline_miss"] += 1
             self.get_logger().warning(f"tick took {spent * 1e3:.1f} ms (> one period)", throttle_duration_sec=1.0)
@@ -382,16 +388,18 @@ class ControllerNode(Node):
 
     def publish(self, now: float, tau: np.ndarray, detail) -> None:
         tau = np.where(np.isfinite(tau), tau, 0.0)  # never a NaN to an actuator
-        self.cmd_pub.publish(pack(COMMAND_LAYOUT, tau))
+        self.cmd_pub.publish(self.pack_cmd(tau))
         self.trace.event(CMD_OUT)
-        rows = np.zeros(CONTROLLER_STATE_LAYOUT.shape)
-        rows[0] = [now, self.tick_index, CONTROLLER_CODES[self.ctrl.gains.controller_type], 0.0]
+        rows = self.rows
+        rows[0] = (now, self.tick_index, CONTROLLER_CODES[self.ctrl.gains.controller_type], 0.0)
         if detail is not None:
             q_d, q, out = detail
-            rows[1:] = [q_d, q, out.e, out.e_s, out.E, out.E_dot, out.N_hat, out.u, tau]
+            for i, v in enumerate((q_d, q, out.e, out.e_s, out.E, out.E_dot, out.N_hat, out.u, tau), 1):
+                rows[i] = v
         else:
+            rows[1:-1] = 0.0
             rows[-1] = tau
-        self.state_pub.publish(pack(CONTROLLER_STATE_LAYOUT, rows))
+        self.state_pub.publish(self.pack_state(rows))
         self.tick_index += 1
         self.counts["ticks"] += 1
 
@@ -435,6 +443,7 @@ class ControllerNode(Node):
         st.message = ("refusing joint states: several publishers" if conflict
                       else f"{self.ctrl.gains.controller_type}, {self.counts['ticks']} ticks")
         comp = np.array(self.compute_us) if self.compute_us else np.zeros(1)
+        comp_cpu = np.array(self.compute_cpu_us) if self.compute_cpu_us else np.zeros(1)
         per = np.array(self.periods) * 1e3 if self.periods else np.zeros(1)
         values = {
             "controller_type": self.ctrl.gains.controller_type,
@@ -442,6 +451,8 @@ class ControllerNode(Node):
             "scheduling": self.scheduling,
             "compute_us_p50": f"{np.percentile(comp, 50):.1f}",
             "compute_us_p99": f"{np.percentile(comp, 99):.1f}",
+            "compute_cpu_us_p50": f"{np.percentile(comp_cpu, 50):.1f}",
+            "compute_cpu_us_p99": f"{np.percentile(comp_cpu, 99):.1f}",
             "period_ms_p50": f"{np.percentile(per, 50):.3f}",
             "period_ms_p99": f"{np.percentile(per, 99):.3f}",
             "last_parameter_change": self.last_verdict,

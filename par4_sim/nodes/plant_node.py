@@ -416,7 +416,8 @@ class PlantNode(Node):
         self.get_logger().info("subscribers and fault state present: tick 0")
         self.check_link()
         if self.mode == "realtime":
-            self.scheduling = realtime_scheduling(int(self.get_parameter("realtime_priority").value))
+            self.scheduling = realtime_scheduling(int(self.get_parameter("realtime_priority").value),
+                                                  int(self.get_parameter("realtime_cpu").value))
             self.get_logger().info(f"scheduling: {self.scheduling}")
             self.create_timer(self.period, self.on_realtime_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.publish_tick()
