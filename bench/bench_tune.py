@@ -14,7 +14,7 @@ import os
 import time
 
 from par4_sim import tuning as tu
-from par4_tools.calibrate import _pool_mapper
+from par4_tools.calibrate import pool_mapper
 
 
 def screen(cands: list[tu.Candidate], duration: float, imap) -> float:
@@ -36,7 +36,7 @@ def main() -> int:
     centre = tu.grid("spd_tde", {"m_bar": [10.0], "kd_star": [0.4], "kp_star": [0.4]})[0]
     cands = [c for c in tu.neighbours(centre, 1.02) if tu.check(c).accepted][: args.candidates]
     serial = screen(cands, args.duration, map)
-    _, pool = _pool_mapper(args.jobs)
+    _, pool = pool_mapper(args.jobs)
     try:
         imap = (lambda f, items: pool.imap(f, list(items), chunksize=1)) if pool else map
         # Not counted, as the serial pass has them already: each worker's imports, the plant core's

@@ -18,7 +18,9 @@ import numpy as np
 from par4_sim import calibration as cal
 
 
-def _pool_mapper(jobs: int):
+def pool_mapper(jobs: int):
+    """(map, pool) for `jobs` worker processes, shared by `par4 calibrate` and `par4 tune`; one
+    job maps in this process (pool None). The caller closes the pool."""
     if jobs <= 1:
         return cal.serial_map, None
     pool = multiprocessing.get_context("spawn").Pool(jobs)  # spawn: no forked Pinocchio state
@@ -70,7 +72,7 @@ def main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    mapper, pool = _pool_mapper(args.jobs)
+    mapper, pool = pool_mapper(args.jobs)
     t0 = time.monotonic()
     log = lambda s: print(f"[{time.monotonic() - t0:6.0f} s] {s}", file=sys.stderr, flush=True)  # noqa: E731
     try:

@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 from par4_sim import tuning as tu
-from par4_tools.calibrate import _pool_mapper
+from par4_tools.calibrate import pool_mapper
 
 # Modest defaults (a few minutes on 2 cores); the README's search passes a larger grid.
 DEFAULT_GRIDS: dict[str, str] = {
@@ -72,7 +72,7 @@ def main(argv: list[str]) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     log = lambda s: print(f"[{time.monotonic() - t0:6.0f} s] {s}", file=sys.stderr, flush=True)  # noqa: E731
-    _, pool = _pool_mapper(args.jobs)
+    _, pool = pool_mapper(args.jobs)
     imap = (lambda f, items: pool.imap(f, list(items), chunksize=1)) if pool is not None else map
     try:
         return _search(args, laws, grids, base, out, imap, log, t0)

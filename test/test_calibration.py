@@ -11,7 +11,7 @@ from par4_control import metrics
 from par4_control.config import load_node_params
 from par4_sim import calibration as cal
 from par4_sim.plant import Plant
-from par4_tools.calibrate import _pool_mapper, values_from_file
+from par4_tools.calibrate import pool_mapper, values_from_file
 
 
 def fixed_runner(job: cal.Job) -> tuple[np.ndarray, np.ndarray]:
@@ -94,7 +94,7 @@ def test_a_tiny_fit_recovers_the_link_mass_that_made_its_target():
 
 def test_a_pool_gives_the_serial_results():
     jobs = [cal.Job((("coulomb_friction", c),), "pd", 1, 0.1) for c in (0.2, 1.5)]
-    mapper, pool = _pool_mapper(2)
+    mapper, pool = pool_mapper(2)
     try:
         parallel = mapper(cal.run_job, jobs)
     finally:

@@ -14,7 +14,7 @@ from par4_control.controllers import Gains
 from par4_control.gain_check import validate
 from par4_sim import tuning as tu
 from par4_tools import cli, tune
-from par4_tools.calibrate import _pool_mapper
+from par4_tools.calibrate import pool_mapper
 
 BASE = str(DEFAULT_PARAMS_FILE)
 # Measured on the calibrated twin: worst spectral radius 0.948 (0 / 2 kg: 0.945 / 0.948), eq. 25 0.894.
@@ -125,7 +125,7 @@ def test_a_tiny_search_writes_its_outputs_and_a_loadable_overlay(tmp_path, capsy
 
 def test_a_pool_gives_the_serial_runs():
     runs = [tu.Run(one(GOOD), "case2_payload", 0.3), tu.Run(tu.paper("spd"), "case1_nominal", 0.3)]
-    _, pool = _pool_mapper(2)
+    _, pool = pool_mapper(2)
     try:
         parallel = list(pool.imap(tu.run, runs))
     finally:
