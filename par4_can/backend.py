@@ -10,6 +10,11 @@ Per control period (frames: config/par4_cell.dbc, par4_can.codec):
   integer on the bus is the one the simulated DAC takes) go out at once in CMD_B1 / CMD_B2, tagged
   with the sample they answer (PERIOD) and a rolling COUNTER; torque_off() sends TORQUE_OFF.
 - set_brake(b): CELL_CTRL (BRAKE 1 = servo off + brakes; 0 = servo on = the enable sequence).
+  A release after the start (a real-time enable, a re-enable; drive.start_held) is the handover
+  the simulator models: the boards' servos take the load from the brakes and hold it until the
+  next command, so until the plant node has a command that answered a sample reporting the servos
+  on, it sends none (`handing_over`, `handover_reported`): a command computed from a braked,
+  zero-effort sample would let the platform fall (12 mrad measured at the real-time start before).
 - advance(): lockstep: SYNC k, then wait (can.response_timeout, wall clock) for both boards'
   STATE and MOTION of sample k + 1. Real time: the boards run on their own clock; take the newest
   complete sample each board sent since the last period, without waiting.
@@ -87,6 +92,7 @@ class CanBackend(DriveBackend):
         self.cmd_counter = 0
         self.ctrl_counter = 0
         self._brake = False
+        self._release_hold = False  # released after the start: no command yet (see set_brake)
         self._faults = FaultState()
         self._send_error = ""  # kept until a period whose sends all succeeded
         self._send_failed = False
@@ -258,13 +264,30 @@ class CanBackend(DriveBackend):
     def apply(self, tau_cmd: np.ndarray) -> None:
         codes, clipped = dac_codes(validate_command(tau_cmd), self.drive)
         self._cmd(codes, clipped, False)
+        self._release_hold = False  # the commands drive from now on
 
     def torque_off(self) -> None:
         self._cmd([0, 0, 0, 0], [False] * 4, True)
+        self._release_hold = False
 
     def set_brake(self, engaged: bool) -> None:
+        # The same rule as SimBackend.set_brake: a release after tick 0 is a handover.
+        self._release_hold = (not engaged and self._brake and self._tick > 0 and self.drive.start_held) or (
+            self._release_hold and not engaged)
         self._brake = bool(engaged)
         self._ctrl()
+
+    @property
+    def handing_over(self) -> bool:
+        """Released, and no command sent since: the boards' servos hold the load."""
+        return self._release_hold
+
+    @property
+    def handover_reported(self) -> bool:
+        """Handing over, and the current sample says every board's servo is on: the first state
+        the controller can answer with the load in it (samples sent before the boards took the
+        release in report brakes and zero effort)."""
+        return self._release_hold and all(bool(self._flags[b].get("ENABLED")) for b in BOARDS)
 
     @property
     def brake_engaged(self) -> bool:

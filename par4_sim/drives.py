@@ -254,6 +254,17 @@ class DriveBackend(ABC):
         return r.q, r.qd
 
     @property
+    def handing_over(self) -> bool:
+        """After a release the servos hold the load until the next apply(); the plant node applies
+        only a command that answered a state with `handover_reported` (none: no handover)."""
+        return False
+
+    @property
+    def handover_reported(self) -> bool:
+        """Handing over, and the state read now reports the servos holding the load."""
+        return False
+
+    @property
     def fault(self) -> str:
         """A problem of the drives' link that must turn the torque off ("" = none): the plant node
         disables (latched) while it is set and refuses to enable. The simulator has none."""
@@ -337,6 +348,11 @@ class SimBackend(DriveBackend):
     def handing_over(self) -> bool:
         """After a release (set_brake): the servo holds the load until the next apply(); the
         bridge applies only a command that answered a state of the handover (plant node)."""
+        return self._release_hold
+
+    @property
+    def handover_reported(self) -> bool:
+        """The state read now carries the handover's holding torque (here: from the release on)."""
         return self._release_hold
 
     def apply_codes(self, codes: list[int], clipped: list[bool]) -> None:

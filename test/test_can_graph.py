@@ -7,7 +7,8 @@ frame can leave it, against the simulated backend.
   (test_graph), so equal bytes make the CAN path's repeat too;
 - a board that goes silent mid-run ends in the documented safe state: torque off and brakes
   (/par4/drive_enabled false), the reason on /diagnostics and in the bag, the node serving on;
-- real time: the cell runs on its own clock and the run tracks the circle.
+- real time: the cell runs on its own clock, the release at the start is a handover without a
+  fall, and the run tracks the circle.
 Skipped, saying why, where a namespace cannot be made (not root, no `ip`)."""
 
 from __future__ import annotations
@@ -140,6 +141,14 @@ def test_realtime_over_can_runs_on_the_cell_clock_and_tracks(netns, tmp_path):
     assert run.metrics is not None and np.all(np.isfinite(run.tracking_rmse_deg))
     assert run.tracking_rmse_deg.max() < 1.0  # deg; the sim backend's is ~0.03 here
     assert True in [m.data for m in bag_messages(bag, TOPICS["drive_enabled"].name)]
+    # The release at the real-time start is the servos' handover, as with the simulated drives: no
+    # command goes to the boards until one answers a sample that reports them holding the load, so
+    # the platform does not fall at the release (12 mrad within 0.1 s before; 0.1-0.2 mrad now).
+    rows = np.array([np.asarray(m.data).reshape(-1, 4) for m in bag_messages(bag, TOPICS["controller_state"].name)])
+    t, error, tau = rows[:, 0, 0], rows[:, 3], rows[:, -1]
+    first = int(np.flatnonzero(np.abs(tau).max(axis=1) > 0)[0])
+    window = (t >= t[first]) & (t <= t[first] + 0.5)
+    assert np.abs(error[window]).max() < 2e-3, np.abs(error[window]).max(axis=0)
     stats = json.loads(re.search(r"stopping after \d+ periods: (\{.*\})", (logs / "cell_emulator.log").read_text())
                        .group(1))
     assert stats["counts"]["cmd"] > 0 and stats["latency_samples"] > 0

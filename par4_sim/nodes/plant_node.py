@@ -336,7 +336,7 @@ class PlantNode(Node):
                     fresh = True
         if not self.enabled:
             tau = None
-        if tau is not None and getattr(self.plant.backend, "handing_over", False):
+        if tau is not None and self.plant.backend.handing_over:
             # After a release the servo holds the load until a command answers a state that
             # reported it (a command computed from the braked, zero-effort states would drop it).
             if self.handover_at is None or self.cmd_at < self.handover_at:
@@ -392,7 +392,7 @@ class PlantNode(Node):
             self.clock_pub.publish(ClockMsg(clock=stamp))
         s = self.plant.state()
         self.js_pub.publish(joint_state(stamp, s.q, s.qd, s.effort))
-        if self.handover_at is None and getattr(self.plant.backend, "handing_over", False):
+        if self.handover_at is None and self.plant.backend.handover_reported:
             self.handover_at = time.perf_counter()  # the first state that carries the holding torque
         self.trace.event(STATE_OUT)
         pose = PoseStamped()
