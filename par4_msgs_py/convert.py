@@ -6,7 +6,8 @@ Imports ROS message packages (not rclpy's node API); the pure core never imports
 from __future__ import annotations
 
 import array
-from collections.abc import Sequence
+import struct
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -141,3 +142,81 @@ def joint_arrays(msg: JointState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         else:
             out.append(vals[:n] if order is None else vals[order])
     return out[0], out[1], out[2]
+
+
+def trajectory_from_cdr(raw: bytes, pause: Callable[[], None] | None = None, chunk: int = 200):
+    """A serialised trajectory_msgs/JointTrajectory (little-endian CDR, as rmw hands a raw
+    subscription) -> (stamp sec, stamp nanosec, joint names, t (N,), q, qd, qdd (N, 4)), read
+    straight into arrays. Deserialising builds a Python object per point and per field: 0.4 s of
+    interpreter for a 40 s plan, which starves a control loop sharing the interpreter. This reads
+    the same numbers in a tenth of that and calls `pause` (if given) after every `chunk` points,
+    so the work can be spread between the loop's ticks. ValueError for anything that is not a
+    trajectory of 4-joint points (what `reference_from_msg` refuses too)."""
+    try:
+        return _trajectory_from_cdr(memoryview(raw).cast("B"), pause, max(1, chunk))
+    except struct.error as exc:
+        raise ValueError(f"malformed JointTrajectory: {exc}") from exc
+
+
+def _trajectory_from_cdr(buf: memoryview, pause, chunk: int):
+    if len(buf) < 4 or buf[0] != 0 or buf[1] != 1:
+        raise ValueError("not a little-endian CDR payload")
+    end = len(buf)
+    u32 = struct.Struct("<I").unpack_from
+    i32_u32 = struct.Struct("<iI").unpack_from
+    pos = 4  # offsets in the buffer; CDR aligns relative to the data after the 4-byte header
+
+    def string(p: int) -> tuple[str, int]:
+        p += -(p - 4) % 4
+        (n,) = u32(buf, p)
+        if n == 0 or p + 4 + n > end:
+            raise ValueError("malformed string")
+        return bytes(buf[p + 4:p + 3 + n]).decode("utf-8", "replace"), p + 4 + n
+
+    sec, nanosec = i32_u32(buf, pos)
+    _, pos = string(pos + 8)  # header.frame_id
+    pos += -(pos - 4) % 4
+    (count,) = u32(buf, pos)
+    pos += 4
+    if count > (end - pos) // 5:
+        raise ValueError(f"{count} joint names cannot fit in {end} bytes")
+    names = []
+    for _ in range(count):
+        name, pos = string(pos)
+        names.append(name)
+    pos += -(pos - 4) % 4
+    (n_points,) = u32(buf, pos)
+    pos += 4
+    if n_points > (end - pos) // 24:  # a point is at least 4 empty arrays and a Duration
+        raise ValueError(f"{n_points} points cannot fit in {end} bytes")
+    t = np.empty(n_points)
+    starts = np.empty((3, n_points), dtype=np.int64)  # where each point's 4 doubles begin (bytes)
+    for k in range(n_points):
+        for field in range(4):  # positions, velocities, accelerations, effort
+            pos += -(pos - 4) % 4
+            (n,) = u32(buf, pos)
+            pos += 4
+            if field < 3 and n != 4:
+                raise ValueError(f"every point needs 4 finite {FIELDS[field]}")
+            if n:
+                pos += -(pos - 4) % 8
+                if field < 3:
+                    starts[field, k] = pos
+                pos += 8 * n
+        if pos > end:
+            raise ValueError("malformed JointTrajectory: a point runs past the end")
+        pos += -(pos - 4) % 4
+        s, ns = i32_u32(buf, pos)
+        pos += 8
+        t[k] = s + ns * 1e-9
+        if pause is not None and (k + 1) % chunk == 0:
+            pause()
+    # Every double sits 8-aligned after the 4-byte header: one view of them all, gathered at once.
+    doubles = np.frombuffer(buf, "<f8", (end - 4) // 8, 4)
+    cols = np.arange(4)
+    q, qd, qdd = (doubles[((starts[f] - 4) // 8)[:, None] + cols]
+                  for f in range(3))
+    return sec, nanosec, names, t, q, qd, qdd
+
+
+FIELDS = ("positions", "velocities", "accelerations")

@@ -35,6 +35,7 @@ import time
 from collections import deque
 
 import numpy as np
+from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
@@ -49,7 +50,7 @@ from par4_control.gain_check import validate
 from par4_control.nodes.parameters import declare_from_config
 from par4_control.reference import JointReference, Reentry
 from par4_msgs_py.aux_thread import AuxThread
-from par4_msgs_py.convert import LayoutError, Packer, joint_arrays
+from par4_msgs_py.convert import LayoutError, Packer, joint_arrays, trajectory_from_cdr
 from par4_msgs_py.runtime import publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
 from par4_msgs_py.trace import CMD_OUT, STATE_IN, TICK, Trace
@@ -140,7 +141,9 @@ class ControllerNode(Node):
 
         # Parameter services, the reference and the enable client live on the auxiliary thread.
         self.aux = AuxThread(self)
-        subscription(self.aux.node, "reference", self.on_reference)
+        # Taken raw and read straight into arrays, paced between ticks (see on_reference).
+        subscription(self.aux.node, "reference", self.on_reference, raw=True)
+        self._tick_done = threading.Event()  # set at the end of every tick
         # The first enable goes through the bridge's `start` service, which never releases a latch
         # (an operator's e-stop before it, a trip): that is the operator's `enable` alone.
         self.enable_client = self.aux.node.create_client(Trigger, SERVICES["start"].relative)
@@ -150,7 +153,9 @@ class ControllerNode(Node):
             self.create_timer(0.02, self.retry_pending, clock=steady)
         else:
             self.create_timer(self.sample_time, self.on_timer)
-        self.create_timer(1.0, self.publish_diagnostics, clock=steady)
+        # On the auxiliary thread, right after a tick (between_ticks): building the report takes
+        # milliseconds of Python, which on the loop's thread could delay a tick.
+        self.aux.node.create_timer(1.0, self.on_diagnostics_timer, clock=steady)
         self.scheduling = ("default (lockstep)" if self.lockstep
                            else realtime_scheduling(int(params["realtime_priority"]), int(params["realtime_cpu"])))
         self.aux.start()  # after: its thread leaves real-time scheduling to the loop (AuxThread._spin)
@@ -166,18 +171,30 @@ class ControllerNode(Node):
         return max(0, int(round(float(params["blend_time"]) / float(params["sample_time"]))))
 
     # ---- inputs -------------------------------------------------------------------------------
-    def on_reference(self, msg) -> None:
-        """Aux thread: parse the whole plan there, hand it over as one value."""
+    def on_reference(self, raw: bytes) -> None:
+        """Aux thread: read the whole plan there, hand it over as one value. It shares the
+        interpreter with the loop, so while the loop ticks in real time the reading goes on in
+        chunks right after a tick (between_ticks): as one piece, deserialised into Python objects,
+        a 40 s plan held the interpreter for 0.4 s and stretched 50-140 ticks to 4-20 ms each."""
         try:
-            ref = reference_from_msg(msg)
+            ref = reference_from_cdr(raw, self.between_ticks)
         except ValueError as exc:
             self.get_logger().error(f"reference refused: {exc}")
             return
         self.reference = ref
         self.get_logger().info(
-            f"reference: {len(msg.points)} samples from t = {ref.t0:.3f} s to {ref.end:.3f} s")
+            f"reference: {len(ref.t)} samples from t = {ref.t0:.3f} s to {ref.end:.3f} s")
         # A tick waiting for it (lockstep) is retried by the loop's own 20 ms timer: ticks never
         # run on this thread.
+
+    def between_ticks(self) -> None:
+        """Aux thread, between two chunks of slow work: in a real-time loop that is ticking, wait
+        for the end of the next tick (at most two periods), so the chunk runs while the loop has
+        nothing to do. Lockstep waits for the plan before its first tick: nothing to wait for."""
+        if self.lockstep or self.counts["ticks"] == 0:
+            return
+        self._tick_done.clear()
+        self._tick_done.wait(2 * self.sample_time)
 
     def now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
@@ -402,6 +419,7 @@ class ControllerNode(Node):
         self.state_pub.publish(self.pack_state(rows))
         self.tick_index += 1
         self.counts["ticks"] += 1
+        self._tick_done.set()
 
     # ---- live parameters (aux thread) ---------------------------------------------------------
     def on_set_parameters(self, changes) -> SetParametersResult:
@@ -432,6 +450,10 @@ class ControllerNode(Node):
         return SetParametersResult(successful=False, reason=reason)
 
     # ---- diagnostics --------------------------------------------------------------------------
+    def on_diagnostics_timer(self) -> None:
+        self.between_ticks()
+        self.publish_diagnostics()
+
     def publish_diagnostics(self) -> None:
         if self._enable_future is None and self.enable_state.startswith("waiting"):
             self.request_enable()
@@ -469,23 +491,20 @@ class ControllerNode(Node):
         self.diag_pub.publish(msg)
 
 
-def reference_from_msg(msg) -> JointReference:
-    """JointTrajectory -> JointReference; ValueError for anything unusable."""
-    names = list(msg.joint_names)
+def reference_from_cdr(raw: bytes, pause=None) -> JointReference:
+    """A serialised JointTrajectory -> JointReference (convert.trajectory_from_cdr reads it; `pause`
+    is called between chunks of points); ValueError for anything unusable."""
+    sec, nanosec, names, t, q, qd, qdd = trajectory_from_cdr(raw, pause)
     if names != list(JOINT_NAMES):
         raise ValueError(f"joint_names must be {list(JOINT_NAMES)}, got {names}")
-    if not msg.points:
+    if not len(t):
         raise ValueError("no points")
-    t = np.array([p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in msg.points])
-    q = np.array([p.positions for p in msg.points], dtype=float)
-    qd = np.array([p.velocities for p in msg.points], dtype=float)
-    qdd = np.array([p.accelerations for p in msg.points], dtype=float)
     for name, arr in (("positions", q), ("velocities", qd), ("accelerations", qdd)):
-        if arr.shape != (len(t), 4) or not np.all(np.isfinite(arr)):
+        if not np.all(np.isfinite(arr)):
             raise ValueError(f"every point needs 4 finite {name}")
     if np.any(np.diff(t) <= 0):
         raise ValueError("time_from_start must increase")
-    return JointReference(stamp_seconds(msg.header.stamp), t, q, qd, qdd)
+    return JointReference(stamp_seconds(TimeMsg(sec=sec, nanosec=nanosec)), t, q, qd, qdd)
 
 
 def main(args: list[str] | None = None) -> int:
