@@ -160,7 +160,8 @@ class PlantNode(Node):
 
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.start_timer = self.create_timer(0.01, self.try_start, clock=steady)
-        self.create_timer(1.0, self.publish_diagnostics, clock=steady)
+        self.create_timer(1.0, self.on_diagnostics_timer, clock=steady)
+        self.diag_due = 0.0  # monotonic s: real time publishes /diagnostics after the first tick past it
         self.get_logger().info(f"plant ({self.mode}) at {1 / self.period:.0f} Hz, "
                                f"{params['internal_steps']} internal steps per period; "
                                f"{'enabled' if self.enabled else NOT_ENABLED}")
@@ -435,6 +436,18 @@ class PlantNode(Node):
         self.last_tick_wall = wall
         self.advance()
         self.publish_tick()
+        if wall >= self.diag_due:
+            # Right after a state went out, when the commander has the rest of the period to answer;
+            # from its own timer the report (milliseconds of Python) could run just before a tick,
+            # and the late tick's successor then came too soon after its state for any answer (one
+            # period without a fresh command every few seconds, phase-locked to the timer).
+            self.diag_due = wall + 1.0
+            self.publish_diagnostics()
+
+    def on_diagnostics_timer(self) -> None:
+        """Every second, unless a real-time loop is ticking: then the tick publishes them."""
+        if not (self.mode == "realtime" and self.started and time.perf_counter() < self.diag_due + 1.0):
+            self.publish_diagnostics()
 
     def take_pending_commands(self) -> None:
         """Commands the middleware delivered before this tick count for the period that ended,
