@@ -4,7 +4,7 @@ largest applied |tau| after a 0.5 s controller stall and at a real-time start (a
 steady-state peak), false watchdog trips in a nominal run. Prints figures, asserts nothing.
 
     .venv/bin/python bench/bench_safety.py [--kills 20] [--stall-runs 3] [--nominal-seconds 50]
-        [--nominal-runs 1]
+        [--nominal-runs 1] [--trace]
 
 1. Watchdog hold: one real-time plant; a small commander process (`--commander`, below) answers
    every joint state with the gravity-holding torque of the start pose (so twenty-odd releases do
@@ -23,6 +23,8 @@ steady-state peak), false watchdog trips in a nominal run. Prints figures, asser
    (each sleeps 1 ms at a time; a wake-up 10 ms late is that CPU not running anything of ours).
    A trip inside such a stall of at least watchdog_periods - 1 periods is counted apart from the
    false ones: the controller on that CPU could not run, and no bridge can tell that from a crash.
+   With --trace the loop nodes write event traces into each run's folder (par4_msgs_py.trace);
+   tools/trace_around.py prints the events around each trip.
 """
 
 from __future__ import annotations
@@ -473,7 +475,7 @@ def explained(trip: float, stalls: list[tuple[float, float]], watchdog: int, per
                for s, e in stalls)
 
 
-def nominal(seconds: float, runs: int, probe: Probe, out: Path) -> None:
+def nominal(seconds: float, runs: int, probe: Probe, out: Path, trace: bool = False) -> None:
     from par4_control.config import sample_time
     from par4_tools.graph import GraphConfig
     from par4_tools.launch import run_graph
@@ -486,8 +488,9 @@ def nominal(seconds: float, runs: int, probe: Probe, out: Path) -> None:
         stalls = [subprocess.Popen([sys.executable, __file__, "--host-stalls", str(seconds + 10), "--cpu", str(cpu)],
                                    stdout=subprocess.PIPE, text=True, env=env())
                   for cpu in sorted(os.sched_getaffinity(0))]
+        traces = {"PAR4_TRACE_DIR": str(log_dir / "trace")} if trace else None  # par4_msgs_py.trace
         code = run_graph(GraphConfig(controller="spd_tde", mode="realtime", duration=seconds), log_dir,
-                         timeout=5 * seconds + 120)
+                         timeout=5 * seconds + 120, env=traces)
         gaps = [tuple(map(float, line.split())) for p in stalls
                 for line in p.communicate(timeout=WAIT + seconds)[0].split("\n") if line.strip()]
         (log_dir / "host_stalls.txt").write_text("".join(f"{s:.6f} {e:.6f}\n" for s, e in sorted(gaps)))
@@ -518,6 +521,8 @@ def nominal(seconds: float, runs: int, probe: Probe, out: Path) -> None:
               f"(at the last /diagnostics); excused (the bridge itself late): {excused}")
         print(f"  host stalls seen by idle SCHED_FIFO 80 probes (one per CPU) meanwhile: {over5} > 5 ms, "
               f"{over10} > 10 ms, longest {worst:.1f} ms")
+        if trip_at and trace:
+            print(f"  loop events around each: .venv/bin/python tools/trace_around.py {log_dir / 'trace'}")
         if trip_at and path:
             print(f"  trips at {', '.join(f'{t - float(path.group(1)):+.2f}' for t in trip_at)} s from the path "
                   "start; the drives stay off after one (latched until enable), so the periods after it were not "
@@ -547,6 +552,7 @@ def main() -> int:
     ap.add_argument("--nominal-runs", type=int, default=1)
     ap.add_argument("--host-stalls", type=float, help=argparse.SUPPRESS)  # the stall probe's seconds
     ap.add_argument("--cpu", type=int, default=0, help=argparse.SUPPRESS)  # and its CPU
+    ap.add_argument("--trace", action="store_true", help="nominal runs: the loop nodes write event traces")
     ap.add_argument("--watchdog-periods", type=int, help="part 1 only: override the plant's (default: config)")
     ap.add_argument("--commander", type=float, nargs=5, help=argparse.SUPPRESS)  # code, tau x 4
     args = ap.parse_args()
@@ -569,7 +575,7 @@ def main() -> int:
         watchdog_hold(args.kills, probe, fresh("hold"), args.watchdog_periods)
         probe.drop_streams()
         stall_and_start(args.stall_runs, probe, fresh("stall"))
-        nominal(args.nominal_seconds, args.nominal_runs, probe, fresh("nominal"))
+        nominal(args.nominal_seconds, args.nominal_runs, probe, fresh("nominal"), args.trace)
     finally:
         probe.close()
     print(f"bench_safety: {time.monotonic() - t0:.0f} s wall, {load()} at the end")
