@@ -24,7 +24,8 @@ steady-state peak), false watchdog trips in a nominal run. Prints figures, asser
    A trip inside such a stall of at least watchdog_periods - 1 periods is counted apart from the
    false ones: the controller on that CPU could not run, and no bridge can tell that from a crash.
    With --trace the loop nodes write event traces into each run's folder (par4_msgs_py.trace);
-   tools/trace_around.py prints the events around each trip.
+   tools/trace_around.py prints the events around each trip, tools/trace_late.py where each late
+   period's round trip went.
 """
 
 from __future__ import annotations

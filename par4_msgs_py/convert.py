@@ -53,7 +53,7 @@ class Packer:
     """`pack` for one publisher of one layout, at a tick's rate: the message and its layout are
     built once and the message is refilled for each publication (rclpy serialises it inside
     publish, so nothing keeps it), its data as a float64 array.array, which the message takes
-    without checking each value. Four times cheaper than `pack` for a 4-vector; the same bytes."""
+    without checking each value. 2-3x cheaper than `pack` (warm); the same bytes."""
 
     def __init__(self, layout: Layout) -> None:
         self.layout = layout
@@ -151,7 +151,7 @@ def trajectory_from_cdr(raw: bytes, pause: Callable[[], None] | None = None, chu
     interpreter for a 40 s plan, which starves a control loop sharing the interpreter. This reads
     the same numbers in a tenth of that and calls `pause` (if given) after every `chunk` points,
     so the work can be spread between the loop's ticks. ValueError for anything that is not a
-    trajectory of 4-joint points (what `reference_from_msg` refuses too)."""
+    trajectory of 4-joint points (the controller's reference_from_cdr checks the rest)."""
     try:
         return _trajectory_from_cdr(memoryview(raw).cast("B"), pause, max(1, chunk))
     except struct.error as exc:
@@ -212,9 +212,9 @@ def _trajectory_from_cdr(buf: memoryview, pause, chunk: int):
         if pause is not None and (k + 1) % chunk == 0:
             pause()
     # Every double sits 8-aligned after the 4-byte header: one view of them all, gathered at once.
-    doubles = np.frombuffer(buf, "<f8", (end - 4) // 8, 4)
+    values = np.frombuffer(buf, "<f8", (end - 4) // 8, 4)
     cols = np.arange(4)
-    q, qd, qdd = (doubles[((starts[f] - 4) // 8)[:, None] + cols]
+    q, qd, qdd = (values[((starts[f] - 4) // 8)[:, None] + cols]
                   for f in range(3))
     return sec, nanosec, names, t, q, qd, qdd
 

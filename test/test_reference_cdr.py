@@ -20,6 +20,7 @@ def plan(n: int, rng: np.random.Generator, frame: str = "", effort: int = 0, nam
     msg.header.stamp.sec, msg.header.stamp.nanosec = 1797915786, int(rng.integers(0, 10**9))
     msg.header.frame_id = frame
     steps = np.cumsum(rng.integers(1, 3, size=n)) * 5_000_000
+
     def vec(k: int) -> list[float]:
         return rng.normal(size=k).tolist()
 

@@ -161,7 +161,7 @@ class PlantNode(Node):
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.start_timer = self.create_timer(0.01, self.try_start, clock=steady)
         self.create_timer(1.0, self.on_diagnostics_timer, clock=steady)
-        self.diag_due = 0.0  # monotonic s: real time publishes /diagnostics after the first tick past it
+        self.diag_due = 0.0  # perf_counter s: real time publishes /diagnostics after the first tick past it
         self.get_logger().info(f"plant ({self.mode}) at {1 / self.period:.0f} Hz, "
                                f"{params['internal_steps']} internal steps per period; "
                                f"{'enabled' if self.enabled else NOT_ENABLED}")
