@@ -44,7 +44,15 @@ import numpy as np
 
 from par4_control.config import ConfigError
 from par4_control.kinematics import Robot, solve_fk, solve_ik
-from par4_sim.drives import DriveBackend, DriveParams, JointReading, code_torque, dac_codes, validate_command
+from par4_sim.drives import (
+    DriveBackend,
+    DriveParams,
+    JointReading,
+    code_torque,
+    dac_codes,
+    handing_over_after,
+    validate_command,
+)
 from par4_sim.faults import FaultState
 
 from .codec import BOARDS, COUNTER_MOD, FAULT_NAMES, CellCodec, open_bus
@@ -271,9 +279,8 @@ class CanBackend(DriveBackend):
         self._release_hold = False
 
     def set_brake(self, engaged: bool) -> None:
-        # The same rule as SimBackend.set_brake: a release after tick 0 is a handover.
-        self._release_hold = (not engaged and self._brake and self._tick > 0 and self.drive.start_held) or (
-            self._release_hold and not engaged)
+        self._release_hold = handing_over_after(engaged, self._brake, self._tick, self.drive.start_held,
+                                                self._release_hold)
         self._brake = bool(engaged)
         self._ctrl()
 

@@ -147,9 +147,9 @@ def joint_arrays(msg: JointState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def trajectory_from_cdr(raw: bytes, pause: Callable[[], None] | None = None, chunk: int = 200):
     """A serialised trajectory_msgs/JointTrajectory (little-endian CDR, as rmw hands a raw
     subscription) -> (stamp sec, stamp nanosec, joint names, t (N,), q, qd, qdd (N, 4)), read
-    straight into arrays. Deserialising builds a Python object per point and per field: 0.4 s of
+    straight into arrays. Deserialising builds a Python object per point and per field: 0.3 s of
     interpreter for a 40 s plan, which starves a control loop sharing the interpreter. This reads
-    the same numbers in a tenth of that and calls `pause` (if given) after every `chunk` points,
+    the same numbers in a seventh of that (bench/bench_plan.py) and calls `pause` (if given) after every `chunk` points,
     so the work can be spread between the loop's ticks. ValueError for anything that is not a
     trajectory of 4-joint points (the controller's reference_from_cdr checks the rest)."""
     try:

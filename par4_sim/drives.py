@@ -190,6 +190,13 @@ class JointReading:
     saturated: np.ndarray = field(default_factory=lambda: np.zeros(N_ACT, dtype=bool))
 
 
+def handing_over_after(engaged: bool, was_braked: bool, tick: int, start_held: bool, handing_over: bool) -> bool:
+    """Whether drives are handing over after a brake command (set_brake): released after tick 0
+    from the brakes, with servos that hold the load (drive.start_held), or released and already
+    handing over. One rule for every backend (the simulator's servos, the cell's boards)."""
+    return (not engaged and was_braked and tick > 0 and start_held) or (handing_over and not engaged)
+
+
 class DriveBackend(ABC):
     """The operations the plant node needs; see the module docstring for a hardware version."""
 
@@ -382,8 +389,8 @@ class SimBackend(DriveBackend):
         # that answered a handover state), as a servo-on-then-release sequence does, so the first
         # effort the controller reads is the load, not zero (a released platform fell 1.2-3 mrad
         # while a TDE starting from zero learnt it).
-        self._release_hold = (not engaged and self._brake and self._tick > 0 and self.drive.start_held) or (
-            self._release_hold and not engaged)
+        self._release_hold = handing_over_after(engaged, self._brake, self._tick, self.drive.start_held,
+                                                self._release_hold)
         self._hold_cache = None
         if engaged and not self._brake:  # locked where it is: at rest from now on
             self.integrator.reset(self.integrator.q, pose_hint=self._pose)

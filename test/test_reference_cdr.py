@@ -15,8 +15,8 @@ from par4_msgs_py.convert import trajectory_from_cdr
 from par4_msgs_py.wiring import JOINT_NAMES
 
 
-def plan(n: int, rng: np.random.Generator, frame: str = "", effort: int = 0, names=JOINT_NAMES) -> JointTrajectory:
-    msg = JointTrajectory(joint_names=list(names))
+def plan(n: int, rng: np.random.Generator, frame: str = "", effort: int = 0) -> JointTrajectory:
+    msg = JointTrajectory(joint_names=list(JOINT_NAMES))
     msg.header.stamp.sec, msg.header.stamp.nanosec = 1797915786, int(rng.integers(0, 10**9))
     msg.header.frame_id = frame
     steps = np.cumsum(rng.integers(1, 3, size=n)) * 5_000_000

@@ -128,6 +128,7 @@ class ControllerNode(Node):
         self._staged_lock = threading.Lock()
         self.enable_state = "not requested"
         self._enable_future = None
+        self._enable_lock = threading.Lock()
         self._retry_enable = False
         self._refused_at = 0.0  # monotonic s of the bridge's last refusal
         self.active_ticks = 0  # consecutive ticks with a plan and a fresh state
@@ -326,7 +327,7 @@ class ControllerNode(Node):
         if stale is None:  # ready: a plan and a fresh state; ask for enable once it is steady
             self.active_ticks += 1
             if self._enable_future is None and bool(p["auto_enable"]) and self.active_ticks >= ENABLE_AFTER_TICKS:
-                self.request_enable()
+                self.request_enable(first=True)
             elif self._retry_enable and bool(p["auto_enable"]) and time.monotonic() - self._refused_at >= ENABLE_RETRY:
                 self._retry_enable = False  # asked again while still steadily active
                 self.request_enable()
@@ -378,15 +379,19 @@ class ControllerNode(Node):
             self.counts["deadline_miss"] += 1
             self.get_logger().warning(f"tick took {spent * 1e3:.1f} ms (> one period)", throttle_duration_sec=1.0)
 
-    def request_enable(self) -> None:
+    def request_enable(self, first: bool = False) -> None:
         """Once, when first steadily active: ask the bridge to enable (asked again ENABLE_RETRY after
-        each refusal, while still steadily active)."""
-        if not self.enable_client.service_is_ready():
-            self.enable_state = "waiting for the enable service"
-            return
-        self._enable_future = self.enable_client.call_async(Trigger.Request())
-        self._enable_future.add_done_callback(self.on_enable_answer)
-        self.enable_state = "requested"
+        each refusal, while still steadily active). `first`: only if nothing was asked yet; the
+        loop and the diagnostics (auxiliary thread) both ask so, and only one request goes out."""
+        with self._enable_lock:
+            if first and self._enable_future is not None:
+                return
+            if not self.enable_client.service_is_ready():
+                self.enable_state = "waiting for the enable service"
+                return
+            self._enable_future = self.enable_client.call_async(Trigger.Request())
+            self._enable_future.add_done_callback(self.on_enable_answer)
+            self.enable_state = "requested"
 
     def on_enable_answer(self, future) -> None:
         res = future.result()
@@ -456,7 +461,7 @@ class ControllerNode(Node):
 
     def publish_diagnostics(self) -> None:
         if self._enable_future is None and self.enable_state.startswith("waiting"):
-            self.request_enable()
+            self.request_enable(first=True)
         st = DiagnosticStatus(name=diagnostic_name("controller", self.get_namespace()), hardware_id="par4")
         stale = self.counts["stale_state"] + self.counts["stale_reference"]
         conflict = self.guard.in_conflict(time.monotonic())

@@ -1,0 +1,64 @@
+#!/usr/bin/env python3
+"""How long the controller takes to read a plan: a 40 s JointTrajectory (8001 points at 5 ms),
+read the way it was (rclpy's deserialisation into Python objects, then arrays) against the way it
+is (the raw CDR read straight into arrays: convert.trajectory_from_cdr), in one run, alternating.
+Prints figures, asserts nothing.
+
+    .venv/bin/python bench/bench_plan.py [--reps 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from builtin_interfaces.msg import Duration  # noqa: E402
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
+
+from par4_control.nodes.controller_node import reference_from_cdr  # noqa: E402
+from par4_msgs_py.wiring import JOINT_NAMES  # noqa: E402
+
+
+def by_objects(raw: bytes) -> tuple[np.ndarray, ...]:
+    """The former path: deserialise, then one array per field from the point objects."""
+    msg = deserialize_message(raw, JointTrajectory)
+    t = np.array([p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in msg.points])
+    return t, *(np.array([getattr(p, f) for p in msg.points], dtype=float)
+                for f in ("positions", "velocities", "accelerations"))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--reps", type=int, default=5)
+    args = ap.parse_args()
+    n = 8001
+    q = 0.1 * np.sin(np.outer(np.arange(n) * 0.005, np.ones(4)))
+    msg = JointTrajectory(joint_names=list(JOINT_NAMES))
+    msg.points = [JointTrajectoryPoint(positions=q[k].tolist(), velocities=q[k].tolist(), accelerations=q[k].tolist(),
+                                       time_from_start=Duration(sec=k // 200, nanosec=(k % 200) * 5_000_000))
+                  for k in range(n)]
+    raw = serialize_message(msg)
+    old, new = [], []
+    for _ in range(args.reps):
+        t0 = time.perf_counter()
+        by_objects(raw)
+        t1 = time.perf_counter()
+        reference_from_cdr(raw)
+        new.append(time.perf_counter() - t1)
+        old.append(t1 - t0)
+    o, w = np.median(old) * 1e3, np.median(new) * 1e3
+    print(f"plan of {n} points ({len(raw)} bytes), median of {args.reps}: deserialised into objects then arrays "
+          f"{o:.1f} ms, raw CDR into arrays {w:.1f} ms ({o / w:.1f}x)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
