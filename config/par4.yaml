@@ -90,7 +90,11 @@ trajectory_generator:
       poses: [0.0, 0.0, -0.5, 0.0, 0.05, 0.0, -0.5, 0.0, 0.05, 0.05, -0.48, 0.1]
       segment_duration: 1.5
     approach_speed: 0.05        # m/s for the approach from the current pose to the path start
-    start_delay: 0.0            # s between planning time and the path start
+    start_delay: 0.0            # s between planning time and the plan's first sample
+    # Lead-in along the path from rest into its start (s; 0 = none): eq. 38 moves at 63 mm/s at t = 0,
+    # so a start from rest on it is a velocity step. The spin-up runs the circle at a rate ramped 0 -> 1
+    # over this time before t = 0, and the measured 40 s are eq. 38's own (README, How a run starts).
+    spin_up: 0.5
     max_joint_velocity: 3.0     # rad/s, drive limit: faster paths are refused
     max_joint_acceleration: 60.0  # rad/s²
     wait_for_subscribers: 1     # readers of the plan (controller [+ recorder]) that have it before the node exits
@@ -135,7 +139,9 @@ plant:
     backend: sim                # sim (the simulator) | can (the cell's boards on a CAN bus: can.* below)
     internal_steps: 5           # integration sub-steps per period (1 kHz; 2nd-order scheme, par4_sim.model)
     dynamics_backend: auto      # auto | python | compiled: the integrator's implementation (same bits; auto = compiled if built)
-    initial_pose: [0.1, 0.0, -0.5, 0.0]   # x, y, z, theta: start at rest on the circle's start
+    # x, y, z, theta: start at rest where the plan starts, the spin-up's start on the circle (eq. 38 at
+    # omega t = -omega spin_up / 2 = -0.05 pi; test_trajectory holds the two together).
+    initial_pose: [0.09876883405951378, -0.01564344650402309, -0.5, 0.0]
     watchdog_periods: 3         # periods without a valid command -> torque off, brakes on, latched (live, 1..20)
     wait_for_subscribers: [0, 0]  # tick 0 waits for this many joint_states, platform_pose subscribers (launchers set it)
     realtime_priority: 60       # real time: SCHED_FIFO priority of every thread (0 = off; falls back to nice -10)

@@ -130,7 +130,9 @@ trajectory_generator:
   approach_speed: {type: double, unit: m/s, range: "(0, inf)", read_only: true,
                    description: "speed of the approach from the current pose to the path start"}
   start_delay: {type: double, unit: s, range: "[0, inf)", read_only: true,
-                description: "time between planning and the path start"}
+                description: "time between planning and the plan's first sample (the lead-in's start)"}
+  spin_up: {type: double, unit: s, range: "[0, 10]", read_only: true,
+            description: "lead-in along the path from rest into its start (the path's own rate ramped 0 -> 1); 0 = none"}
   max_joint_velocity: {type: double, unit: rad/s, range: "(0, inf)", read_only: true,
                        description: "drive limit: a path needing faster joints is refused"}
   max_joint_acceleration: {type: double, unit: rad/s², range: "(0, inf)", read_only: true,

@@ -13,7 +13,8 @@ ON_GRID = 1e-6  # fraction of a sample: closer than this to a sample time uses t
 @dataclass
 class JointReference:
     """q_d, qd_d, qdd_d at absolute times t0 + t[k]; before the start it holds the first point at
-    rest, after the end the last point at rest (the plan is complete, not stale)."""
+    rest, after the end the last point at rest (the plan is complete, not stale). t0 is the path's
+    start (the message's stamp); a lead-in's samples have t < 0."""
 
     t0: float
     t: np.ndarray  # (N,) s from t0, increasing
@@ -23,6 +24,11 @@ class JointReference:
 
     def __post_init__(self) -> None:
         self._times = [float(v) for v in self.t]  # the same doubles, searched without numpy's call cost
+
+    @property
+    def start(self) -> float:
+        """Time of the plan's first sample (the lead-in's start, or the path's without one)."""
+        return self.t0 + self._times[0]
 
     @property
     def end(self) -> float:

@@ -1,8 +1,11 @@
 """Task-space paths and their sampling on the control grid.
 
-A plan is an approach (quintic, rest to rest, from the robot's current pose to the path's start,
-skipped when already there) followed by the path itself, sampled every control period. Paths are
-(x, y, z, theta) in m and rad with first and second time derivatives, so IK can return q, qd, qdd.
+A plan is a lead-in followed by the path itself, sampled every control period. The lead-in is an
+approach (quintic, rest to rest, from the robot's current pose, skipped when already there) and a
+spin-up (the path's own start from rest: see SpinUp). Plan times count from the path's start, so the
+lead-in's are negative and the path's are what its definition says (eq. 38 at t = 0 is eq. 38's).
+Paths are (x, y, z, theta) in m and rad with first and second time derivatives, so IK can return
+q, qd, qdd.
 """
 
 from __future__ import annotations
@@ -96,6 +99,28 @@ class Sequence:
         return out[0], out[1], out[2]
 
 
+@dataclass(frozen=True)
+class SpinUp:
+    """The path's own start, reached from rest: over `duration` the path is run at a rate r that
+    ramps from 0 to 1 with r(x) = 10x³ - 15x⁴ + 6x⁵ (zero slope at both ends), x = t / duration, so
+        s(t) = duration (5/2 x⁴ - 3 x⁵ + x⁶ - 1/2)   (path time, from -duration/2 to 0),
+        p = path(s),  v = r path'(s),  a = r² path''(s) + r' path'(s).
+    It starts at rest at path(-duration/2) and ends on path(0) with the path's own velocity and
+    acceleration (r = 1, r' = r'' = 0): a path that starts moving (eq. 38: 63 mm/s at t = 0) is
+    entered without a velocity step. The path must be defined before its start (a circle is)."""
+
+    path: Any
+    duration: float
+
+    def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        d = self.duration
+        x = np.clip(np.asarray(t, dtype=float) / d, 0.0, 1.0)
+        r = x**3 * (10 - 15 * x + 6 * x**2)
+        dr = 30 * x**2 * (1 - x) ** 2 / d
+        pos, vel, acc = self.path.sample(d * (2.5 * x**4 - 3 * x**5 + x**6 - 0.5))
+        return pos, r[:, None] * vel, (r * r)[:, None] * acc + dr[:, None] * vel
+
+
 def approach(current: np.ndarray, target: np.ndarray, speed: float, angular_speed: float = 0.5) -> Quintic | None:
     """Quintic from `current` to `target` at about `speed` m/s peak-average; None if already there."""
     current, target = np.asarray(current, float), np.asarray(target, float)
@@ -144,28 +169,54 @@ def _path(params: dict[str, Any], current: np.ndarray | None) -> Any:
 
 @dataclass
 class TaskPlan:
-    """A plan sampled on the control grid: t (N,) from the plan start, pose/vel/acc (N, 4)."""
+    """A plan sampled on the control grid: t (N,) from the path's start (the lead-in's negative),
+    pose/vel/acc (N, 4)."""
 
     t: np.ndarray
     pose: np.ndarray
     vel: np.ndarray
     acc: np.ndarray
     approach_duration: float
+    spin_up_duration: float = 0.0
+
+    @property
+    def lead_in(self) -> float:
+        """s from the plan's first sample to the path's start."""
+        return self.approach_duration + self.spin_up_duration
 
 
-def plan(path: Any, current: np.ndarray | None, sample_time: float, approach_speed: float) -> TaskPlan:
-    """Approach + path, sampled every `sample_time` including both ends."""
+def _on_grid(duration: float, sample_time: float) -> float:
+    return float(np.ceil(duration / sample_time - 1e-9)) * sample_time
+
+
+def plan(path: Any, current: np.ndarray | None, sample_time: float, approach_speed: float,
+         spin_up: float = 0.0) -> TaskPlan:
+    """Lead-in (approach, spin-up of `spin_up` s; 0 = none) + path, sampled every `sample_time`
+    including both ends; each part ends on a sample, so the path starts on the control grid. Only a
+    path that moves at its start is spun up (a quintic starts at rest already)."""
     if sample_time <= 0 or path.duration <= 0:
         raise ConfigError("sample_time and path duration must be positive")
-    start = path.sample(np.zeros(1))[0][0]
+    if spin_up < 0:
+        raise ConfigError("spin_up must be >= 0")
+    moving = bool(np.any(path.sample(np.zeros(1))[1][0] != 0.0))  # a path from rest needs no spin-up
+    spin = SpinUp(path, _on_grid(spin_up, sample_time)) if spin_up > 0 and moving else None
+    start = (spin or path).sample(np.zeros(1))[0][0]
     lead = approach(current, start, approach_speed) if current is not None else None
-    if lead is not None:  # end the approach on a sample so the path starts on the control grid
-        lead = Quintic(lead.start, lead.goal, float(np.ceil(lead.duration / sample_time - 1e-9)) * sample_time)
-    full = Sequence((lead, path)) if lead is not None else path
-    n = int(round(full.duration / sample_time)) + 1
+    if lead is not None:
+        lead = Quintic(lead.start, lead.goal, _on_grid(lead.duration, sample_time))
+    # The path on its own grid (the same doubles with or without a lead-in), the lead-in before it.
+    n = int(round(path.duration / sample_time)) + 1
     t = np.arange(n) * sample_time
-    pose, vel, acc = full.sample(t)
-    return TaskPlan(t, pose, vel, acc, lead.duration if lead is not None else 0.0)
+    pose, vel, acc = path.sample(t)
+    parts = tuple(p for p in (lead, spin) if p is not None)
+    if parts:
+        before = Sequence(parts)
+        m = int(round(before.duration / sample_time))
+        head = before.sample(np.arange(m) * sample_time)
+        t = np.concatenate([(np.arange(m) - m) * sample_time, t])
+        pose, vel, acc = (np.concatenate([h, b]) for h, b in zip(head, (pose, vel, acc), strict=True))
+    return TaskPlan(t, pose, vel, acc, lead.duration if lead is not None else 0.0,
+                    spin.duration if spin is not None else 0.0)
 
 
 def check_rates(qd: np.ndarray, qdd: np.ndarray, max_velocity: float, max_acceleration: float) -> str | None:

@@ -228,7 +228,8 @@ TOPICS: dict[str, Topic] = {
     ),
     "reference": Topic(
         f"{NAMESPACE}/reference", "trajectory_msgs/msg/JointTrajectory", LATCHED,
-        "once per plan (5 ms samples)", "rad, rad/s, rad/s²; header.stamp = plan start time",
+        "once per plan (5 ms samples)",
+        "rad, rad/s, rad/s²; header.stamp = the path's start time (lead-in points: negative time_from_start)",
         "trajectory_generator", ("controller", "recorder"), sim_time="header",
     ),
     "task_reference": Topic(

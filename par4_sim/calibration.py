@@ -175,7 +175,8 @@ def run_job(job: Job) -> tuple[np.ndarray, np.ndarray]:
     """(tracking RMSE (4,), sync RMSE (4,)) in deg of one offline run."""
     with tempfile.TemporaryDirectory(prefix="par4_calib_") as tmp:
         path = write_params(calibrated_doc(dict(job.values), job.base_file), tmp)
-        r = offline.run(job.controller, CONFIG_DIR / "scenarios" / f"{CASES[job.case]}.yaml", job.duration, path)
+        r = offline.run(job.controller, CONFIG_DIR / "scenarios" / f"{CASES[job.case]}.yaml", job.duration,
+                        path).on_path()
     return np.degrees(metrics.tracking_rmse(r.q_d, r.q)), np.degrees(metrics.sync_rmse(r.q_d, r.q))
 
 

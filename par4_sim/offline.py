@@ -7,7 +7,7 @@ ROS run's to rounding; a test holds it to 1e-9. Use it for fast runs and sweeps.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +36,7 @@ def duration_seconds(t: float) -> float:
 
 @dataclass
 class OfflineRun:
-    t: np.ndarray  # (K,) tick times
+    t: np.ndarray  # (K,) tick times from the path's start, as the report reads a bag (the lead-in's < 0)
     q_d: np.ndarray  # (K, 4)
     q: np.ndarray  # measured
     e: np.ndarray
@@ -48,6 +48,15 @@ class OfflineRun:
     qd: np.ndarray | None = None  # measured velocity (K, 4)
     effort: np.ndarray | None = None  # the drive's output over the period ending at the tick (K, 4)
     faults: list[tuple[float, FaultState]] | None = None  # the schedule applied: (stamp, state)
+    path_start: float = 0.0  # the path's start on the plant's clock (the fault schedule's stamps count on it)
+    clock: np.ndarray | None = None  # (K,) tick times on the plant's clock (as the joint states' stamps)
+
+    def on_path(self) -> OfflineRun:
+        """The ticks from the path's start on: what a bag's report measures (eq. 39's window)."""
+        k = int(np.searchsorted(self.t, -1e-9))
+        cut = {name: (None if getattr(self, name) is None else getattr(self, name)[k:])
+               for name in ("t", "clock", "q_d", "q", "e", "e_s", "tau", "pose", "qd", "effort")}
+        return replace(self, **cut)
 
 
 def run(controller_type: str | None = None, scenario_path: str | Path | None = None,
@@ -68,7 +77,7 @@ def run(controller_type: str | None = None, scenario_path: str | Path | None = N
     th = s.pose[3]
     pose0 = np.array([*s.pose[:3], 2.0 * np.arctan2(np.sin(th / 2), np.cos(th / 2))])  # via the quaternion
     T = float(gen_p["sample_time"])
-    tp = plan(path_from_params(gen_p, pose0), pose0, T, float(gen_p["approach_speed"]))
+    tp = plan(path_from_params(gen_p, pose0), pose0, T, float(gen_p["approach_speed"]), float(gen_p["spin_up"]))
     ik = solve_ik(Robot.from_params(load_node_params("ik_service", params_file)), tp.pose, tp.vel, tp.acc)
     if not np.all(ik.ok):
         k = int(np.flatnonzero(~ik.ok)[0])
@@ -77,7 +86,7 @@ def run(controller_type: str | None = None, scenario_path: str | Path | None = N
     if why:
         raise ConfigError(why)
     t_rel = np.array([duration_seconds(t) for t in tp.t])
-    t0 = stamp_seconds(float(gen_p["start_delay"]))
+    t0 = stamp_seconds(float(gen_p["start_delay"]) + tp.lead_in)  # the path's start, as the header stamp says
     ref = JointReference(t0, t_rel, ik.q, ik.qd, ik.qdd)
     schedule = dict((scen.load(scenario_path) if scenario_path else scen.Scenario()).schedule(t0))  # the injector's
     gains = Gains.from_params(ctrl_p)
@@ -85,7 +94,7 @@ def run(controller_type: str | None = None, scenario_path: str | Path | None = N
                       applied_tolerance=drive_resolution(params_file))
     n_ticks = int(np.floor((ref.end + 1e-9) / T)) + 1
     rec = {k: np.zeros((n_ticks, 4)) for k in ("q_d", "q", "e", "e_s", "tau", "pose", "qd", "effort")}
-    times = np.zeros(n_ticks)
+    times, clock = np.zeros(n_ticks), np.zeros(n_ticks)
     applied = None
     for k in range(n_ticks):
         now_plant = plant.t
@@ -97,10 +106,10 @@ def run(controller_type: str | None = None, scenario_path: str | Path | None = N
         now = stamp_seconds(now_plant)
         q_d, qd_d, qdd_d = ref.sample(now)
         out = ctrl.update(q_d, qd_d, qdd_d, s.q, s.qd, s.effort)
-        times[k] = now
+        times[k], clock[k] = now - t0, now
         for name, val in (("q_d", q_d), ("q", s.q), ("e", out.e), ("e_s", out.e_s), ("tau", out.tau),
                           ("pose", s.pose), ("qd", s.qd), ("effort", s.effort)):
             rec[name][k] = val
         plant.step(out.tau)
     return OfflineRun(times, rec["q_d"], rec["q"], rec["e"], rec["e_s"], rec["tau"], rec["pose"], ref.end,
-                      rec["qd"], rec["effort"], sorted(schedule.items(), key=lambda kv: kv[0]))
+                      rec["qd"], rec["effort"], sorted(schedule.items(), key=lambda kv: kv[0]), t0, clock)

@@ -226,7 +226,7 @@ def run(r: Run) -> tuple[np.ndarray, np.ndarray]:
     base = r.base_file or str(DEFAULT_PARAMS_FILE)
     with tempfile.TemporaryDirectory(prefix="par4_tune_") as tmp:
         overlay = cal.write_params(r.candidate.overlay(base), tmp)
-        out = offline.run(r.candidate.controller, scenario_path(r.scenario), r.duration, [base, overlay])
+        out = offline.run(r.candidate.controller, scenario_path(r.scenario), r.duration, [base, overlay]).on_path()
     return np.degrees(metrics.tracking_rmse(out.q_d, out.q)), np.degrees(metrics.sync_rmse(out.q_d, out.q))
 
 

@@ -91,7 +91,7 @@ def write_offline_bag(run: OfflineRun, path: str | Path, metadata: dict[str, str
         for st, state in run.faults or []:
             w.write_message(FAULTS, 0, T["std_msgs/msg/Float64MultiArray"](
                 layout=T["std_msgs/msg/MultiArrayLayout"](dim=dims, data_offset=0), data=state.to_array(st)))
-        for k, t in enumerate(run.t):
+        for k, t in enumerate(run.clock):  # the plant's clock, on which the fault stamps count
             w.write_message(JS, int(round(t * 1e9)), T["sensor_msgs/msg/JointState"](
                 header=T["std_msgs/msg/Header"](stamp=stamp(t), frame_id=""), name=list(wiring.JOINT_NAMES),
                 position=run.q[k].astype(float), velocity=run.qd[k].astype(float),

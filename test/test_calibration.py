@@ -87,7 +87,7 @@ def test_a_tiny_fit_recovers_the_link_mass_that_made_its_target():
     truth = {"link_mass_factor": 2.2}
     target = cal.run_job(cal.Job(tuple(truth.items()), "pd", 1, 0.2))[0]
     problem = cal.Problem(parameters=(mass,), targets=target[None, :], cases=(1,), duration=0.2, stability=False)
-    res = cal.fit(problem, {"link_mass_factor": 1.6}, max_iterations=8)  # in its basin: joints 3-4 are not monotone
+    res = cal.fit(problem, {"link_mass_factor": 1.9}, max_iterations=8)  # in its basin (joint 3: not below 1.8)
     assert res.values["link_mass_factor"] == pytest.approx(2.2, rel=0.02)
     assert res.cost < 1e-4
 

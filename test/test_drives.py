@@ -387,3 +387,34 @@ def test_a_held_start_keeps_the_platform_where_it_is(tmp_path) -> None:
         run = offline.run("spd_tde", None, params_file=f)
         sags[held] = float(np.degrees(np.abs(run.e)).max())
     assert sags[True] < 0.01 < 0.05 < sags[False], sags  # measured: 0.002 and 0.093 deg
+
+
+@pytest.mark.parametrize("scenario", [None, "case2_payload"])
+def test_the_first_second_of_the_path_costs_no_more_than_any_other(tmp_path, scenario) -> None:
+    """Issue 10, item 2: eq. 38 moves at 63 mm/s at t = 0; entered from rest it was a velocity step,
+    and SPD-TDE's RMSE over the path's first second was 2.6-5.5x the largest of the seconds after
+    it (6-8x their median). With the spin-up (config: 0.5 s along the circle before t = 0, not
+    measured) the first second is like the rest: at most the largest of the others (mean over the
+    joints). Without it (spin_up 0, the plant on the circle's start) it is not."""
+    import yaml
+
+    from par4_sim import offline
+
+    root = Path(__file__).resolve().parent.parent / "config"
+    scen = root / "scenarios" / f"{scenario}.yaml" if scenario else None
+    ratios = {}
+    for spin in (True, False):
+        files = [str(root / "par4.yaml")]
+        if not spin:
+            f = tmp_path / "no_spin_up.yaml"
+            f.write_text(yaml.safe_dump({"trajectory_generator": {"ros__parameters": {"spin_up": 0.0}},
+                                         "plant": {"ros__parameters": {"initial_pose": [0.1, 0.0, -0.5, 0.0]}}}))
+            files.append(str(f))
+        run = offline.run("spd_tde", scen, duration=5.0, params_file=files)
+        assert (run.t[0] < 0) == spin and run.on_path().t[0] == 0.0
+        path = run.on_path()
+        e = np.degrees(path.q_d - path.q)
+        per_second = [float(np.sqrt(np.mean(e[(path.t >= k) & (path.t < k + 1)] ** 2, axis=0)).mean())
+                      for k in range(5)]
+        ratios[spin] = per_second[0] / max(per_second[1:])
+    assert ratios[True] <= 1.0 < 2.0 < ratios[False], ratios  # measured: 0.86, 0.89 against 5.5, 2.6

@@ -91,7 +91,7 @@ def test_known_run_conditions_come_from_the_fault_state(runs):
     PD: SPD-TDE with 3.5 kg on the platform is a marginal loop (bench/bench_identify.py)."""
     run = offline.run("pd", CONFIG_DIR / "scenarios" / "case2_payload.yaml", duration=DURATION,
                       params_file=runs["truth"])
-    rec = Recording("case2", run.t, run.q, run.effort, run.faults)
+    rec = Recording("case2", run.clock, run.q, run.effort, run.faults)
     assert any(state.payload_mass == 2.0 for _, state in rec.faults)
     res = identify([rec], NOMINAL)
     err = np.abs(res.values - THETA) / THETA

@@ -276,7 +276,7 @@ def test_without_controller_state_q_d_comes_from_the_reference(tmp_path):
 # decode / align / compute / tables / plots (main 874bd14): the split changed no byte of either.
 # The report's bytes for the bags above; they change only on purpose (last: issue 10 item 5, the
 # case and limits from each bag's metadata, 2026-12-21).
-REPORT_DIGESTS = {"report.md": "2f550071193bd7872763b4298e85f6dd7bd49232808981e8cd2d782e77c36fb3",
+REPORT_DIGESTS = {"report.md": "9c2885a9b859d927acc4b3371a193d1fa7410c4d47dcee58178101d716bd619c",
                   "metrics.csv": "ab25c8967ebadaee829574cc0dd838da7f60a9648f94fe66b1357a3e0db175c3"}
 
 

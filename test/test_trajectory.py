@@ -5,7 +5,7 @@ import pytest
 
 from par4_control.config import ConfigError, load_node_params
 from par4_control.reference import JointReference
-from par4_control.trajectory import Circle, Quintic, check_rates, path_from_params, plan
+from par4_control.trajectory import Circle, Quintic, SpinUp, check_rates, path_from_params, plan
 
 
 def test_circle_is_eq38_and_derivatives_agree():
@@ -32,12 +32,52 @@ def test_plan_without_and_with_approach():
     p = plan(c, np.array([0.1, 0.0, -0.5, 0.0]), 0.005, 0.05)
     assert p.approach_duration == 0 and len(p.t) == 401 and np.allclose(np.diff(p.t), 0.005)
     p = plan(c, np.array([0.0, 0.0, -0.45, 0.0]), 0.005, 0.05)
-    assert p.approach_duration > 0
+    assert p.approach_duration > 0 and p.lead_in == p.approach_duration
     k = int(round(p.approach_duration / 0.005))
-    assert np.isclose(p.t[k], p.approach_duration)  # the path starts on a sample
+    assert p.t[k] == 0.0 and np.isclose(p.t[0], -p.approach_duration)  # the path starts on a sample, at 0
     assert np.allclose(p.pose[0], [0.0, 0.0, -0.45, 0.0])  # from where the robot is: no jump
     assert np.allclose(p.pose[k], [0.1, 0.0, -0.5, 0.0])
     assert np.max(np.abs(np.diff(p.pose, axis=0))) < 0.005 * 0.2  # continuous
+
+
+def test_spin_up_leaves_rest_and_enters_eq38_at_its_own_start():
+    """Issue 10: the circle moves at t = 0; the spin-up reaches it from rest along the circle, with
+    position, velocity and acceleration continuous at the join, and the path's samples unchanged."""
+    c = Circle((0.0, 0.0, -0.5), 0.1, 0.2 * np.pi, 0.0, 2.0)
+    spin = SpinUp(c, 0.5)
+    pos, vel, acc = spin.sample(np.array([0.0, 0.5]))
+    assert np.allclose(vel[0], 0) and np.allclose(acc[0], 0)  # at rest, not accelerating
+    assert np.allclose(np.hypot(pos[0, 0], pos[0, 1]), 0.1)  # on the circle, a quarter second of it back
+    cp, cv, ca = c.sample(np.zeros(1))
+    assert np.allclose(pos[1], cp[0]) and np.allclose(vel[1], cv[0]) and np.allclose(acc[1], ca[0])
+    t = np.linspace(0.0, 0.5, 10001)
+    sp, sv, sa = spin.sample(t)
+    assert np.allclose(np.gradient(sp, t, axis=0)[2:-2], sv[2:-2], atol=1e-6)
+    assert np.allclose(np.gradient(sv, t, axis=0)[2:-2], sa[2:-2], atol=1e-5)
+
+    start = SpinUp(c, 1.0).sample(np.zeros(1))[0][0]
+    p, bare = plan(c, start, 0.005, 0.05, spin_up=1.0), plan(c, None, 0.005, 0.05)
+    assert p.approach_duration == 0 and p.spin_up_duration == 1.0 and p.lead_in == 1.0
+    k = int(np.flatnonzero(p.t == 0.0)[0])
+    assert k == 200 and len(p.t) == len(bare.t) + 200 and np.allclose(np.diff(p.t), 0.005)
+    assert np.array_equal(p.pose[k:], bare.pose) and np.array_equal(p.vel[k:], bare.vel)  # eq. 38, to the bit
+    assert np.allclose(p.vel[0], 0) and np.max(np.abs(np.diff(p.vel, axis=0))) < 1e-3  # no velocity step
+    assert np.max(np.abs(np.diff(bare.vel[:2], axis=0))) < 1e-3 < np.abs(bare.vel[0]).max()  # eq. 38 itself moves
+    with pytest.raises(ConfigError, match="spin_up"):
+        plan(c, None, 0.005, 0.05, spin_up=-1.0)
+    rest = Quintic((0.1, 0.0, -0.5, 0.0), (0.05, 0.0, -0.5, 0.0), 1.0)
+    assert plan(rest, None, 0.005, 0.05, spin_up=1.0).lead_in == 0  # starts at rest: nothing to spin up
+
+
+def test_the_plant_starts_where_the_configured_plan_starts():
+    """config/par4.yaml's initial_pose is the spin-up's start (a derived fact written down twice):
+    without this the run would begin with an approach."""
+    gen = load_node_params("trajectory_generator")
+    pose0 = np.asarray(load_node_params("plant")["initial_pose"], float)
+    p = plan(path_from_params(gen, pose0), pose0, float(gen["sample_time"]), float(gen["approach_speed"]),
+             float(gen["spin_up"]))
+    assert p.approach_duration == 0 and p.spin_up_duration == float(gen["spin_up"]) > 0
+    assert np.allclose(p.pose[0], pose0, atol=1e-12)
 
 
 def test_waypoints_and_bad_paths():

@@ -184,7 +184,7 @@ class ControllerNode(Node):
             return
         self.reference = ref
         self.get_logger().info(
-            f"reference: {len(ref.t)} samples from t = {ref.t0:.3f} s to {ref.end:.3f} s")
+            f"reference: {len(ref.t)} samples from t = {ref.start:.3f} s (path from {ref.t0:.3f} s) to {ref.end:.3f} s")
         # A tick waiting for it (lockstep) is retried by the loop's own 20 ms timer: ticks never
         # run on this thread.
 
@@ -252,7 +252,7 @@ class ControllerNode(Node):
             if ref is not None and self.disabled_at is not None:
                 # The plan waits for the robot: the time the drives were off after the path had
                 # started is not skipped, the path resumes where the brakes stopped it.
-                self.ref_offset += max(0.0, now - max(self.disabled_at, ref.t0 + self.ref_offset))
+                self.ref_offset += max(0.0, now - max(self.disabled_at, ref.start + self.ref_offset))
         elif not msg.data and self.drive_enabled is not False:
             self.disabled_at = now
         self.drive_enabled = bool(msg.data)
@@ -347,13 +347,13 @@ class ControllerNode(Node):
             self.counts["reentries"] += 1
             if self.holding_tau is not None:
                 self.ctrl.seed(self.holding_tau)
-            if now - self.ref_offset > reference.t0:  # the path had started: resume it from rest
+            if now - self.ref_offset > reference.start:  # the plan had started: resume it from rest
                 self.reentry = Reentry(now, now - self.ref_offset, self.state[1].copy(), float(p["reentry_time"]))
             else:  # enabled before the path starts (a real-time start): ramp into it at its start
                 self._ramp_at_start = True
-        if self._ramp_at_start and now - self.ref_offset >= reference.t0:
+        if self._ramp_at_start and now - self.ref_offset >= reference.start:
             self._ramp_at_start = False
-            self.reentry = Reentry(now, reference.t0, self.state[1].copy(), float(p["reentry_time"]))
+            self.reentry = Reentry(now, reference.start, self.state[1].copy(), float(p["reentry_time"]))
         if self.reentry is not None:
             q_d, qd_d, qdd_d = self.reentry.sample(now, reference)
             if self.reentry.done(now):

@@ -88,7 +88,8 @@ class TrajectoryGenerator(Node):
         p = self.params
         try:
             path = path_from_params(p, self.pose)
-            self.plan = plan(path, self.pose, float(p["sample_time"]), float(p["approach_speed"]))
+            self.plan = plan(path, self.pose, float(p["sample_time"]), float(p["approach_speed"]),
+                             float(p["spin_up"]))
         except ConfigError as exc:
             self.refuse(str(exc))
             return
@@ -97,7 +98,7 @@ class TrajectoryGenerator(Node):
         req.poses.header.stamp, req.poses.header.frame_id = self.get_clock().now().to_msg(), BASE_FRAME
         self.get_logger().info(
             f"planned {len(self.plan.t)} samples ({self.plan.t[-1]:.2f} s, approach "
-            f"{self.plan.approach_duration:.2f} s); asking IK"
+            f"{self.plan.approach_duration:.2f} s, spin-up {self.plan.spin_up_duration:.2f} s); asking IK"
         )
         self.future = self.client.call_async(req)
         self.future.add_done_callback(self.on_ik)
@@ -134,8 +135,11 @@ class TrajectoryGenerator(Node):
         ref = trajectory_msg(JOINT_NAMES, self.plan.t, q, qd, qdd)
         task = trajectory_msg(POSE_NAMES, self.plan.t, self.plan.pose, self.plan.vel, self.plan.acc)
         # The start is taken once the messages are built (a loaded machine takes a while over 2 x 401
-        # points), so start_delay is the time the readers really have before the path begins.
-        start = self.get_clock().now() + rclpy.duration.Duration(seconds=float(self.params["start_delay"]))
+        # points), so start_delay is the time the readers really have before the plan begins. The
+        # stamp is the path's start: the lead-in's points lie before it (negative time_from_start).
+        lead = float(self.params["start_delay"]) + self.plan.lead_in
+        start = Time(nanoseconds=self.get_clock().now().nanoseconds + int(round(lead * 1e9)),
+                     clock_type=self.get_clock().clock_type)
         ref.header.stamp = task.header.stamp = start.to_msg()
         self.ref_pub.publish(ref)
         self.task_pub.publish(task)

@@ -106,8 +106,12 @@ def _platform_pose(d: Decoded, m: bag.RawMessage, msg) -> None:
 def _task_reference(d: Decoded, m: bag.RawMessage, msg) -> None:
     d.task = msg
     if msg.points:
-        ends = [msg.points[i].time_from_start for i in (0, -1)]
-        d.plans.append(tuple(header_seconds(msg.header) + e.sec + e.nanosec * 1e-9 for e in ends))
+        # The path's window: from the stamp (the path's start; a lead-in's points lie before it, at
+        # negative time_from_start, and are not measured) to the last point.
+        first, last = (pt.time_from_start.sec + pt.time_from_start.nanosec * 1e-9
+                       for pt in (msg.points[0], msg.points[-1]))
+        stamp = header_seconds(msg.header)
+        d.plans.append((stamp + max(first, 0.0), stamp + last))
 
 
 def _reference(d: Decoded, m: bag.RawMessage, msg) -> None:

@@ -103,7 +103,8 @@ def write_report(runs: Sequence[RunMetrics], out_dir: str | Path) -> Path:
     lines = ["# par4 report", "",
              "RMSE per eq. 39 in degrees, e = q_d - q per joint and e_s = T e per adjacent pair (eq. 11-12),",
              "from the recorded /par4/controller_state of each bag (no re-simulation), over the planned",
-             "trajectory's time window (from /par4/task_reference) when the bag has one.", "",
+             "path's time window (from /par4/task_reference: its stamp to its last point, the lead-in",
+             "before the stamp not counted) when the bag has one.", "",
              f"> Note: {M.PAPER_NOTE}", ""]
     for case, group in _by_case(runs).items():
         pcase = M.paper_case(case)
