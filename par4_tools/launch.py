@@ -173,8 +173,10 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None,
     except KeyboardInterrupt:
         code = 130 if generator is not None or not procs else code
     finally:
-        # Stop the controller-side nodes first, the recorder last, so it sees everything.
-        for p in sorted(procs, key=lambda p: p.spec.executable == "recorder"):
+        # Stop the auxiliary nodes first (the fault injector's hand-over waits for its readers'
+        # acknowledgements: with the plant still there they come at once, with it gone only after
+        # DDS has noticed, about 2 s), then the loop, the recorder last, so it sees everything.
+        for p in sorted(procs, key=_stop_rank):
             rc = stop(p)
             if (code in (0, RECORDING_INCOMPLETE) and not _sigint_ok(rc) and p is not lost
                     and p.spec.executable != "trajectory_generator"):
@@ -185,6 +187,10 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None,
         if lost is not None and cfg.bag:
             _report_bag_state(Path(cfg.bag))
     return code
+
+
+def _stop_rank(p: Proc) -> int:
+    return {"fault_injector": 0, "ik_service": 0, "trajectory_generator": 0, "recorder": 2}.get(p.spec.executable, 1)
 
 
 def _report_recorder_exit(p: Proc, rc: int, cfg: GraphConfig) -> None:

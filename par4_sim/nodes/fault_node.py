@@ -35,6 +35,7 @@ class FaultInjector(Node):
         subscription(self, "reference", self.on_reference)
         self.t0: float | None = None
         self.current = 0.0  # stamp of the state in force
+        self.readers_seen = 0  # most schedule readers matched at once (destroy_node: who had it)
         self.publish_state(0.0, self.scenario.initial)
         self.create_timer(float(params["publish_period"]), self.on_timer)
         self.get_logger().info(
@@ -43,6 +44,7 @@ class FaultInjector(Node):
 
     def publish_state(self, stamp: float, state: FaultState) -> None:
         self.pub.publish(pack(FAULT_LAYOUT, state.to_array(stamp)))
+        self.readers_seen = max(self.readers_seen, self.pub.get_subscription_count())
 
     def on_reference(self, msg) -> None:
         t0 = Time.from_msg(msg.header.stamp).nanoseconds * 1e-9
@@ -72,9 +74,12 @@ class FaultInjector(Node):
     def destroy_node(self) -> None:
         """Before leaving, let every reader the graph expects (the plant, a recorder) have the
         schedule: once this node is gone, so is its transient-local copy, and a reader that found
-        it late (seconds, on a loaded machine) would never get it. Bounded: never hangs a stop."""
+        it late (seconds, on a loaded machine) would never get it. Bounded: never hangs a stop. Once
+        as many readers as expected were matched, they have had it (reliable, acknowledged below):
+        one that left since (the plant, stopped first) is not waited for."""
         want, deadline = int(self.get_parameter("wait_for_subscribers").value), time.monotonic() + HAND_OVER
-        while self.pub.get_subscription_count() < want and time.monotonic() < deadline:
+        while max(self.readers_seen, self.pub.get_subscription_count()) < want and time.monotonic() < deadline:
+            self.readers_seen = max(self.readers_seen, self.pub.get_subscription_count())
             time.sleep(0.05)
         if not self.pub.wait_for_all_acked(Duration(seconds=max(0.1, deadline - time.monotonic()))):
             self.get_logger().warning("not every reader acknowledged the fault schedule")
