@@ -9,7 +9,10 @@ pose of the controller's workspace grid and of the circle, without and with the 
 the tuned cases. Only accepted candidates are simulated (par4_sim.offline, one process per run);
 the score is the worst over cases and joints of the tracking RMSE over the paper's SPD-TDE entry
 (case 3's Tables 7-8 are printed as a copy of case 2's, so case 3 is held to case 2's numbers).
-Goal: score <= 0.5, half the paper's error everywhere.
+Besides the paper's three cases the search runs a fourth, nominal with sensor noise at half the level
+of the unseen sensor_noise scenario, held to case 1's numbers: without it the score would reward loop
+gain that passes measurement noise on (the gains it chose so were worse than the paper's under
+noise). Goal: score <= 0.5, half the paper's error everywhere.
 
 Pure: no rclpy, no pool; the caller passes a `map`-like function (builtin map, Pool.imap).
 """
@@ -42,8 +45,9 @@ RHO_MAX = 0.95  # largest accepted spectral radius of the discrete loop (margin 
 TDE_MAX = 0.95  # largest accepted ||I - M^-1 M_bar|| (eq. 25 needs < 1)
 GOAL = 0.5  # the issue's goal: tracking RMSE <= half the paper's SPD-TDE entry, every case and joint
 SCENARIOS = CONFIG_DIR / "scenarios"
-TUNED: dict[int, str] = {1: "case1_nominal", 2: "case2_payload", 3: "case3_efficiency_loss"}
-REFERENCE_CASE: dict[int, int] = {1: 1, 2: 2, 3: metrics.PAPER_DUPLICATES.get(3, 3)}
+TUNED: dict[int, str] = {1: "case1_nominal", 2: "case2_payload", 3: "case3_efficiency_loss",
+                         4: "sensor_noise_tuning"}
+REFERENCE_CASE: dict[int, int] = {1: 1, 2: 2, 3: metrics.PAPER_DUPLICATES.get(3, 3), 4: 1}
 # Scenarios the search never sees, each held to the paper table of the case it resembles.
 UNSEEN: dict[str, int] = {"sensor_noise": 1, "case3_other_times": 2}
 # What is searched per law (the other gains of the file stay as they are; delay_steps stays 1: the
@@ -388,7 +392,7 @@ def markdown(final: Sequence[Result], paper_result: Result | None, chosen: Resul
         fmt = lambda v: " ".join(f"{x:.4f}" for x in v)  # noqa: E731
         for c in TUNED:
             ref = reference(c, law)
-            note = "" if REFERENCE_CASE[c] == c else f" (case {REFERENCE_CASE[c]}'s, printed as case {c}'s)"
+            note = "" if REFERENCE_CASE[c] == c else f" (case {REFERENCE_CASE[c]}'s, held for {TUNED[c]})"
             out.append(f"| {c} | {fmt(ref)}{note} | {fmt(paper_result.tracking[c])} | {fmt(chosen.tracking[c])} | "
                        f"{' '.join(f'{x:.2f}' for x in chosen.tracking[c] / ref)} |")
     if unseen:
@@ -438,7 +442,7 @@ def plot(results: Sequence[Result], path: Path, chosen: Sequence[Result], paper_
         if law == "spd_tde":
             ax.axhline(GOAL, color="red", ls=":", lw=0.8, label="goal: half the paper")
         ax.set_xlabel("margin: 1 - max(spectral radius" + (", eq. 25)" if law == "spd_tde" else ")"))
-        ax.set_ylabel("worst tracking RMSE / paper's (cases 1-3, joints)")
+        ax.set_ylabel("worst tracking RMSE / paper's (cases 1-4, joints)")
         ax.set_yscale("log")
         ax.set_title(law)
         ax.grid(alpha=0.3)

@@ -184,7 +184,7 @@ def _report(law, finals, paper, chosen, unseen, base, out: Path, args) -> str:
     stamp = time.strftime("%Y-%m-%d", time.gmtime())
     path = out / f"{law}.yaml"
     path.write_text(tu.overlay_text(chosen, [
-        f"par4 tune, {stamp}: {law} gains searched offline on the calibrated twin (cases 1-3);",
+        f"par4 tune, {stamp}: {law} gains searched offline on the calibrated twin (cases 1-3 and noise);",
         "an overlay on config/par4.yaml: `par4 launch --params-overlay THIS`."], base))
     text.append(f"Overlay: {path}\n")
     return "\n".join(text)

@@ -103,7 +103,7 @@ def test_a_tiny_search_writes_its_outputs_and_a_loadable_overlay(tmp_path, capsy
     err = capsys.readouterr().err
     assert "grid: margin check: 2/2, elapsed" in err and "ETA" in err
     assert "1 of 2 candidates pass the margins" in err
-    assert "final: 1.5 s runs: 6/6" in err  # the accepted finalist and the paper's gains, 3 cases each
+    assert "final: 1.5 s runs: 8/8" in err  # the accepted finalist and the paper's gains, 4 cases each
     table = (out / "table.md").read_text()
     assert "m_barx10 kd_starx0.4 kp_starx0.4 betax1 **chosen**" in table and "paper (config)" in table
     assert "sensor_noise" in table and "case3_other_times" in table
