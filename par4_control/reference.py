@@ -23,7 +23,7 @@ class JointReference:
     qdd: np.ndarray
 
     def __post_init__(self) -> None:
-        self._times = [float(v) for v in self.t]  # the same doubles, searched without numpy's call cost
+        self._times = np.asarray(self.t, dtype=float).tolist()  # the same doubles, searched without numpy's call cost
 
     @property
     def start(self) -> float:

@@ -211,11 +211,16 @@ def _trajectory_from_cdr(buf: memoryview, pause, chunk: int):
         t[k] = s + ns * 1e-9
         if pause is not None and (k + 1) % chunk == 0:
             pause()
-    # Every double sits 8-aligned after the 4-byte header: one view of them all, gathered at once.
+    # Every double sits 8-aligned after the 4-byte header: one view of them all, gathered a field at
+    # a time, each after a pause (the three at once held a 40 s plan's reader for 2 ms past a tick).
     values = np.frombuffer(buf, "<f8", (end - 4) // 8, 4)
     cols = np.arange(4)
-    q, qd, qdd = (values[((starts[f] - 4) // 8)[:, None] + cols]
-                  for f in range(3))
+    fields = []
+    for f in range(3):
+        if pause is not None:
+            pause()
+        fields.append(values[((starts[f] - 4) // 8)[:, None] + cols])
+    q, qd, qdd = fields
     return sec, nanosec, names, t, q, qd, qdd
 
 

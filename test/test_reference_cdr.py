@@ -43,9 +43,11 @@ def test_the_arrays_are_the_deserialised_message_s_to_the_bit(frame, effort):
 
 
 def test_the_reading_pauses_between_chunks():
+    """A pause after every `chunk` points and before each field's gather (issue 8: the three gathers
+    at once held the loop's interpreter 4 ms past a tick, a late period at every plan's arrival)."""
     calls = []
     trajectory_from_cdr(serialize_message(plan(450, np.random.default_rng(1))), lambda: calls.append(1), chunk=100)
-    assert len(calls) == 4
+    assert len(calls) == 4 + 3
 
 
 @pytest.mark.parametrize("change,why", [
