@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """How long the controller takes to read a plan: a 40 s JointTrajectory (8001 points at 5 ms),
 read the way it was (rclpy's deserialisation into Python objects, then arrays) against the way it
-is (the raw CDR read straight into arrays: convert.trajectory_from_cdr), in one run, alternating.
-Prints figures, asserts nothing.
+is (the raw CDR read straight into arrays: convert.trajectory_from_cdr), in one run, alternating;
+then the longest stretch of that reading between two of its pauses. Prints figures, asserts nothing.
 
     .venv/bin/python bench/bench_plan.py [--reps 5]
 """
@@ -57,6 +57,18 @@ def main() -> int:
     o, w = np.median(old) * 1e3, np.median(new) * 1e3
     print(f"plan of {n} points ({len(raw)} bytes), median of {args.reps}: deserialised into objects then arrays "
           f"{o:.1f} ms, raw CDR into arrays {w:.1f} ms ({o / w:.1f}x)")
+    # What a real-time loop feels: the longest stretch of reading between two pauses (each pause is
+    # where the controller lets a tick run), the tail after the last one included.
+    stretches, marks = [], []
+    pause = lambda: marks.append(time.perf_counter())  # noqa: E731
+    for _ in range(args.reps):
+        marks.clear()
+        pause()
+        reference_from_cdr(raw, pause)
+        pause()
+        stretches.append(float(np.max(np.diff(marks))) * 1e3)
+    print(f"longest stretch between pauses (what a tick may wait): median {np.median(stretches):.2f} ms, "
+          f"max {max(stretches):.2f} ms, {len(marks) - 2} pauses")
     return 0
 
 
