@@ -173,10 +173,11 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None,
     except KeyboardInterrupt:
         code = 130 if generator is not None or not procs else code
     finally:
-        # Stop the auxiliary nodes first (the fault injector's hand-over waits for its readers'
-        # acknowledgements: with the plant still there they come at once, with it gone only after
-        # DDS has noticed, about 2 s), then the loop, the recorder last, so it sees everything.
-        for p in sorted(procs, key=_stop_rank):
+        # The recorder last, so it sees everything. In real time the loop first: torque off at once.
+        # In lockstep the auxiliary nodes first: the fault injector's hand-over waits for its
+        # readers' acknowledgements, at once with the plant still there, about 2 s (until DDS has
+        # noticed) with it gone - 2 s of every experiment run.
+        for p in sorted(procs, key=lambda p: _stop_rank(p, cfg.mode == "realtime")):
             rc = stop(p)
             if (code in (0, RECORDING_INCOMPLETE) and not _sigint_ok(rc) and p is not lost
                     and p.spec.executable != "trajectory_generator"):
@@ -189,8 +190,11 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None,
     return code
 
 
-def _stop_rank(p: Proc) -> int:
-    return {"fault_injector": 0, "ik_service": 0, "trajectory_generator": 0, "recorder": 2}.get(p.spec.executable, 1)
+def _stop_rank(p: Proc, loop_first: bool) -> int:
+    if p.spec.executable == "recorder":
+        return 2
+    auxiliary = p.spec.executable in ("fault_injector", "ik_service", "trajectory_generator")
+    return int(auxiliary) if loop_first else int(not auxiliary)
 
 
 def _report_recorder_exit(p: Proc, rc: int, cfg: GraphConfig) -> None:

@@ -54,3 +54,24 @@ def test_ros_launch_file_builds_the_same_graph():
                      and getattr(n.targets[0], "id", "") == "ARGUMENTS")
     assert {k.value for k in arguments.keys} == {"controller", "scenario", "mode", "bag", "duration", "params_file",
                                                 "params_overlay", "namespace"}
+
+
+def test_the_stop_order_puts_torque_off_first_in_real_time_and_the_hand_over_first_in_lockstep():
+    """The recorder always last. Real time: the loop (the drive bridge) first, torque off at once.
+    Lockstep: the auxiliary nodes first, while the plant still acknowledges the fault injector's
+    hand-over (stopped after it, the injector waited about 2 s for a reader that had gone)."""
+    from types import SimpleNamespace
+
+    from par4_tools.launch import _stop_rank
+
+    procs = [SimpleNamespace(spec=SimpleNamespace(executable=e))
+             for e in ("recorder", "fault_injector", "plant", "ik_service", "plant+controller", "controller",
+                       "trajectory_generator")]
+
+    def order(realtime: bool) -> list[str]:
+        return [p.spec.executable for p in sorted(procs, key=lambda p: _stop_rank(p, realtime))]
+
+    loop = {"plant", "controller", "plant+controller"}
+    rt, ls = order(True), order(False)
+    assert rt[-1] == ls[-1] == "recorder"
+    assert set(rt[:3]) == loop and set(ls[3:6]) == loop
