@@ -149,8 +149,9 @@ def trajectory_from_cdr(raw: bytes, pause: Callable[[], None] | None = None, chu
     subscription) -> (stamp sec, stamp nanosec, joint names, t (N,), q, qd, qdd (N, 4)), read
     straight into arrays. Deserialising builds a Python object per point and per field: 0.3 s of
     interpreter for a 40 s plan, which starves a control loop sharing the interpreter. This reads
-    the same numbers in a seventh of that (bench/bench_plan.py) and calls `pause` (if given) after every `chunk` points,
-    so the work can be spread between the loop's ticks. ValueError for anything that is not a
+    the same numbers in a seventh of that (bench/bench_plan.py) and calls `pause` (if given) after
+    every `chunk` points and before each field's gather, so the work can be spread between the
+    loop's ticks. ValueError for anything that is not a
     trajectory of 4-joint points (the controller's reference_from_cdr checks the rest)."""
     try:
         return _trajectory_from_cdr(memoryview(raw).cast("B"), pause, max(1, chunk))

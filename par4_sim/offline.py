@@ -50,13 +50,12 @@ class OfflineRun:
     faults: list[tuple[float, FaultState]] | None = None  # the schedule applied: (stamp, state)
     path_start: float = 0.0  # the path's start on the plant's clock (the fault schedule's stamps count on it)
     clock: np.ndarray | None = None  # (K,) tick times on the plant's clock (as the joint states' stamps)
-    q_true: np.ndarray | None = None  # (K, 4) the simulator's true joint angles (q is what the encoders report)
 
     def on_path(self) -> OfflineRun:
         """The ticks from the path's start on: what a bag's report measures (eq. 39's window)."""
         k = int(np.searchsorted(self.t, -1e-9))
         cut = {name: (None if getattr(self, name) is None else getattr(self, name)[k:])
-               for name in ("t", "clock", "q_d", "q", "e", "e_s", "tau", "pose", "qd", "effort", "q_true")}
+               for name in ("t", "clock", "q_d", "q", "e", "e_s", "tau", "pose", "qd", "effort")}
         return replace(self, **cut)
 
 
@@ -94,7 +93,7 @@ def run(controller_type: str | None = None, scenario_path: str | Path | None = N
     ctrl = Controller(gains, blend_ticks=max(0, int(round(float(ctrl_p["blend_time"]) / gains.sample_time))),
                       applied_tolerance=drive_resolution(params_file))
     n_ticks = int(np.floor((ref.end + 1e-9) / T)) + 1
-    rec = {k: np.zeros((n_ticks, 4)) for k in ("q_d", "q", "e", "e_s", "tau", "pose", "qd", "effort", "q_true")}
+    rec = {k: np.zeros((n_ticks, 4)) for k in ("q_d", "q", "e", "e_s", "tau", "pose", "qd", "effort")}
     times, clock = np.zeros(n_ticks), np.zeros(n_ticks)
     applied = None
     for k in range(n_ticks):
@@ -109,9 +108,8 @@ def run(controller_type: str | None = None, scenario_path: str | Path | None = N
         out = ctrl.update(q_d, qd_d, qdd_d, s.q, s.qd, s.effort)
         times[k], clock[k] = now - t0, now
         for name, val in (("q_d", q_d), ("q", s.q), ("e", out.e), ("e_s", out.e_s), ("tau", out.tau),
-                          ("pose", s.pose), ("qd", s.qd), ("effort", s.effort), ("q_true", s.q_true)):
+                          ("pose", s.pose), ("qd", s.qd), ("effort", s.effort)):
             rec[name][k] = val
         plant.step(out.tau)
     return OfflineRun(times, rec["q_d"], rec["q"], rec["e"], rec["e_s"], rec["tau"], rec["pose"], ref.end,
-                      rec["qd"], rec["effort"], sorted(schedule.items(), key=lambda kv: kv[0]), t0, clock,
-                      rec["q_true"])
+                      rec["qd"], rec["effort"], sorted(schedule.items(), key=lambda kv: kv[0]), t0, clock)
