@@ -10,8 +10,9 @@ import gc
 import os
 import signal
 import sys
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, MutableMapping, Sequence
 from contextlib import contextmanager
+from pathlib import Path
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -65,6 +66,21 @@ def _events_ready(nodes: Sequence[Node]) -> bool:
     """Every message-info callback of these nodes adapted for the EventsExecutor."""
     return all(sub._callback_type is not Subscription.CallbackType.WithMessageInfo
                or isinstance(sub.callback, _InfoCallback) for n in nodes for sub in n.subscriptions)
+
+
+FASTDDS_PROFILE = Path(__file__).with_name("fastdds_profile.xml")
+PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
+
+def middleware_defaults(environ: MutableMapping[str, str] = os.environ) -> str:
+    """Point Fast DDS at par4's profile (a 100 ms writer heartbeat, see the file) unless the user
+    has a profile of their own, which then wins whole. Must run before the process's first
+    participant (rclpy.init's first node). Returns which profile is in force."""
+    own = next((environ[v] for v in PROFILE_VARIABLES if environ.get(v)), None)
+    if own is not None:
+        return own
+    environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(FASTDDS_PROFILE)
+    return str(FASTDDS_PROFILE)
 
 
 def realtime_scheduling(priority: int, cpu: int = -1) -> str:
@@ -154,6 +170,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
     ends the process with its status; the node is still destroyed first (a recorder closes its
     bag in destroy_node).
     """
+    middleware_defaults()
     rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
     name = os.path.basename((args or sys.argv or ["par4"])[0]) or "par4"
     with stop_on_signals() as stop:
@@ -166,6 +183,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     participant (so Fast DDS delivers between them in-process), one executor spinning them all, as
     run_node does for one. On the way out every actuator node commands torque off (safe_stop)
     before any node is destroyed. A node with its own loop (`run`) cannot be composed."""
+    middleware_defaults()
     rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
     name = os.path.basename((args or sys.argv or ["par4"])[0]) or "par4"
     with stop_on_signals() as stop:

@@ -32,7 +32,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Collection
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -85,18 +85,30 @@ def start_composed(specs: list[NodeSpec], log_dir: Path, env: dict[str, str]) ->
 
 
 def stop(proc: Proc) -> int:
-    if proc.popen.poll() is None:
-        proc.popen.send_signal(signal.SIGINT)
-        try:
-            proc.popen.wait(STOP_GRACE)
-        except subprocess.TimeoutExpired:
-            proc.popen.terminate()
+    return stop_together([proc])[0]
+
+
+def stop_together(procs: Sequence[Proc]) -> list[int]:
+    """SIGINT to all of them at once, then wait: a group's stop takes its slowest member's time,
+    not the sum. Each gets STOP_GRACE after the SIGINT, then SIGTERM and STOP_GRACE again, then
+    SIGKILL."""
+    alive = [p for p in procs if p.popen.poll() is None]
+    for p in alive:
+        p.popen.send_signal(signal.SIGINT)
+    for escalate in (lambda p: p.popen.terminate(), lambda p: p.popen.kill()):
+        deadline = time.monotonic() + STOP_GRACE
+        late = []
+        for p in alive:
             try:
-                proc.popen.wait(STOP_GRACE)
+                p.popen.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                proc.popen.kill()
-                proc.popen.wait()
-    return proc.popen.returncode
+                late.append(p)
+        for p in late:
+            escalate(p)
+        alive = late
+    for p in alive:
+        p.popen.wait()
+    return [p.popen.returncode for p in procs]
 
 
 def tail(path: Path, lines: int = 15) -> str:
@@ -177,12 +189,15 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None,
         # In lockstep the auxiliary nodes first: the fault injector's hand-over waits for its
         # readers' acknowledgements, at once with the plant still there, about 2 s (until DDS has
         # noticed) with it gone - 2 s of every experiment run.
-        for p in sorted(procs, key=lambda p: _stop_rank(p, cfg.mode == "realtime")):
-            rc = stop(p)
-            if (code in (0, RECORDING_INCOMPLETE) and not _sigint_ok(rc) and p is not lost
-                    and p.spec.executable != "trajectory_generator"):
-                print(f"[par4 launch] {p.spec.executable} stopped with {rc}:\n{tail(p.log)}", file=sys.stderr)
-                code = 1
+        # Each rank's nodes are stopped together.
+        ranks = sorted({_stop_rank(p, cfg.mode == "realtime") for p in procs})
+        for rank in ranks:
+            group = [p for p in procs if _stop_rank(p, cfg.mode == "realtime") == rank]
+            for p, rc in zip(group, stop_together(group), strict=False):
+                if (code in (0, RECORDING_INCOMPLETE) and not _sigint_ok(rc) and p is not lost
+                        and p.spec.executable != "trajectory_generator"):
+                    print(f"[par4 launch] {p.spec.executable} stopped with {rc}:\n{tail(p.log)}", file=sys.stderr)
+                    code = 1
         if main_thread:
             signal.signal(signal.SIGTERM, previous)
         if lost is not None and cfg.bag:

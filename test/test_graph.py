@@ -106,3 +106,13 @@ def test_nothing_published_is_missing_from_the_bag(runs):
     assert counts[N["torque_command"]] == commands
     assert counts[N["controller_state"]] == commands
     assert counts[N["reference"]] == 1 and counts[N["task_reference"]] == 1
+
+
+def test_every_writer_hands_its_last_samples_over_at_the_stop(runs):
+    """The plant's last state and torque off, and the fault schedule, are acknowledged by their
+    readers before the writers go (par4_msgs_py/fastdds_profile.xml: with Fast DDS's 3 s default
+    heartbeat the plant's bounded flush timed out at every stop)."""
+    for name in ("pd", "spd_tde", "spd_tde_again"):
+        logs = runs[name][1]
+        for log in logs.glob("*.log"):
+            assert "acknowledged" not in log.read_text(), (name, log.name)

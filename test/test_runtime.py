@@ -139,3 +139,40 @@ def test_the_loop_threads_are_pinned_to_the_asked_cpu_or_left_where_they_were():
     assert lines[1] == "True"
     assert lines[2] == "default (realtime_priority 0), CPU 0"
     assert lines[3] == "{0} {0}"
+
+
+def test_nodes_get_par4s_fast_dds_profile_unless_the_user_has_one():
+    env: dict[str, str] = {}
+    assert runtime.middleware_defaults(env) == env["FASTRTPS_DEFAULT_PROFILES_FILE"]
+    text = Path(env["FASTRTPS_DEFAULT_PROFILES_FILE"]).read_text()
+    assert "<heartbeatPeriod>" in text and 'is_default_profile="true"' in text
+    for var in runtime.PROFILE_VARIABLES:  # a profile of the user's own wins whole
+        own = {var: "/etc/my_profile.xml"}
+        assert runtime.middleware_defaults(own) == "/etc/my_profile.xml" and own == {var: "/etc/my_profile.xml"}
+
+
+def test_a_stop_group_is_signalled_together_before_any_is_waited_for():
+    from types import SimpleNamespace
+
+    from par4_tools.launch import stop_together
+
+    calls: list[str] = []
+
+    class Popen:
+        def __init__(self, name: str) -> None:
+            self.name, self.returncode = name, None
+
+        def poll(self):
+            return self.returncode
+
+        def send_signal(self, sig) -> None:
+            calls.append(f"signal {self.name}")
+
+        def wait(self, timeout=None) -> int:
+            calls.append(f"wait {self.name}")
+            self.returncode = 0
+            return 0
+
+    procs = [SimpleNamespace(popen=Popen(n)) for n in ("a", "b", "c")]
+    assert stop_together(procs) == [0, 0, 0]
+    assert calls == ["signal a", "signal b", "signal c", "wait a", "wait b", "wait c"]
