@@ -66,6 +66,8 @@ from rosbags.typesys.store import Typestore
 
 from par4_msgs_py import wiring
 
+from . import cdr_canon
+
 VERSION = 9
 STORAGE = StoragePlugin.MCAP
 # 64 KiB is ~0.25 s of the experiment's streams (~250 kB/s): the SIGKILL loss bound stays small
@@ -104,7 +106,18 @@ def deserialize(data: bytes | memoryview, msgtype: str) -> Any:
 
 
 def canonical(data: bytes | memoryview, msgtype: str) -> bytes:
-    """Re-encode CDR so that equal messages are equal bytes (padding zeroed); validates as it goes."""
+    """Re-encode CDR so that equal messages are equal bytes (padding zeroed); validates as it goes.
+    Types without a bool take `cdr_canon`'s walk over the bytes (the same result, 4-7x cheaper);
+    the others the round trip through the typestore."""
+    store = typestore()
+    fast = cdr_canon.canonical(data, msgtype, store)
+    if fast is not None:
+        return fast
+    return round_trip(data, msgtype)
+
+
+def round_trip(data: bytes | memoryview, msgtype: str) -> bytes:
+    """Deserialise and serialise again through the typestore: the reference for `canonical`."""
     store = typestore()
     return bytes(store.serialize_cdr(store.deserialize_cdr(bytes(data), msgtype), msgtype))
 

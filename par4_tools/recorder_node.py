@@ -62,12 +62,14 @@ from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy
 from rclpy.subscription import Subscription
 from rclpy.utilities import remove_ros_args
+from rosbags.serde import SerdeError
 
 from par4_msgs_py.convert import msg_class, qos_profile
 from par4_msgs_py.runtime import run_node
 from par4_msgs_py.wiring import DIAGNOSTIC_NAMES, RECORDED, SHARED, TOPICS, diagnostic_name
 
-from .bag import DEFAULT_CHUNK_BYTES, BagError, BagWriter, deserialize, git_revision
+from .bag import DEFAULT_CHUNK_BYTES, BagError, BagWriter, deserialize, git_revision, typestore
+from .cdr_canon import first_of_float64_array
 
 CLOCK_TOPIC = TOPICS["clock"].name  # the default cell's; a recorder uses the name it resolves
 
@@ -118,6 +120,7 @@ class Recorder(Node):
         custom.setdefault("git_revision", git_revision())
         self.poll_period = float(self.declare_parameter("poll_period", 0.02).value)
         self.sim = bool(self.get_parameter("use_sim_time").value)
+        self._store = typestore()
         self._clock_sent: list[int] = []  # send times of recent /clock samples (sorted)
         self._clock_sim: list[int] = []  # their sim times
         self._clock_floor = 0  # sim time before the oldest remembered /clock
@@ -287,8 +290,8 @@ class Recorder(Node):
             if source == "header":
                 return clock_ns(data)  # a leading builtin_interfaces/Time, the same CDR as a Clock
             if source == "row0":
-                return int(round(float(deserialize(data, self._msgtype[topic]).data[0]) * 1e9))
-        except (struct.error, IndexError, ValueError, TypeError):
+                return int(round(first_of_float64_array(data, self._store) * 1e9))
+        except (struct.error, IndexError, ValueError, TypeError, SerdeError):
             return None  # malformed: fall back on the clock (the sample is recorded all the same)
         return None
 
