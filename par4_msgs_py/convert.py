@@ -123,6 +123,121 @@ def joint_state(stamp, position, velocity, effort) -> JointState:
     return msg
 
 
+class _CdrTemplate:
+    """Builds a little-endian CDR payload once, noting where the values go (offsets into it)."""
+
+    def __init__(self) -> None:
+        self.buf = bytearray(b"\x00\x01\x00\x00")  # encapsulation: CDR_LE, no options
+
+    def align(self, n: int) -> None:
+        self.buf += bytes(-(len(self.buf) - 4) % n)  # alignment counts from after the header
+
+    def u32(self, v: int) -> int:
+        self.align(4)
+        self.buf += struct.pack("<I", v)
+        return len(self.buf) - 4
+
+    def string(self, text: str) -> None:
+        data = text.encode() + b"\x00"
+        self.u32(len(data))
+        self.buf += data
+
+    def doubles(self, n: int) -> int:
+        """A float64 sequence of n zeros; its first value's offset."""
+        self.u32(n)
+        return self.float64s(n)
+
+    def float64s(self, n: int) -> int:
+        self.align(8)
+        self.buf += bytes(8 * n)
+        return len(self.buf) - 8 * n
+
+
+class _Raw:
+    """Fills a fixed-layout payload and returns its bytes, which rclpy's publish takes as they are
+    (publish_raw): no message object is converted and serialised per publication. The bytes are
+    rclpy's own for the same message, padding zeroed (test_convert)."""
+
+    __slots__ = ("buf", "stamp_at", "at")
+
+    def __init__(self, t: _CdrTemplate, stamp_at: int | None, at: Sequence[int]) -> None:
+        self.buf, self.stamp_at, self.at = t.buf, stamp_at, tuple(at)
+
+    def _fill(self, stamp, blocks: Sequence[np.ndarray | Sequence[float]]) -> bytes:
+        buf = self.buf
+        if self.stamp_at is not None:
+            _STAMP.pack_into(buf, self.stamp_at, stamp.sec, stamp.nanosec)
+        for at, values in zip(self.at, blocks, strict=True):
+            data = np.ascontiguousarray(values, dtype=np.float64).tobytes()
+            buf[at:at + len(data)] = data
+        return bytes(buf)
+
+
+_STAMP = struct.Struct("<iI")
+
+
+class RawJointState(_Raw):
+    """`joint_state(stamp, q, qd, effort)` as CDR bytes (the names JOINT_NAMES, frame_id "")."""
+
+    def __init__(self) -> None:
+        t = _CdrTemplate()
+        t.buf += bytes(8)  # header.stamp
+        t.string("")
+        t.u32(len(_NAMES))
+        for name in _NAMES:
+            t.string(name)
+        at = [t.doubles(len(_NAMES)) for _ in range(3)]
+        super().__init__(t, 4, at)
+
+    def __call__(self, stamp, position, velocity, effort) -> bytes:
+        if not len(position) == len(velocity) == len(effort) == len(_NAMES):
+            raise LayoutError(f"a joint state has {len(_NAMES)} values per field")
+        return self._fill(stamp, (position, velocity, effort))
+
+
+class RawPose(_Raw):
+    """A geometry_msgs/PoseStamped as CDR bytes: (x, y, z) and quaternion (x, y, z, w)."""
+
+    def __init__(self, frame_id: str) -> None:
+        t = _CdrTemplate()
+        t.buf += bytes(8)
+        t.string(frame_id)
+        super().__init__(t, 4, [t.float64s(7)])
+
+    def __call__(self, stamp, position_and_orientation: Sequence[float]) -> bytes:
+        if len(position_and_orientation) != 7:
+            raise LayoutError("a pose has 3 position and 4 orientation values")
+        return self._fill(stamp, (position_and_orientation,))
+
+
+class RawPacker(_Raw):
+    """`Packer(layout)(values)` as CDR bytes."""
+
+    def __init__(self, layout: Layout) -> None:
+        self.layout = layout
+        t = _CdrTemplate()
+        t.u32(len(layout.dims))
+        stride = layout.size
+        for label, size in layout.dims:
+            t.string(label)
+            t.u32(size)
+            t.u32(stride)
+            stride //= size
+        t.u32(0)  # data_offset
+        super().__init__(t, None, [t.doubles(layout.size)])
+
+    def __call__(self, values: np.ndarray | Sequence[float]) -> bytes:
+        arr = np.ascontiguousarray(values, dtype=np.float64)
+        if arr.size != self.layout.size:
+            raise LayoutError(f"expected {self.layout.size} values for layout {self.layout.dims}, got {arr.size}")
+        return self._fill(None, (arr,))
+
+
+def raw_clock(stamp) -> bytes:
+    """A rosgraph_msgs/Clock as CDR bytes."""
+    return b"\x00\x01\x00\x00" + _STAMP.pack(stamp.sec, stamp.nanosec)
+
+
 def joint_arrays(msg: JointState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(q, qd, effort) in JOINT_NAMES order, whatever order the message lists them in."""
     names = list(msg.name)

@@ -50,7 +50,7 @@ from par4_control.gain_check import validate
 from par4_control.nodes.parameters import declare_from_config
 from par4_control.reference import JointReference, Reentry
 from par4_msgs_py.aux_thread import AuxThread
-from par4_msgs_py.convert import LayoutError, Packer, joint_arrays, trajectory_from_cdr
+from par4_msgs_py.convert import LayoutError, RawPacker, joint_arrays, trajectory_from_cdr
 from par4_msgs_py.runtime import publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
 from par4_msgs_py.trace import CMD_OUT, STATE_IN, TICK, Trace
@@ -101,7 +101,8 @@ class ControllerNode(Node):
 
         self.cmd_pub = publisher(self, "torque_command")
         self.state_pub = publisher(self, "controller_state")
-        self.pack_cmd, self.pack_state = Packer(COMMAND_LAYOUT), Packer(CONTROLLER_STATE_LAYOUT)
+        # Published as CDR bytes filled in place (convert.RawPacker): rclpy converts no message.
+        self.pack_cmd, self.pack_state = RawPacker(COMMAND_LAYOUT), RawPacker(CONTROLLER_STATE_LAYOUT)
         self.rows = np.zeros(CONTROLLER_STATE_LAYOUT.shape)  # refilled each tick
         self.diag_pub = publisher(self, "diagnostics")
         self.state_sub = subscription(self, "joint_states", self.on_state, qos=LATEST)

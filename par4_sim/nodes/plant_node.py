@@ -46,20 +46,18 @@ from collections import deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.time import Time
-from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool, Trigger
 
 from par4_control.config import ConfigError
 from par4_control.nodes.parameters import declare_from_config
 from par4_msgs_py import wiring
-from par4_msgs_py.convert import LayoutError, joint_state, unpack
+from par4_msgs_py.convert import LayoutError, RawJointState, RawPose, raw_clock, unpack
 from par4_msgs_py.runtime import publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
 from par4_msgs_py.trace import CMD_IN, DISABLE, STATE_OUT, TICK, Trace
@@ -113,6 +111,7 @@ class PlantNode(Node):
         self.clock_pub = publisher(self, "clock") if self.mode == "lockstep" else None
         self.js_pub = publisher(self, "joint_states")
         self.pose_pub = publisher(self, "platform_pose")
+        self.raw_js, self.raw_pose = RawJointState(), RawPose("par4_base")
         self.diag_pub = publisher(self, "diagnostics")
         self.enabled_pub = publisher(self, "drive_enabled")
         self.cmd_sub = subscription(self, "torque_command", self.on_command)
@@ -389,18 +388,16 @@ class PlantNode(Node):
         """State for the current tick; in lockstep, the clock first, and then wait for its command."""
         self.apply_faults()
         stamp = self.stamp()
+        # CDR bytes filled in place (convert.RawJointState ...): rclpy converts no message.
         if self.mode == "lockstep":
-            self.clock_pub.publish(ClockMsg(clock=stamp))
+            self.clock_pub.publish(raw_clock(stamp))
         s = self.plant.state()
-        self.js_pub.publish(joint_state(stamp, s.q, s.qd, s.effort))
+        self.js_pub.publish(self.raw_js(stamp, s.q, s.qd, s.effort))
         if self.handover_at is None and self.plant.backend.handover_reported:
             self.handover_at = time.perf_counter()  # the first state that carries the holding torque
         self.trace.event(STATE_OUT)
-        pose = PoseStamped()
-        pose.header.stamp, pose.header.frame_id = stamp, "par4_base"
-        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (float(v) for v in s.pose[:3])
-        pose.pose.orientation.z, pose.pose.orientation.w = float(np.sin(s.pose[3] / 2)), float(np.cos(s.pose[3] / 2))
-        self.pose_pub.publish(pose)
+        half_yaw = s.pose[3] / 2
+        self.pose_pub.publish(self.raw_pose(stamp, (*s.pose[:3], 0.0, 0.0, np.sin(half_yaw), np.cos(half_yaw))))
         self.awaiting = self.mode == "lockstep"
         self.sent_at = self.state_out_at = time.perf_counter()
 
