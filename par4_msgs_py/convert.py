@@ -70,19 +70,7 @@ class Packer:
 def check_layout(layout: Layout, msg: Float64MultiArray) -> None:
     """A message's layout must be empty (plain data, row-major) or exactly the wiring's: the same
     labels, sizes and strides, no data_offset. Anything else says the data means something else."""
-    dims = msg.layout.dim
-    if msg.layout.data_offset != 0:
-        raise LayoutError(f"data_offset must be 0, got {msg.layout.data_offset}")
-    if not dims:
-        return
-    stride = layout.size
-    expected = []
-    for label, size in layout.dims:
-        expected.append((label, size, stride))
-        stride //= size
-    got = [(d.label, d.size, d.stride) for d in dims]
-    if got != expected:
-        raise LayoutError(f"layout {got} does not match {expected} (label, size, stride)")
+    _check_dims(layout, [(d.label, d.size, d.stride) for d in msg.layout.dim], msg.layout.data_offset)
 
 
 def unpack(layout: Layout, msg: Float64MultiArray, require_finite: bool = True) -> np.ndarray:
@@ -238,9 +226,92 @@ def raw_clock(stamp) -> bytes:
     return b"\x00\x01\x00\x00" + _STAMP.pack(stamp.sec, stamp.nanosec)
 
 
-def joint_arrays(msg: JointState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(q, qd, effort) in JOINT_NAMES order, whatever order the message lists them in."""
-    names = list(msg.name)
+class _Cursor:
+    """Reads little-endian CDR (offsets count from after the 4-byte header); struct.error or
+    ValueError past the end."""
+
+    __slots__ = ("buf", "pos")
+
+    def __init__(self, raw: bytes) -> None:
+        if len(raw) < 4 or raw[0] != 0 or raw[1] != 1:
+            raise ValueError("not a little-endian CDR payload")
+        self.buf, self.pos = raw, 4
+
+    def align(self, n: int) -> None:
+        self.pos += -(self.pos - 4) % n
+
+    def u32(self) -> int:
+        self.align(4)
+        (v,) = _U32.unpack_from(self.buf, self.pos)
+        self.pos += 4
+        return v
+
+    def string(self) -> str:
+        n = self.u32()
+        end = self.pos + n
+        if n == 0 or end > len(self.buf) or self.buf[end - 1] != 0:
+            raise ValueError("malformed string")
+        text = self.buf[self.pos:end - 1].decode()
+        self.pos = end
+        return text
+
+    def doubles(self) -> np.ndarray:
+        n = self.u32()
+        if n:
+            self.align(8)
+        if self.pos + 8 * n > len(self.buf):
+            raise ValueError("sequence past the end")
+        out = np.frombuffer(self.buf, dtype="<f8", count=n, offset=self.pos).astype(np.float64)
+        self.pos += 8 * n
+        return out
+
+
+_U32 = struct.Struct("<I")
+
+
+def cdr_stamp(raw: bytes) -> int:
+    """A message's leading builtin_interfaces/Time (header.stamp, a Clock) as nanoseconds;
+    LayoutError for a cut payload or a negative time (which rclpy's Time refuses)."""
+    if len(raw) < 12 or raw[:2] != b"\x00\x01":
+        raise LayoutError("not a little-endian CDR payload with a stamp")
+    sec, nanosec = _STAMP.unpack_from(raw, 4)
+    if sec < 0 or nanosec >= 1_000_000_000:
+        raise LayoutError(f"stamp {sec} s {nanosec} ns is not a time")
+    return sec * 1_000_000_000 + nanosec
+
+
+class JointStateReader:
+    """A serialised sensor_msgs/JointState (a raw subscription's bytes) -> (stamp ns, q, qd,
+    effort), as `cdr_stamp` and `joint_arrays` read the deserialised message; LayoutError for a
+    payload that is not a joint state. A state laid out as RawJointState's (the bridge's own) is
+    read at fixed offsets; any other (names in another order, a frame_id) is parsed."""
+
+    def __init__(self) -> None:
+        t = RawJointState()
+        self._template, self._at = bytes(t.buf), t.at
+        n, (p, v, e) = len(_NAMES), t.at
+        # Everything but the stamp and the doubles: the bytes that say "this layout".
+        self._fixed = ((12, p), (p + 8 * n, v), (v + 8 * n, e))
+
+    def __call__(self, raw: bytes) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+        stamp = cdr_stamp(raw)
+        tpl = self._template
+        if len(raw) == len(tpl) and all(raw[a:b] == tpl[a:b] for a, b in self._fixed):
+            q, qd, effort = (np.frombuffer(raw, dtype="<f8", count=len(_NAMES), offset=at).astype(np.float64)
+                             for at in self._at)
+            return stamp, q, qd, effort
+        try:
+            c = _Cursor(raw)
+            c.pos = 12
+            c.string()  # frame_id
+            names = [c.string() for _ in range(c.u32())]
+            fields = [c.doubles() for _ in range(3)]
+        except (struct.error, ValueError) as exc:
+            raise LayoutError(f"malformed joint state: {exc}") from exc
+        return (stamp, *_in_joint_order(names, fields))
+
+
+def _in_joint_order(names: list[str], fields: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if not names or names == _NAMES:
         order = None  # already in JOINT_NAMES order
     else:
@@ -250,13 +321,63 @@ def joint_arrays(msg: JointState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             raise LayoutError(f"joint state lacks a joint: {exc}") from exc
     n = len(_NAMES)
     out = []
-    for field in (msg.position, msg.velocity, msg.effort):
-        vals = np.array(field, dtype=float)
-        if vals.size < n:
+    for vals in fields:
+        if vals.size < n or (order is not None and vals.size <= max(order)):
             out.append(np.full(n, np.nan))
         else:
             out.append(vals[:n] if order is None else vals[order])
     return out[0], out[1], out[2]
+
+
+class ArrayReader:
+    """A serialised Float64MultiArray -> `unpack(layout, msg)`'s array, with its checks (layout
+    empty or the wiring's, data_offset 0, the size, finite values); LayoutError otherwise. The
+    wiring's own layout is checked as one byte comparison."""
+
+    def __init__(self, layout: Layout) -> None:
+        t = RawPacker(layout)
+        self.layout, self._template, (self._at,) = layout, bytes(t.buf), t.at
+
+    def __call__(self, raw: bytes, require_finite: bool = True) -> np.ndarray:
+        layout, tpl = self.layout, self._template
+        if len(raw) == len(tpl) and raw[4:self._at] == tpl[4:self._at] and raw[:2] == b"\x00\x01":
+            data = np.frombuffer(raw, dtype="<f8", count=layout.size, offset=self._at).astype(np.float64)
+        else:
+            try:
+                c = _Cursor(raw)
+                dims = []
+                for _ in range(c.u32()):
+                    label = c.string()
+                    dims.append((label, c.u32(), c.u32()))
+                offset = c.u32()
+                data = c.doubles()
+            except (struct.error, ValueError) as exc:
+                raise LayoutError(f"malformed Float64MultiArray: {exc}") from exc
+            _check_dims(layout, dims, offset)
+            if data.size != layout.size:
+                raise LayoutError(f"expected {layout.size} values for layout {layout.dims}, got {data.size}")
+        if require_finite and not np.isfinite(data).all():
+            raise LayoutError("non-finite value in array")
+        return data.reshape(layout.shape)
+
+
+def _check_dims(layout: Layout, got: list[tuple[str, int, int]], data_offset: int) -> None:
+    if data_offset != 0:
+        raise LayoutError(f"data_offset must be 0, got {data_offset}")
+    if not got:
+        return
+    stride = layout.size
+    expected = []
+    for label, size in layout.dims:
+        expected.append((label, size, stride))
+        stride //= size
+    if got != expected:
+        raise LayoutError(f"layout {got} does not match {expected} (label, size, stride)")
+
+
+def joint_arrays(msg: JointState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(q, qd, effort) in JOINT_NAMES order, whatever order the message lists them in."""
+    return _in_joint_order(list(msg.name), [np.array(f, dtype=float) for f in (msg.position, msg.velocity, msg.effort)])
 
 
 def trajectory_from_cdr(raw: bytes, pause: Callable[[], None] | None = None, chunk: int = 200):

@@ -264,3 +264,39 @@ def test_parameter_checks_run_off_the_control_loop(controller):
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+def test_hostile_joint_states_are_refused_and_the_node_keeps_running(controller):
+    """A negative stamp (rclpy's Time refuses it: it used to raise in the callback and end the
+    node) and payloads that are not joint states at all (a raw subscription sees them)."""
+    from sensor_msgs.msg import JointState
+
+    from par4_msgs_py.wiring import JOINT_NAMES
+
+    wait_for_node()
+    rclpy.init()
+    node = rclpy.create_node("hostile_states")
+    js, cmd = TOPICS["joint_states"], TOPICS["torque_command"]
+    pub = node.create_publisher(JointState, js.name, qos_profile(js.qos))
+    got: list[Float64MultiArray] = []
+    node.create_subscription(Float64MultiArray, cmd.name, got.append, qos_profile(cmd.qos))
+    bad = JointState(name=list(JOINT_NAMES), position=[0.0] * 4, velocity=[0.0] * 4, effort=[0.0] * 4)
+    bad.header.stamp.sec = -5
+    try:
+        deadline = time.monotonic() + WAIT
+        while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        for _ in range(10):
+            pub.publish(bad)
+            pub.publish(b"\x00\x01\x00\x00\x07")  # cut
+            pub.publish(b"\x00\x01\x00\x00" + bytes(40))  # zeros: stamp 0, then an empty frame id
+            rclpy.spin_once(node, timeout_sec=0.02)
+        got.clear()
+        deadline = time.monotonic() + WAIT
+        while len(got) < 20 and time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        assert controller.poll() is None, "the controller ended on a hostile joint state"
+        assert len(got) >= 20 and all(np.allclose(m.data, 0.0) for m in got)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()

@@ -68,3 +68,99 @@ def test_a_pose_and_a_clock_are_rclpys_bytes():
         assert raw_pose(stamp, v) == canonical(serialize_message(msg), "geometry_msgs/msg/PoseStamped")
         assert convert.raw_clock(stamp) == canonical(serialize_message(Clock(clock=stamp)), "rosgraph_msgs/msg/Clock")
         assert deserialize_message(convert.raw_clock(stamp), Clock).clock == stamp
+
+
+def _outcome(fn, *args):
+    try:
+        out = fn(*args)
+    except convert.LayoutError:
+        return "refused"
+    return tuple(np.asarray(v).tobytes() if not isinstance(v, int) else v for v in
+                 (out if isinstance(out, tuple) else (out,)))
+
+
+def _joint_states() -> list[JointState]:
+    names = list(JOINT_NAMES)
+    out = []
+    for k in range(40):
+        m = convert.joint_state(_stamp(), _values(4), _values(4), _values(4))
+        if k % 4 == 1:  # another order, a frame id, extra joints
+            perm = RNG.permutation(6)
+            m.name = [(names + ["x", "y"])[i] for i in perm]
+            m.position, m.velocity, m.effort = (list(_values(6)) for _ in range(3))
+            m.header.frame_id = "base"
+        elif k % 4 == 2:  # short or missing fields, no names
+            m.name, m.velocity, m.effort = [], list(_values(2)), []
+        elif k % 4 == 3:  # a joint missing, or fewer values than names
+            m.name = names[:3] + ["other"] if k % 8 == 3 else names + ["extra", "more"]
+        out.append(m)
+    return out
+
+
+def test_a_joint_state_is_read_from_its_bytes_as_from_the_message():
+    read = convert.JointStateReader()
+
+    def from_message(raw):
+        m = deserialize_message(raw, JointState)
+        return (convert.cdr_stamp(raw), *convert.joint_arrays(m))
+
+    refused = 0
+    for m in _joint_states():
+        raw = bytes(serialize_message(m))
+        want = _outcome(from_message, raw)
+        assert _outcome(read, raw) == want
+        refused += want == "refused"
+    assert 0 < refused < 40
+    raw = convert.RawJointState()(_stamp(), _values(4), _values(4), _values(4))
+    for cut in (0, 3, 11, 20, len(raw) - 1):  # cut payloads are refused, never raised past the reader
+        assert _outcome(read, raw[:cut]) == "refused"
+    negative = raw[:4] + (-5).to_bytes(4, "little", signed=True) + raw[8:]
+    assert _outcome(read, negative) == "refused"  # rclpy's Time would raise ValueError in the callback
+
+
+@pytest.mark.parametrize("layout", [COMMAND_LAYOUT, CONTROLLER_STATE_LAYOUT])
+def test_a_float64_array_is_read_from_its_bytes_as_unpack_reads_the_message(layout):
+    from std_msgs.msg import MultiArrayDimension
+
+    read = convert.ArrayReader(layout)
+    packer = convert.Packer(layout)
+    cases = []
+    for k in range(30):
+        m = packer(_values(layout.size))
+        m = deserialize_message(serialize_message(m), Float64MultiArray)
+        if k % 5 == 1:
+            m.layout.dim = []  # plain data: taken
+        elif k % 5 == 2:
+            m.layout.dim = [MultiArrayDimension(label="signal", size=2, stride=layout.size),
+                            MultiArrayDimension(label="joint", size=layout.size // 2, stride=layout.size // 2)]
+        elif k % 5 == 3:
+            m.layout.data_offset = 2
+        elif k % 5 == 4:
+            m.data = list(_values(layout.size + 1)) if k % 2 else [float("nan")] * layout.size
+        cases.append(bytes(serialize_message(m)))
+    for raw in cases:
+        want = _outcome(lambda r: convert.unpack(layout, deserialize_message(r, Float64MultiArray)), raw)
+        assert _outcome(read, raw) == want
+    good = convert.RawPacker(layout)(np.zeros(layout.size))
+    for cut in (0, 3, 10, len(good) - 1):
+        assert _outcome(read, good[:cut]) == "refused"
+
+
+def test_the_readers_own_rules_by_example():
+    """What both paths share (joint order by name, the layout rules), held to fixed answers."""
+    read = convert.JointStateReader()
+    m = convert.joint_state(Time(sec=3, nanosec=5), np.zeros(4), np.zeros(4), np.zeros(4))
+    m.name = ["x", *reversed(JOINT_NAMES)]
+    m.position, m.velocity, m.effort = [9.0, 4.0, 3.0, 2.0, 1.0], [0.0] * 5, [7.0] * 3
+    stamp, q, qd, effort = read(bytes(serialize_message(m)))
+    assert stamp == 3_000_000_005 and q.tolist() == [1.0, 2.0, 3.0, 4.0] and qd.tolist() == [0.0] * 4
+    assert np.isnan(effort).all()  # fewer efforts than names: not known
+    cmd = convert.ArrayReader(COMMAND_LAYOUT)
+    msg = convert.pack(COMMAND_LAYOUT, [1.0, 2.0, 3.0, 4.0])
+    assert cmd(bytes(serialize_message(msg))).tolist() == [1.0, 2.0, 3.0, 4.0]
+    msg.layout.data_offset = 1
+    with pytest.raises(convert.LayoutError, match="data_offset"):
+        cmd(bytes(serialize_message(msg)))
+    msg.layout.data_offset, msg.layout.dim[0].label = 0, "signal"
+    with pytest.raises(convert.LayoutError, match="does not match"):
+        cmd(bytes(serialize_message(msg)))

@@ -50,7 +50,7 @@ from par4_control.gain_check import validate
 from par4_control.nodes.parameters import declare_from_config
 from par4_control.reference import JointReference, Reentry
 from par4_msgs_py.aux_thread import AuxThread
-from par4_msgs_py.convert import LayoutError, RawPacker, joint_arrays, trajectory_from_cdr
+from par4_msgs_py.convert import JointStateReader, LayoutError, RawPacker, cdr_stamp, trajectory_from_cdr
 from par4_msgs_py.runtime import publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
 from par4_msgs_py.trace import CMD_OUT, STATE_IN, TICK, Trace
@@ -105,7 +105,9 @@ class ControllerNode(Node):
         self.pack_cmd, self.pack_state = RawPacker(COMMAND_LAYOUT), RawPacker(CONTROLLER_STATE_LAYOUT)
         self.rows = np.zeros(CONTROLLER_STATE_LAYOUT.shape)  # refilled each tick
         self.diag_pub = publisher(self, "diagnostics")
-        self.state_sub = subscription(self, "joint_states", self.on_state, qos=LATEST)
+        # Taken raw and read straight into arrays (convert.JointStateReader): no message object.
+        self.state_sub = subscription(self, "joint_states", self.on_state, raw=True, qos=LATEST)
+        self.read_state = JointStateReader()
         subscription(self, "drive_enabled", self.on_drive_enabled)
         self.add_on_set_parameters_callback(self.on_set_parameters)
 
@@ -201,7 +203,7 @@ class ControllerNode(Node):
     def now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def on_state(self, msg, info) -> None:
+    def on_state(self, raw: bytes, info) -> None:
         self.trace.event(STATE_IN, info)
         mono = time.monotonic()
         if not self.guard.admit(info.get("publication_sequence_number"), mono, self.count_state_publishers):
@@ -212,12 +214,15 @@ class ControllerNode(Node):
                 "joint states from more than one publisher: refusing them (zero torque) until one source "
                 f"remains; publishers: {self.state_publishers()}", throttle_duration_sec=1.0)
             if self.lockstep:  # the plant waits for an answer: zero torque keeps time going
-                stamp = stamp_seconds(msg.header.stamp)
+                try:
+                    stamp = cdr_stamp(raw) * 1e-9
+                except LayoutError:
+                    return
                 if stamp > self.last_tick:
                     self.tick(stamp)
             return
         try:
-            q, qd, effort = joint_arrays(msg)
+            stamp_ns, q, qd, effort = self.read_state(raw)
             if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
                 raise LayoutError("non-finite position or velocity")
             if not np.all(np.isfinite(effort)):
@@ -226,7 +231,7 @@ class ControllerNode(Node):
             self.counts["bad_state"] += 1
             self.get_logger().warning(f"joint state rejected: {exc}", throttle_duration_sec=1.0)
             return
-        stamp = stamp_seconds(msg.header.stamp)
+        stamp = stamp_ns * 1e-9  # as rclpy's Time(...).nanoseconds * 1e-9
         if not self.lockstep:
             age, limit = self.now() - stamp, float(self.params["state_timeout"])
             if age > limit:

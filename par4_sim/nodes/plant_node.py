@@ -57,7 +57,7 @@ from std_srvs.srv import SetBool, Trigger
 from par4_control.config import ConfigError
 from par4_control.nodes.parameters import declare_from_config
 from par4_msgs_py import wiring
-from par4_msgs_py.convert import LayoutError, RawJointState, RawPose, raw_clock, unpack
+from par4_msgs_py.convert import ArrayReader, LayoutError, RawJointState, RawPose, raw_clock, unpack
 from par4_msgs_py.runtime import publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
 from par4_msgs_py.trace import CMD_IN, DISABLE, STATE_OUT, TICK, Trace
@@ -114,7 +114,9 @@ class PlantNode(Node):
         self.raw_js, self.raw_pose = RawJointState(), RawPose("par4_base")
         self.diag_pub = publisher(self, "diagnostics")
         self.enabled_pub = publisher(self, "drive_enabled")
-        self.cmd_sub = subscription(self, "torque_command", self.on_command)
+        # Taken raw and read straight into an array (convert.ArrayReader): no message object.
+        self.cmd_sub = subscription(self, "torque_command", self.on_command, raw=True)
+        self.read_cmd = ArrayReader(COMMAND_LAYOUT)
         subscription(self, "fault_state", self.on_fault)
         self.create_service(SetBool, SERVICES["enable"].relative, self.on_enable)
         self.create_service(Trigger, SERVICES["start"].relative, self.on_start)
@@ -260,7 +262,7 @@ class PlantNode(Node):
         self.schedule[float(vec[0])] = state
         self.faults_seen = True
 
-    def valid_command(self, msg, info) -> np.ndarray | None:
+    def valid_command(self, raw: bytes, info) -> np.ndarray | None:
         # Every command reaches this callback (a stream reader 1000 deep), so the guard sees every
         # sender's numbers: no graph count is asked. A commander that takes over after the old one
         # fell silent is a restart by the numbers, and the watchdog has latched torque off by then.
@@ -274,7 +276,7 @@ class PlantNode(Node):
                 "(torque off) until one remains", throttle_duration_sec=1.0)
             return None
         try:
-            return unpack(COMMAND_LAYOUT, msg)
+            return self.read_cmd(raw)
         except LayoutError as exc:
             self.counts["rejected"] += 1
             self.get_logger().warning(f"command rejected: {exc}", throttle_duration_sec=1.0)
@@ -284,9 +286,9 @@ class PlantNode(Node):
         infos = self.get_publishers_info_by_topic(TOPICS["torque_command"].relative)
         return ", ".join(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos) or "none"
 
-    def on_command(self, msg, info) -> None:
+    def on_command(self, raw: bytes, info) -> None:
         self.trace.event(CMD_IN, info)
-        tau = self.valid_command(msg, info)
+        tau = self.valid_command(raw, info)
         if tau is not None:
             self.last_cmd, self.fresh = tau, True
             self.cmd_at = time.perf_counter()
