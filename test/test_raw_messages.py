@@ -14,7 +14,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from par4_msgs_py import convert
-from par4_msgs_py.wiring import COMMAND_LAYOUT, CONTROLLER_STATE_LAYOUT, FAULT_LAYOUT, JOINT_NAMES
+from par4_msgs_py.wiring import BASE_FRAME, COMMAND_LAYOUT, CONTROLLER_STATE_LAYOUT, FAULT_LAYOUT, JOINT_NAMES
 from par4_tools.bag import canonical
 
 RNG = np.random.default_rng(7)
@@ -58,11 +58,11 @@ def test_a_float64_array_is_the_packers_bytes(layout):
 
 
 def test_a_pose_and_a_clock_are_rclpys_bytes():
-    raw_pose = convert.RawPose("par4_base")
+    raw_pose = convert.RawPose(BASE_FRAME)
     for _ in range(20):
         stamp, v = _stamp(), _values(7)
         msg = PoseStamped()
-        msg.header.stamp, msg.header.frame_id = stamp, "par4_base"
+        msg.header.stamp, msg.header.frame_id = stamp, BASE_FRAME
         p, o = msg.pose.position, msg.pose.orientation
         p.x, p.y, p.z, o.x, o.y, o.z, o.w = (float(x) for x in v)
         assert raw_pose(stamp, v) == canonical(serialize_message(msg), "geometry_msgs/msg/PoseStamped")

@@ -299,3 +299,28 @@ def test_report_is_split_by_concern_and_decodes_joint_states_through_convert():
         assert len(inspect.getsource(module).splitlines()) <= 200, module.__name__
     assert align.joint_arrays is convert.joint_arrays
     assert set(decode.DECODERS) | {decode.TOPIC["joint_states"]} == set(decode.READ_TOPICS)
+
+
+def test_the_hot_streams_are_read_in_place_as_the_typestore_reads_them():
+    from par4_msgs_py.wiring import BASE_FRAME, CONTROLLER_STATE_LAYOUT
+    from par4_tools import bag
+    from par4_tools.report import fixed
+
+    store, rng = bag.typestore(), np.random.default_rng(5)
+    cs_type, pose_type = "std_msgs/msg/Float64MultiArray", "geometry_msgs/msg/PoseStamped"
+    tpl_cs = store.deserialize_cdr(fixed._CS.template, cs_type)
+    for _ in range(10):
+        tpl_cs.data = rng.normal(size=CONTROLLER_STATE_LAYOUT.size)
+        m = bag.RawMessage(fixed.TOPIC["controller_state"], cs_type, 0, bag.serialize(tpl_cs, cs_type))
+        assert fixed.read_fixed(m).tobytes() == store.deserialize_cdr(m.data, cs_type).data.tobytes()
+    plain = store.types[cs_type](layout=store.types["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0),
+                                 data=np.zeros(CONTROLLER_STATE_LAYOUT.size))
+    assert fixed.read_fixed(bag.RawMessage(fixed.TOPIC["controller_state"], cs_type, 0,
+                                           bag.serialize(plain, cs_type))) is None  # another layout: typestore
+    pose = store.deserialize_cdr(fixed._POSE.template, pose_type)
+    for frame in (BASE_FRAME, "world"):
+        pose.header.frame_id, pose.header.stamp.sec = frame, int(rng.integers(1, 100))
+        pose.pose.position.x, pose.pose.position.y = rng.normal(size=2)
+        m = bag.RawMessage(fixed.TOPIC["platform_pose"], pose_type, 0, bag.serialize(pose, pose_type))
+        got = fixed.read_fixed(m)
+        assert got == ((pose.pose.position.x, pose.pose.position.y) if frame == BASE_FRAME else None)

@@ -111,7 +111,7 @@ class PlantNode(Node):
         self.clock_pub = publisher(self, "clock") if self.mode == "lockstep" else None
         self.js_pub = publisher(self, "joint_states")
         self.pose_pub = publisher(self, "platform_pose")
-        self.raw_js, self.raw_pose = RawJointState(), RawPose("par4_base")
+        self.raw_js, self.raw_pose = RawJointState(), RawPose(wiring.BASE_FRAME)
         self.diag_pub = publisher(self, "diagnostics")
         self.enabled_pub = publisher(self, "drive_enabled")
         # Taken raw and read straight into an array (convert.ArrayReader): no message object.

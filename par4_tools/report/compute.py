@@ -13,6 +13,7 @@ from par4_control import metrics as M
 from par4_msgs_py.wiring import CONTROLLER_TYPES, N_JOINTS
 
 from .. import timing
+from ..parallel import imap
 from .align import align
 from .decode import decode, expand_bags, read_messages
 from .model import RunData, RunMetrics
@@ -103,11 +104,12 @@ def analyse_bag(path: str | Path) -> RunMetrics:
                       loop_timing)
 
 
-def analyse_bags(paths: Sequence[str | Path], progress: bool = True) -> list[RunMetrics]:
+def analyse_bags(paths: Sequence[str | Path], progress: bool = True, jobs: int | None = None) -> list[RunMetrics]:
+    """Every bag's measures, in the bags' order, on up to `jobs` processes (default: every CPU)."""
     bags = expand_bags(paths)
     runs = []
-    for i, p in enumerate(bags, 1):
+    for i, run in enumerate(imap(analyse_bag, bags, jobs), 1):
         if progress and len(bags) > 1:
-            print(f"[report] {i}/{len(bags)} {p}", file=sys.stderr, flush=True)
-        runs.append(analyse_bag(p))
+            print(f"[report] {i}/{len(bags)} {bags[i - 1]}", file=sys.stderr, flush=True)
+        runs.append(run)
     return runs

@@ -12,6 +12,7 @@ import numpy as np
 from par4_msgs_py.wiring import CONTROLLER_STATE_LAYOUT, FAULT_FIELDS, TOPICS
 
 from .. import bag, timing
+from .fixed import read_fixed
 
 TOPIC = {k: t.name for k, t in TOPICS.items()}
 READ_TOPICS = [TOPIC[k] for k in ("controller_state", "joint_states", "platform_pose", "task_reference",
@@ -94,13 +95,16 @@ class Decoded:
 
 
 def _controller_state(d: Decoded, m: bag.RawMessage, msg) -> None:
-    if msg.data.size == CONTROLLER_STATE_LAYOUT.size:
-        d.cs_rows.append(np.asarray(msg.data, float).reshape(CONTROLLER_STATE_LAYOUT.shape))
+    data = msg if isinstance(msg, np.ndarray) else np.asarray(msg.data, float)
+    if data.size == CONTROLLER_STATE_LAYOUT.size:
+        d.cs_rows.append(data.reshape(CONTROLLER_STATE_LAYOUT.shape))
         d.cs_log.append(m.log_time_ns)
 
 
 def _platform_pose(d: Decoded, m: bag.RawMessage, msg) -> None:
-    d.pose.append((msg.pose.position.x, msg.pose.position.y))
+    d.pose.append(msg if isinstance(msg, tuple) else (msg.pose.position.x, msg.pose.position.y))
+
+
 
 
 def _task_reference(d: Decoded, m: bag.RawMessage, msg) -> None:
@@ -151,8 +155,10 @@ def decode(msgs: Iterable[bag.RawMessage], warnings: list[str]) -> Decoded:
         decoder = DECODERS.get(m.topic)
         if decoder is None:  # read for the timing analysis only
             continue
+        msg = read_fixed(m)  # the hot streams' own layout: no message objects (5x cheaper)
         try:
-            msg = bag.deserialize(m.data, m.msgtype)
+            if msg is None:
+                msg = bag.deserialize(m.data, m.msgtype)
         except Exception as exc:  # one bad sample must not hide the run
             warnings.append(f"{m.topic}: undecodable sample skipped ({exc})")
             continue

@@ -96,25 +96,32 @@ def _grid(group: list[RunMetrics], title: str, panels: Sequence[str], series, yl
     return path
 
 
-def draw_case(case: str, group: list[RunMetrics], fig_dir: Path) -> list[Path]:
-    """Figs. 7-14 of the paper for one case, plus the platform's XY path; returns the files."""
+FIGURES = ("joints", "tracking_error", "sync_error", "control", "xy")
+
+
+def draw_figure(job: tuple[str, list[RunMetrics], Path, str]) -> Path:
+    """One of a case's FIGURES (one argument: a worker's task, see parallel.imap)."""
     from matplotlib.figure import Figure
 
+    case, group, fig_dir, kind = job
     fig_dir.mkdir(parents=True, exist_ok=True)
     name = safe_name(case)
     joints = [f"joint {j + 1}" for j in range(N_JOINTS)]
     pairs = [f"joints {i + 1} and {j + 1}" for i, j in SYNC_PAIRS]
-    files = [
-        _grid(group, f"{case}: desired and response signals (Fig. 7)", joints,
-              lambda r: np.degrees(r.data.q), "q (deg)", fig_dir / f"{name}_joints.png",
-              reference=lambda r: np.degrees(r.data.q_d)),
-        _grid(group, f"{case}: tracking error (Figs. 8, 11, 13)", joints,
-              lambda r: np.degrees(r.data.e), "e (deg)", fig_dir / f"{name}_tracking_error.png"),
-        _grid(group, f"{case}: synchronous error (Figs. 9, 12, 14)", pairs,
-              lambda r: np.degrees(r.data.e_s), "e_s (deg)", fig_dir / f"{name}_sync_error.png"),
-        _grid(group, f"{case}: control signal (Fig. 10)", joints,
-              lambda r: r.data.tau, "tau (N·m)", fig_dir / f"{name}_control.png"),
-    ]
+    if kind == "joints":
+        return _grid(group, f"{case}: desired and response signals (Fig. 7)", joints,
+                     lambda r: np.degrees(r.data.q), "q (deg)", fig_dir / f"{name}_joints.png",
+                     reference=lambda r: np.degrees(r.data.q_d))
+    if kind == "tracking_error":
+        return _grid(group, f"{case}: tracking error (Figs. 8, 11, 13)", joints,
+                     lambda r: np.degrees(r.data.e), "e (deg)", fig_dir / f"{name}_tracking_error.png")
+    if kind == "sync_error":
+        return _grid(group, f"{case}: synchronous error (Figs. 9, 12, 14)", pairs,
+                     lambda r: np.degrees(r.data.e_s), "e_s (deg)", fig_dir / f"{name}_sync_error.png")
+    if kind == "control":
+        return _grid(group, f"{case}: control signal (Fig. 10)", joints,
+                     lambda r: r.data.tau, "tau (N·m)", fig_dir / f"{name}_control.png")
+    assert kind == "xy", kind
     fig = Figure(figsize=(6, 6), layout="constrained")
     ax = fig.subplots()
     ref = next((r.data.ref_xy for r in group if r.data.ref_xy.size), None)
@@ -132,9 +139,9 @@ def draw_case(case: str, group: list[RunMetrics], fig_dir: Path) -> list[Path]:
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7)
     ax.set_title(f"{case}: platform path in XY")
-    files.append(fig_dir / f"{name}_xy.png")
-    fig.savefig(files[-1], dpi=110)
-    return files
+    path = fig_dir / f"{name}_xy.png"
+    fig.savefig(path, dpi=110)
+    return path
 
 
 def safe_name(text: str) -> str:

@@ -13,9 +13,10 @@ from par4_control import metrics as M
 from par4_msgs_py.wiring import CONTROLLER_TYPES, N_JOINTS, SYNC_PAIRS
 
 from .. import timing
+from ..parallel import imap
 from .compute import recorded_limits
 from .model import NAMES, RunMetrics
-from .plots import draw_case, draw_timing
+from .plots import FIGURES, draw_figure, draw_timing
 
 
 def _by_case(runs: Sequence[RunMetrics]) -> dict[str, list[RunMetrics]]:
@@ -94,11 +95,15 @@ def _ordering(group: list[RunMetrics], pcase: int | None) -> list[str]:
     return out
 
 
-def write_report(runs: Sequence[RunMetrics], out_dir: str | Path) -> Path:
-    """report.md, metrics.csv and figures/*.png in `out_dir`; returns the report's path."""
+def write_report(runs: Sequence[RunMetrics], out_dir: str | Path, jobs: int | None = None) -> Path:
+    """report.md, metrics.csv and figures/*.png in `out_dir`; returns the report's path. The
+    figures are drawn on up to `jobs` processes (default: every CPU)."""
     out = Path(out_dir)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     write_csv(runs, out / "metrics.csv")
+    tasks = [(case, group, out / "figures", kind) for case, group in _by_case(runs).items() for kind in FIGURES]
+    drawn = list(imap(draw_figure, tasks, jobs))
+    figures = {case: [f for (c, *_), f in zip(tasks, drawn, strict=True) if c == case] for case, *_ in tasks}
 
     lines = ["# par4 report", "",
              "RMSE per eq. 39 in degrees, e = q_d - q per joint and e_s = T e per adjacent pair (eq. 11-12),",
@@ -143,7 +148,7 @@ def write_report(runs: Sequence[RunMetrics], out_dir: str | Path) -> Path:
             notes += [f"  - t = {e.t:.3f} s {e.kind}: {e.label}" for e in r.data.events]
             if notes:
                 lines += [f"- `{r.path.name}` ({r.controller}):", *notes]
-        figs = draw_case(case, group, out / "figures")
+        figs = figures[case]
         lines += [""] + [f"![{f.stem}](figures/{f.name})" for f in figs] + [""]
     lines += timing_section(runs, out / "figures")
     path = out / "report.md"
