@@ -32,11 +32,13 @@ MAX_DOMAIN_ID = 101
 # One run per core side by side: on the 2-core machine --jobs 2 took 90 s where one at a time took
 # 113 s (1.26x, bench/bench_experiment.py --duration 10 --jobs 1,2, README benchmarks).
 DEFAULT_JOBS = max(1, os.cpu_count() or 1)
-# The lockstep runs' layout: the plant and the controller in one process, 1.6x the graph's speed of
-# one process each on the EventsExecutor (bench_graph --layouts), the same bags (test_compose). Only
-# for simulation: in real time the bridge keeps a process of its own, so a stalled controller never
-# stalls the watchdog that guards against it.
-LOCKSTEP_COMPOSE = ("plant", "controller")
+# The lockstep runs' layout: the plant, the controller, the fault injector and the IK service in one
+# process. The same bags (test_compose); over one 40 s run 12.3 CPU s in all against 14.6 with only
+# the plant and the controller composed, and 9.0 against 9.9 s wall (README benchmarks): two fewer
+# interpreters to start, and the fault injector's /clock delivered in-process. Only for simulation:
+# in real time the bridge keeps a process of its own, so a stalled controller never stalls the
+# watchdog that guards against it.
+LOCKSTEP_COMPOSE = ("plant", "controller", "fault_injector", "ik_service")
 _SAY = threading.Lock()
 
 
