@@ -206,10 +206,18 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None,
 
 
 def _stop_rank(p: Proc, loop_first: bool) -> int:
-    if p.spec.executable == "recorder":
-        return 2
-    auxiliary = p.spec.executable in ("fault_injector", "ik_service", "trajectory_generator")
-    return int(auxiliary) if loop_first else int(not auxiliary)
+    """Stop order, lowest first; equal ranks are stopped together. The recorder is always last,
+    and the emulated cell (the hardware a bridge drives) always outlives the loop: stopped with
+    it, the loop's last period would have no sample from the cell."""
+    exe = p.spec.executable
+    if exe == "recorder":
+        return 3
+    if exe == "cell_emulator":
+        return 1 if loop_first else 2
+    auxiliary = exe in ("fault_injector", "ik_service", "trajectory_generator")
+    if loop_first:
+        return 2 if auxiliary else 0
+    return 0 if auxiliary else 1
 
 
 def _report_recorder_exit(p: Proc, rc: int, cfg: GraphConfig) -> None:

@@ -66,12 +66,19 @@ def test_the_stop_order_puts_torque_off_first_in_real_time_and_the_hand_over_fir
 
     procs = [SimpleNamespace(spec=SimpleNamespace(executable=e))
              for e in ("recorder", "fault_injector", "plant", "ik_service", "plant+controller", "controller",
-                       "trajectory_generator")]
+                       "trajectory_generator", "cell_emulator")]
 
     def order(realtime: bool) -> list[str]:
         return [p.spec.executable for p in sorted(procs, key=lambda p: _stop_rank(p, realtime))]
+
+    def rank(realtime: bool, exe: str) -> int:
+        return _stop_rank(SimpleNamespace(spec=SimpleNamespace(executable=exe)), realtime)
 
     loop = {"plant", "controller", "plant+controller"}
     rt, ls = order(True), order(False)
     assert rt[-1] == ls[-1] == "recorder"
     assert set(rt[:3]) == loop and set(ls[3:6]) == loop
+    # The emulated cell outlives the bridge that drives it (over CAN the loop's last period needs
+    # its sample): stopped after the loop, never together with it.
+    for realtime in (True, False):
+        assert rank(realtime, "cell_emulator") > max(rank(realtime, e) for e in loop)
