@@ -11,8 +11,9 @@ Facts this module is built on (checked against rosbags 0.11.9, rclpy 7.1 / Fast 
   refuses ("CDR message size mismatch"), and other messages carry uninitialised padding bytes.
   Serialise with :func:`serialize` (the typestore's ``serialize_cdr``) instead.
 * Raw CDR delivered by Fast DDS keeps whatever stale bytes the publisher's payload pool held in the
-  alignment padding, so identical messages can arrive as different bytes. :func:`canonical` re-encodes
-  through the typestore (zero padding); the recorder uses it so bag payloads are deterministic.
+  alignment padding, so identical messages can arrive as different bytes. :func:`canonical` gives
+  what a re-encoding through the typestore gives (zero padding), by walking the bytes where that is
+  exact (`cdr_canon`); the recorder uses it so bag payloads are deterministic.
 * rosbags' MCAP writer closes a chunk only past 1 MiB and writes the summary (and metadata.yaml) only
   on close; it has no chunk-size option. :class:`BagWriter` plugs in a subclass that closes chunks at
   ``chunk_bytes`` and on :meth:`BagWriter.flush`, and flushes the file each time, so a SIGKILLed
