@@ -53,6 +53,7 @@ from par4_msgs_py.aux_thread import AuxThread
 from par4_msgs_py.convert import JointStateReader, LayoutError, RawPacker, cdr_stamp, trajectory_from_cdr
 from par4_msgs_py.runtime import publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
+from par4_msgs_py.throttle import LogThrottle
 from par4_msgs_py.trace import CMD_OUT, STATE_IN, TICK, Trace
 from par4_msgs_py.wiring import (
     COMMAND_LAYOUT,
@@ -117,6 +118,7 @@ class ControllerNode(Node):
         self.pending: float | None = None
         self.tick_index = 0
         self.guard = SourceGuard(grace=20 * self.sample_time, hold=1.0)
+        self.log_due = LogThrottle(1.0).due  # the loop's warnings, at most one a second each (throttle.py)
         self.counts = {"ticks": 0, "stale_state": 0, "stale_reference": 0, "bad_state": 0, "deadline_miss": 0,
                        "dropped_old_states": 0, "refused_source": 0, "reference_clamped": 0,
                        "source_conflicts": 0, "drive_disabled": 0, "reentries": 0}
@@ -210,9 +212,10 @@ class ControllerNode(Node):
             self.counts["refused_source"] += 1
             self.counts["source_conflicts"] = self.guard.conflicts
             self.state = None  # whichever source is genuine, none can be trusted now
-            self.get_logger().error(
-                "joint states from more than one publisher: refusing them (zero torque) until one source "
-                f"remains; publishers: {self.state_publishers()}", throttle_duration_sec=1.0)
+            if self.log_due("source"):
+                self.get_logger().error(
+                    "joint states from more than one publisher: refusing them (zero torque) until one source "
+                    f"remains; publishers: {self.state_publishers()}")
             if self.lockstep:  # the plant waits for an answer: zero torque keeps time going
                 try:
                     stamp = cdr_stamp(raw) * 1e-9
@@ -229,7 +232,8 @@ class ControllerNode(Node):
                 raise LayoutError("non-finite or missing effort (the drives' applied torque)")
         except LayoutError as exc:
             self.counts["bad_state"] += 1
-            self.get_logger().warning(f"joint state rejected: {exc}", throttle_duration_sec=1.0)
+            if self.log_due("bad_state"):
+                self.get_logger().warning(f"joint state rejected: {exc}")
             return
         stamp = stamp_ns * 1e-9  # as rclpy's Time(...).nanoseconds * 1e-9
         if not self.lockstep:
@@ -239,8 +243,8 @@ class ControllerNode(Node):
                 return
             if age < -limit:  # a stamp from the future would make every genuine state look answered
                 self.counts["bad_state"] += 1
-                self.get_logger().warning(f"joint state stamped {-age:.3f} s in the future: rejected",
-                                          throttle_duration_sec=1.0)
+                if self.log_due("future"):
+                    self.get_logger().warning(f"joint state stamped {-age:.3f} s in the future: rejected")
                 return
         self.state = (stamp, q, qd, effort)
         if self.lockstep:
@@ -344,8 +348,8 @@ class ControllerNode(Node):
         if stale is not None:
             self.counts[key] += 1
             self.ctrl.hold()
-            if key != "drive_disabled":
-                self.get_logger().warning(f"{stale}: commanding zero torque", throttle_duration_sec=1.0)
+            if key != "drive_disabled" and self.log_due(key):
+                self.get_logger().warning(f"{stale}: commanding zero torque")
             self.publish(now, np.zeros(4), None)
             return
         if self._reenter:
@@ -383,7 +387,8 @@ class ControllerNode(Node):
         self.compute_cpu_us.append((time.thread_time() - cpu) * 1e6)
         if spent > self.sample_time:
             self.counts["deadline_miss"] += 1
-            self.get_logger().warning(f"tick took {spent * 1e3:.1f} ms (> one period)", throttle_duration_sec=1.0)
+            if self.log_due("deadline"):
+                self.get_logger().warning(f"tick took {spent * 1e3:.1f} ms (> one period)")
 
     def request_enable(self, first: bool = False) -> None:
         """Once, when first steadily active: ask the bridge to enable (asked again ENABLE_RETRY after

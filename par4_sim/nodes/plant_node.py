@@ -60,6 +60,7 @@ from par4_msgs_py import wiring
 from par4_msgs_py.convert import ArrayReader, LayoutError, RawJointState, RawPose, raw_clock, unpack
 from par4_msgs_py.runtime import publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
+from par4_msgs_py.throttle import LogThrottle
 from par4_msgs_py.trace import CMD_IN, DISABLE, STATE_OUT, TICK, Trace
 from par4_msgs_py.wiring import (
     COMMAND_LAYOUT,
@@ -112,6 +113,7 @@ class PlantNode(Node):
         self.js_pub = publisher(self, "joint_states")
         self.pose_pub = publisher(self, "platform_pose")
         self.raw_js, self.raw_pose = RawJointState(), RawPose(wiring.BASE_FRAME)
+        self.log_due = LogThrottle(1.0).due  # the loop's warnings, at most one a second each (throttle.py)
         self.diag_pub = publisher(self, "diagnostics")
         self.enabled_pub = publisher(self, "drive_enabled")
         # Taken raw and read straight into an array (convert.ArrayReader): no message object.
@@ -257,7 +259,8 @@ class PlantNode(Node):
             vec = unpack(FAULT_LAYOUT, msg)
             state = FaultState.from_array(vec)
         except (LayoutError, ValueError) as exc:
-            self.get_logger().error(f"fault state rejected: {exc}", throttle_duration_sec=1.0)
+            if self.log_due("fault"):
+                self.get_logger().error(f"fault state rejected: {exc}")
             return
         self.schedule[float(vec[0])] = state
         self.faults_seen = True
@@ -271,15 +274,17 @@ class PlantNode(Node):
             if self.counts["source_conflicts"] != self.guard.conflicts:
                 self.counts["source_conflicts"] = self.guard.conflicts
                 self.publish_diagnostics()
-            self.get_logger().error(
-                f"commands from more than one publisher ({self.command_publishers()}): refusing all "
-                "(torque off) until one remains", throttle_duration_sec=1.0)
+            if self.log_due("source"):
+                self.get_logger().error(
+                    f"commands from more than one publisher ({self.command_publishers()}): refusing all "
+                    "(torque off) until one remains")
             return None
         try:
             return self.read_cmd(raw)
         except LayoutError as exc:
             self.counts["rejected"] += 1
-            self.get_logger().warning(f"command rejected: {exc}", throttle_duration_sec=1.0)
+            if self.log_due("rejected"):
+                self.get_logger().warning(f"command rejected: {exc}")
             return None
 
     def command_publishers(self) -> str:
