@@ -1,4 +1,4 @@
-"""The loop nodes publish CDR bytes filled in place (convert.RawJointState, RawPose, RawPacker,
+"""The loop nodes publish CDR bytes filled in place (cdr.RawJointState, RawPose, RawPacker,
 raw_clock): they must be rclpy's own bytes for the same message, padding zeroed, and read back
 as the same numbers bit for bit."""
 
@@ -13,7 +13,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from par4_msgs_py import convert
+from par4_msgs_py import cdr, convert
 from par4_msgs_py.wiring import BASE_FRAME, COMMAND_LAYOUT, CONTROLLER_STATE_LAYOUT, FAULT_LAYOUT, JOINT_NAMES
 from par4_tools.bag import canonical
 
@@ -31,7 +31,7 @@ def _values(n: int) -> np.ndarray:
 
 
 def test_a_joint_state_is_rclpys_bytes_and_reads_back_bit_for_bit():
-    raw_js = convert.RawJointState()
+    raw_js = cdr.RawJointState()
     for _ in range(50):
         stamp, q, qd, effort = _stamp(), _values(4), _values(4), _values(4)
         data = raw_js(stamp, q, qd, effort)
@@ -47,7 +47,7 @@ def test_a_joint_state_is_rclpys_bytes_and_reads_back_bit_for_bit():
 
 @pytest.mark.parametrize("layout", [COMMAND_LAYOUT, CONTROLLER_STATE_LAYOUT, FAULT_LAYOUT])
 def test_a_float64_array_is_the_packers_bytes(layout):
-    raw, packer = convert.RawPacker(layout), convert.Packer(layout)
+    raw, packer = cdr.RawPacker(layout), convert.Packer(layout)
     for _ in range(20):
         v = _values(layout.size).reshape(layout.shape)
         data = raw(v)
@@ -58,7 +58,7 @@ def test_a_float64_array_is_the_packers_bytes(layout):
 
 
 def test_a_pose_and_a_clock_are_rclpys_bytes():
-    raw_pose = convert.RawPose(BASE_FRAME)
+    raw_pose = cdr.RawPose(BASE_FRAME)
     for _ in range(20):
         stamp, v = _stamp(), _values(7)
         msg = PoseStamped()
@@ -66,14 +66,14 @@ def test_a_pose_and_a_clock_are_rclpys_bytes():
         p, o = msg.pose.position, msg.pose.orientation
         p.x, p.y, p.z, o.x, o.y, o.z, o.w = (float(x) for x in v)
         assert raw_pose(stamp, v) == canonical(serialize_message(msg), "geometry_msgs/msg/PoseStamped")
-        assert convert.raw_clock(stamp) == canonical(serialize_message(Clock(clock=stamp)), "rosgraph_msgs/msg/Clock")
-        assert deserialize_message(convert.raw_clock(stamp), Clock).clock == stamp
+        assert cdr.raw_clock(stamp) == canonical(serialize_message(Clock(clock=stamp)), "rosgraph_msgs/msg/Clock")
+        assert deserialize_message(cdr.raw_clock(stamp), Clock).clock == stamp
 
 
 def _outcome(fn, *args):
     try:
         out = fn(*args)
-    except convert.LayoutError:
+    except cdr.LayoutError:
         return "refused"
     return tuple(np.asarray(v).tobytes() if not isinstance(v, int) else v for v in
                  (out if isinstance(out, tuple) else (out,)))
@@ -98,11 +98,11 @@ def _joint_states() -> list[JointState]:
 
 
 def test_a_joint_state_is_read_from_its_bytes_as_from_the_message():
-    read = convert.JointStateReader()
+    read = cdr.JointStateReader()
 
     def from_message(raw):
         m = deserialize_message(raw, JointState)
-        return (convert.cdr_stamp(raw), *convert.joint_arrays(m))
+        return (cdr.cdr_stamp(raw), *convert.joint_arrays(m))
 
     refused = 0
     for m in _joint_states():
@@ -111,7 +111,7 @@ def test_a_joint_state_is_read_from_its_bytes_as_from_the_message():
         assert _outcome(read, raw) == want
         refused += want == "refused"
     assert 0 < refused < 40
-    raw = convert.RawJointState()(_stamp(), _values(4), _values(4), _values(4))
+    raw = cdr.RawJointState()(_stamp(), _values(4), _values(4), _values(4))
     for cut in (0, 3, 11, 20, len(raw) - 1):  # cut payloads are refused, never raised past the reader
         assert _outcome(read, raw[:cut]) == "refused"
     negative = raw[:4] + (-5).to_bytes(4, "little", signed=True) + raw[8:]
@@ -122,7 +122,7 @@ def test_a_joint_state_is_read_from_its_bytes_as_from_the_message():
 def test_a_float64_array_is_read_from_its_bytes_as_unpack_reads_the_message(layout):
     from std_msgs.msg import MultiArrayDimension
 
-    read = convert.ArrayReader(layout)
+    read = cdr.ArrayReader(layout)
     packer = convert.Packer(layout)
     cases = []
     for k in range(30):
@@ -141,21 +141,21 @@ def test_a_float64_array_is_read_from_its_bytes_as_unpack_reads_the_message(layo
     for raw in cases:
         want = _outcome(lambda r: convert.unpack(layout, deserialize_message(r, Float64MultiArray)), raw)
         assert _outcome(read, raw) == want
-    good = convert.RawPacker(layout)(np.zeros(layout.size))
+    good = cdr.RawPacker(layout)(np.zeros(layout.size))
     for cut in (0, 3, 10, len(good) - 1):
         assert _outcome(read, good[:cut]) == "refused"
 
 
 def test_the_readers_own_rules_by_example():
     """What both paths share (joint order by name, the layout rules), held to fixed answers."""
-    read = convert.JointStateReader()
+    read = cdr.JointStateReader()
     m = convert.joint_state(Time(sec=3, nanosec=5), np.zeros(4), np.zeros(4), np.zeros(4))
     m.name = ["x", *reversed(JOINT_NAMES)]
     m.position, m.velocity, m.effort = [9.0, 4.0, 3.0, 2.0, 1.0], [0.0] * 5, [7.0] * 3
     stamp, q, qd, effort = read(bytes(serialize_message(m)))
     assert stamp == 3_000_000_005 and q.tolist() == [1.0, 2.0, 3.0, 4.0] and qd.tolist() == [0.0] * 4
     assert np.isnan(effort).all()  # fewer efforts than names: not known
-    cmd = convert.ArrayReader(COMMAND_LAYOUT)
+    cmd = cdr.ArrayReader(COMMAND_LAYOUT)
     msg = convert.pack(COMMAND_LAYOUT, [1.0, 2.0, 3.0, 4.0])
     assert cmd(bytes(serialize_message(msg))).tolist() == [1.0, 2.0, 3.0, 4.0]
     msg.layout.data_offset = 1

@@ -50,7 +50,8 @@ from par4_control.gain_check import validate
 from par4_control.nodes.parameters import declare_from_config
 from par4_control.reference import JointReference, Reentry
 from par4_msgs_py.aux_thread import AuxThread
-from par4_msgs_py.convert import JointStateReader, LayoutError, RawPacker, cdr_stamp, trajectory_from_cdr
+from par4_msgs_py.cdr import JointStateReader, LayoutError, RawPacker, cdr_stamp
+from par4_msgs_py.convert import trajectory_from_cdr
 from par4_msgs_py.runtime import publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
 from par4_msgs_py.throttle import LogThrottle
@@ -102,11 +103,11 @@ class ControllerNode(Node):
 
         self.cmd_pub = publisher(self, "torque_command")
         self.state_pub = publisher(self, "controller_state")
-        # Published as CDR bytes filled in place (convert.RawPacker): rclpy converts no message.
+        # Published as CDR bytes filled in place (cdr.RawPacker): rclpy converts no message.
         self.pack_cmd, self.pack_state = RawPacker(COMMAND_LAYOUT), RawPacker(CONTROLLER_STATE_LAYOUT)
         self.rows = np.zeros(CONTROLLER_STATE_LAYOUT.shape)  # refilled each tick
         self.diag_pub = publisher(self, "diagnostics")
-        # Taken raw and read straight into arrays (convert.JointStateReader): no message object.
+        # Taken raw and read straight into arrays (cdr.JointStateReader): no message object.
         self.state_sub = subscription(self, "joint_states", self.on_state, raw=True, qos=LATEST)
         self.read_state = JointStateReader()
         subscription(self, "drive_enabled", self.on_drive_enabled)

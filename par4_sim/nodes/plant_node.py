@@ -57,7 +57,8 @@ from std_srvs.srv import SetBool, Trigger
 from par4_control.config import ConfigError
 from par4_control.nodes.parameters import declare_from_config
 from par4_msgs_py import wiring
-from par4_msgs_py.convert import ArrayReader, LayoutError, RawJointState, RawPose, raw_clock, unpack
+from par4_msgs_py.cdr import ArrayReader, LayoutError, RawJointState, RawPose, raw_clock
+from par4_msgs_py.convert import unpack
 from par4_msgs_py.runtime import publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
 from par4_msgs_py.throttle import LogThrottle
@@ -116,7 +117,7 @@ class PlantNode(Node):
         self.log_due = LogThrottle(1.0).due  # the loop's warnings, at most one a second each (throttle.py)
         self.diag_pub = publisher(self, "diagnostics")
         self.enabled_pub = publisher(self, "drive_enabled")
-        # Taken raw and read straight into an array (convert.ArrayReader): no message object.
+        # Taken raw and read straight into an array (cdr.ArrayReader): no message object.
         self.cmd_sub = subscription(self, "torque_command", self.on_command, raw=True)
         self.read_cmd = ArrayReader(COMMAND_LAYOUT)
         subscription(self, "fault_state", self.on_fault)
@@ -395,7 +396,7 @@ class PlantNode(Node):
         """State for the current tick; in lockstep, the clock first, and then wait for its command."""
         self.apply_faults()
         stamp = self.stamp()
-        # CDR bytes filled in place (convert.RawJointState ...): rclpy converts no message.
+        # CDR bytes filled in place (cdr.RawJointState ...): rclpy converts no message.
         if self.mode == "lockstep":
             self.clock_pub.publish(raw_clock(stamp))
         s = self.plant.state()
