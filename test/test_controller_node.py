@@ -300,3 +300,14 @@ def test_hostile_joint_states_are_refused_and_the_node_keeps_running(controller)
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+def test_the_control_loop_never_calls_a_service_itself():
+    """The enable request asks the ROS graph and takes locks the auxiliary thread holds: the
+    loop's tick only triggers the auxiliary thread (ask_enable), which calls the service."""
+    import inspect
+
+    from par4_control.nodes import controller_node
+
+    tick = inspect.getsource(controller_node.ControllerNode.tick)
+    assert "ask_enable(" in tick and "request_enable(" not in tick and "call_async" not in tick

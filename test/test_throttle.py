@@ -25,3 +25,4 @@ def test_the_loop_nodes_never_hand_a_suppressed_warning_to_rclpy():
     is built before it: a controller waiting for its plan paid that every tick."""
     for module in (controller_node, plant_node):
         assert "throttle_duration_sec" not in inspect.getsource(module), module.__name__
+

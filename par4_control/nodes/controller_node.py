@@ -154,6 +154,9 @@ class ControllerNode(Node):
         # The first enable goes through the bridge's `start` service, which never releases a latch
         # (an operator's e-stop before it, a trip): that is the operator's `enable` alone.
         self.enable_client = self.aux.node.create_client(Trigger, SERVICES["start"].relative)
+        self._enable_wanted: bool | None = None  # the loop's ask (True: the first), taken on the aux thread
+        self._enable_asked_at = -np.inf
+        self._enable_trigger = self.aux.node.create_guard_condition(self._on_enable_wanted)
 
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.lockstep:
@@ -338,10 +341,10 @@ class ControllerNode(Node):
         if stale is None:  # ready: a plan and a fresh state; ask for enable once it is steady
             self.active_ticks += 1
             if self._enable_future is None and bool(p["auto_enable"]) and self.active_ticks >= ENABLE_AFTER_TICKS:
-                self.request_enable(first=True)
+                self.ask_enable(first=True)
             elif self._retry_enable and bool(p["auto_enable"]) and time.monotonic() - self._refused_at >= ENABLE_RETRY:
                 self._retry_enable = False  # asked again while still steadily active
-                self.request_enable()
+                self.ask_enable(first=False)
             if self.drive_enabled is False:
                 stale, key = "drives disabled (torque off, brakes on)", "drive_disabled"
         else:
@@ -391,10 +394,27 @@ class ControllerNode(Node):
             if self.log_due("deadline"):
                 self.get_logger().warning(f"tick took {spent * 1e3:.1f} ms (> one period)")
 
+    def ask_enable(self, first: bool) -> None:
+        """Loop thread: have the auxiliary thread ask the bridge (request_enable). A service call
+        asks the ROS graph (is the server there?) and takes locks the auxiliary thread holds: once
+        a loop tick was seen stalled 345 ms at the enable. Here the loop only triggers a guard
+        condition, at most every 50 ms while nothing was sent."""
+        now = time.monotonic()
+        if self._enable_wanted is None and now - self._enable_asked_at >= 0.05:
+            self._enable_wanted, self._enable_asked_at = first, now
+            self._enable_trigger.trigger()
+
+    def _on_enable_wanted(self) -> None:
+        """Aux thread: the loop asked for an enable (ask_enable)."""
+        first, self._enable_wanted = self._enable_wanted, None
+        if first is not None:
+            self.request_enable(first=first)
+
     def request_enable(self, first: bool = False) -> None:
-        """Once, when first steadily active: ask the bridge to enable (asked again ENABLE_RETRY after
-        each refusal, while still steadily active). `first`: only if nothing was asked yet; the
-        loop and the diagnostics (auxiliary thread) both ask so, and only one request goes out."""
+        """Aux thread. Once, when first steadily active: ask the bridge to enable (asked again
+        ENABLE_RETRY after each refusal, while still steadily active). `first`: only if nothing was
+        asked yet; the loop (through ask_enable) and the diagnostics both ask so, and only one
+        request goes out."""
         with self._enable_lock:
             if first and self._enable_future is not None:
                 return
