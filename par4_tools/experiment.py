@@ -33,11 +33,11 @@ MAX_DOMAIN_ID = 101
 # 113 s (1.26x, bench/bench_experiment.py --duration 10 --jobs 1,2, README benchmarks).
 DEFAULT_JOBS = max(1, os.cpu_count() or 1)
 # The lockstep runs' layout: the plant, the controller, the fault injector and the IK service in one
-# process. The same bags (test_compose); over one 40 s run 12.3 CPU s in all against 14.6 with only
-# the plant and the controller composed, and 9.0 against 9.9 s wall (README benchmarks): two fewer
-# interpreters to start, and the fault injector's /clock delivered in-process. Only for simulation:
-# in real time the bridge keeps a process of its own, so a stalled controller never stalls the
-# watchdog that guards against it.
+# process. The same bags (test_compose); over one 40 s run 12.1 CPU s in all against 13.8 with only
+# the plant and the controller composed, and 9.0 against 9.5 s wall (bench/bench_run_cpu.py, README
+# benchmarks): two fewer interpreters to start, and the fault injector's /clock delivered
+# in-process. Only for simulation: in real time the bridge keeps a process of its own, so a
+# stalled controller never stalls the watchdog that guards against it.
 LOCKSTEP_COMPOSE = ("plant", "controller", "fault_injector", "ik_service")
 _SAY = threading.Lock()
 

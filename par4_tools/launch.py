@@ -193,7 +193,7 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None,
         ranks = sorted({_stop_rank(p, cfg.mode == "realtime") for p in procs})
         for rank in ranks:
             group = [p for p in procs if _stop_rank(p, cfg.mode == "realtime") == rank]
-            for p, rc in zip(group, stop_together(group), strict=False):
+            for p, rc in zip(group, stop_together(group), strict=True):
                 if (code in (0, RECORDING_INCOMPLETE) and not _sigint_ok(rc) and p is not lost
                         and p.spec.executable != "trajectory_generator"):
                     print(f"[par4 launch] {p.spec.executable} stopped with {rc}:\n{tail(p.log)}", file=sys.stderr)

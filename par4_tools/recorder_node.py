@@ -291,7 +291,7 @@ class Recorder(Node):
                 return clock_ns(data)  # a leading builtin_interfaces/Time, the same CDR as a Clock
             if source == "row0":
                 return int(round(first_of_float64_array(data, self._store) * 1e9))
-        except (struct.error, IndexError, ValueError, TypeError, SerdeError):
+        except (struct.error, IndexError, ValueError, TypeError, OverflowError, SerdeError):
             return None  # malformed: fall back on the clock (the sample is recorded all the same)
         return None
 
