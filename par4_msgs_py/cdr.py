@@ -60,7 +60,7 @@ class _CdrTemplate:
 class _Raw:
     """Fills a fixed-layout payload and returns its bytes, which rclpy's publish takes as they are
     (publish_raw): no message object is converted and serialised per publication. The bytes are
-    rclpy's own for the same message, padding zeroed (test_convert)."""
+    rclpy's own for the same message, padding zeroed (test_raw_messages)."""
 
     __slots__ = ("buf", "stamp_at", "at")
 
@@ -121,12 +121,10 @@ class RawPacker(_Raw):
         self.layout = layout
         t = _CdrTemplate()
         t.u32(len(layout.dims))
-        stride = layout.size
-        for label, size in layout.dims:
+        for label, size, stride in layout.dimensions:
             t.string(label)
             t.u32(size)
             t.u32(stride)
-            stride //= size
         t.u32(0)  # data_offset
         super().__init__(t, None, [t.doubles(layout.size)])
 
@@ -282,10 +280,6 @@ def check_dims(layout: Layout, got: list[tuple[str, int, int]], data_offset: int
         raise LayoutError(f"data_offset must be 0, got {data_offset}")
     if not got:
         return
-    stride = layout.size
-    expected = []
-    for label, size in layout.dims:
-        expected.append((label, size, stride))
-        stride //= size
+    expected = list(layout.dimensions)
     if got != expected:
         raise LayoutError(f"layout {got} does not match {expected} (label, size, stride)")

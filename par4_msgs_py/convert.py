@@ -38,10 +38,8 @@ def pack(layout: Layout, values: np.ndarray | Sequence[float]) -> Float64MultiAr
     if arr.size != layout.size:
         raise LayoutError(f"expected {layout.size} values for layout {layout.dims}, got {arr.size}")
     msg = Float64MultiArray()
-    stride = layout.size
-    for label, size in layout.dims:
+    for label, size, stride in layout.dimensions:
         msg.layout.dim.append(MultiArrayDimension(label=label, size=size, stride=stride))
-        stride //= size
     msg.data = arr.reshape(-1).tolist()
     return msg
 

@@ -104,6 +104,16 @@ class Layout:
             n *= s
         return n
 
+    @property
+    def dimensions(self) -> tuple[tuple[str, int, int], ...]:
+        """(label, size, stride) per dimension, outermost first, row-major: what a
+        std_msgs/MultiArrayDimension of this layout carries."""
+        out, stride = [], self.size
+        for label, size in self.dims:
+            out.append((label, size, stride))
+            stride //= size
+        return tuple(out)
+
 
 @dataclass(frozen=True)
 class Topic:

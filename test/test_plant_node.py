@@ -275,7 +275,11 @@ def test_estop_bad_layouts_saturation_and_soft_limits(probe, ros_env):
         offset = pack(COMMAND_LAYOUT, [0.1, 0.1, 0.1, 0.1])
         offset.layout.data_offset = 2
         probe.cmd.publish(offset)
-        assert probe.spin_until(lambda: diag_int(probe, "rejected") >= 2)
+        # Bytes that are no Float64MultiArray at all (the bridge takes its commands raw): refused
+        # and counted as well, and the node lives.
+        probe.cmd.publish(b"\x00\x01\x00\x00\x07")
+        probe.cmd.publish(b"\x00\x01\x00\x00" + b"\xff" * 40)
+        assert probe.spin_until(lambda: diag_int(probe, "rejected") >= 4)
         # A huge command is clipped at the drive's range, and counted.
         probe.answer = [1e6, 0.0, 0.0, 0.0]
         assert probe.spin_until(lambda: diag_int(probe, "saturated_ticks") >= 1), probe.plant_diag()  # until the limit

@@ -396,8 +396,8 @@ class ControllerNode(Node):
 
     def ask_enable(self, first: bool) -> None:
         """Loop thread: have the auxiliary thread ask the bridge (request_enable). A service call
-        asks the ROS graph (is the server there?) and takes locks the auxiliary thread holds: once
-        a loop tick was seen stalled 345 ms at the enable. Here the loop only triggers a guard
+        asks the ROS graph (is the server there?) under the enable lock the auxiliary thread's
+        diagnostics also take: not work for a real-time tick. Here the loop only triggers a guard
         condition, at most every 50 ms while nothing was sent."""
         now = time.monotonic()
         if self._enable_wanted is None and now - self._enable_asked_at >= 0.05:

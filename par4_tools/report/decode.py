@@ -105,8 +105,6 @@ def _platform_pose(d: Decoded, m: bag.RawMessage, msg) -> None:
     d.pose.append(msg if isinstance(msg, tuple) else (msg.pose.position.x, msg.pose.position.y))
 
 
-
-
 def _task_reference(d: Decoded, m: bag.RawMessage, msg) -> None:
     d.task = msg
     if msg.points:

@@ -8,6 +8,7 @@ import struct
 
 import numpy as np
 
+from par4_msgs_py.cdr import RawPacker, RawPose
 from par4_msgs_py.wiring import BASE_FRAME, CONTROLLER_STATE_LAYOUT, TOPICS
 
 from .. import bag
@@ -16,13 +17,13 @@ TOPIC = {k: t.name for k, t in TOPICS.items()}
 
 
 class _Fixed:
-    """A recorded payload laid out exactly as the one our nodes send (the bag holds it canonical:
-    padding zeroed), read at fixed offsets; anything else goes through the typestore. The
-    structure bytes (everything but the stamp and the doubles) are compared whole."""
+    """A recorded payload laid out exactly as the one our nodes send (their own template,
+    par4_msgs_py.cdr; the bag holds it canonical: padding zeroed), read at fixed offsets; anything
+    else goes through the typestore. The structure bytes (everything but the stamp and the
+    doubles) are compared whole."""
 
-    def __init__(self, msgtype: str, msg: object, doubles: int, skip_stamp: bool) -> None:
-        self.template = bag.serialize(msg, msgtype)
-        self.at = len(self.template) - 8 * doubles  # the trailing run of doubles
+    def __init__(self, raw: RawPacker | RawPose, skip_stamp: bool) -> None:
+        self.template, (self.at,) = bytes(raw.buf), raw.at  # one run of doubles, at the end
         self.start = 12 if skip_stamp else 4
 
     def matches(self, data: bytes) -> bool:
@@ -30,26 +31,7 @@ class _Fixed:
         return len(data) == len(tpl) and data[:2] == tpl[:2] and data[self.start:self.at] == tpl[self.start:self.at]
 
 
-def _templates() -> tuple[_Fixed, _Fixed]:
-    store = bag.typestore()
-    ns = "std_msgs/msg/"
-    size, stride, dims = CONTROLLER_STATE_LAYOUT.size, CONTROLLER_STATE_LAYOUT.size, []
-    for label, n in CONTROLLER_STATE_LAYOUT.dims:
-        dims.append(store.types[ns + "MultiArrayDimension"](label=label, size=n, stride=stride))
-        stride //= n
-    layout = store.types[ns + "MultiArrayLayout"](dim=dims, data_offset=0)
-    cs = store.types[ns + "Float64MultiArray"](layout=layout, data=np.zeros(size))
-    g = "geometry_msgs/msg/"
-    header = store.types[ns + "Header"](stamp=store.types["builtin_interfaces/msg/Time"](sec=0, nanosec=0),
-                                        frame_id=BASE_FRAME)
-    pose = store.types[g + "PoseStamped"](header=header, pose=store.types[g + "Pose"](
-        position=store.types[g + "Point"](x=0.0, y=0.0, z=0.0),
-        orientation=store.types[g + "Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)))
-    return (_Fixed("std_msgs/msg/Float64MultiArray", cs, size, skip_stamp=False),
-            _Fixed("geometry_msgs/msg/PoseStamped", pose, 7, skip_stamp=True))
-
-
-_CS, _POSE = _templates()
+_CS, _POSE = _Fixed(RawPacker(CONTROLLER_STATE_LAYOUT), skip_stamp=False), _Fixed(RawPose(BASE_FRAME), skip_stamp=True)
 
 
 def read_fixed(m: bag.RawMessage):
