@@ -8,7 +8,10 @@ Prints figures, asserts nothing.
   round trip it replaces, for a joint state and a controller state;
 - a joint state and a command as the loop nodes publish them: filled from a template
   (par4_msgs_py.cdr) against built as a message object and serialised by rclpy;
-- a suppressed throttled warning: rclpy's throttle_duration_sec against LogThrottle.
+- a suppressed throttled warning: rclpy's throttle_duration_sec against LogThrottle;
+- /clock for N nodes on sim time in one process (composition): rclpy's TimeSource per node
+  against par4's one shared raw reader (runtime.share_sim_clock), per tick published and taken
+  by the EventsExecutor, the publish included, in fresh contexts one after the other.
 """
 
 from __future__ import annotations
@@ -70,7 +73,51 @@ def main() -> int:
     print(f"suppressed throttled warning: rclpy {a:.1f} us, LogThrottle {b:.2f} us")
     node.destroy_node()
     rclpy.try_shutdown()
+    for nodes in (1, 2, 3):
+        own, shared = clock_cost(nodes, False, n // 2), clock_cost(nodes, True, n // 2)
+        print(f"/clock for {nodes} node(s) on sim time: a TimeSource each {own:.1f} us, one shared raw reader "
+              f"{shared:.1f} us a tick ({own / shared:.1f}x; CPU time, the publish included)")
     return 0
+
+
+def clock_cost(count: int, share: bool, ticks: int) -> float:
+    """CPU us per /clock tick: published raw, then every node's clock set through the executor."""
+    import rclpy
+    from rclpy.experimental import EventsExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rosgraph_msgs.msg import Clock
+
+    from par4_msgs_py import runtime
+
+    rclpy.init()
+    try:
+        nodes = [Node(f"bench_clock{i}", parameter_overrides=[Parameter("use_sim_time", value=True)])
+                 for i in range(count)]
+        source = Node("bench_clock_source")
+        if share:
+            runtime.share_sim_clock(nodes)
+        readers = sum(sub.topic_name == "/clock" for node in nodes for sub in node.subscriptions)
+        executor = EventsExecutor()
+        for node in (*nodes, source):
+            executor.add_node(node)
+        pub = source.create_publisher(Clock, "/clock", 10)
+        for _ in range(40):  # discovery between the process's own endpoints
+            executor.spin_once(timeout_sec=0.02)
+        t0 = time.thread_time()
+        for k in range(1, ticks + 1):
+            pub.publish(cdr.raw_clock(Time(sec=k, nanosec=0)))
+            for _ in range(readers):
+                executor.spin_once(timeout_sec=0.01)
+        spent = (time.thread_time() - t0) / ticks * 1e6
+        if any(node.get_clock().now().nanoseconds != ticks * 1_000_000_000 for node in nodes):
+            raise SystemExit("bench_cdr: a clock did not follow /clock")
+        executor.shutdown()
+        for node in (*nodes, source):
+            node.destroy_node()
+        return spent
+    finally:
+        rclpy.try_shutdown()
 
 
 if __name__ == "__main__":

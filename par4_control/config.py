@@ -7,6 +7,7 @@ nodes, so there is one source of truth for every number.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -16,11 +17,34 @@ import yaml
 from par4_msgs_py.errors import ConfigError
 
 __all__ = ["CONFIG_DIR", "DEFAULT_PARAMS_FILE", "WILDCARD", "ConfigError", "find_params_file", "flatten",
-           "load_node_params", "params_paths", "ParamsFiles", "subtree", "drive_resolution", "sample_time"]
+           "load_node_params", "params_paths", "ParamsFiles", "read_yaml", "subtree", "drive_resolution",
+           "sample_time"]
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 DEFAULT_PARAMS_FILE = CONFIG_DIR / "par4.yaml"
 WILDCARD = "/**"
+
+
+# libyaml's parser where the wheel has it (10x the pure-Python one: 1.8 against 19 ms for par4.yaml);
+# the constructor and resolver are the same SafeLoader's, so the values are the same.
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_READ: dict[Path, tuple[str, Any]] = {}
+
+
+def read_yaml(path: str | Path) -> Any:
+    """A YAML file's document (safe types only), parsed once per process while its text is the same:
+    every node of a composed process, and each of a node's own checks, reads par4.yaml and the
+    schema, which cost 0.1 s a node to parse. Judged by the text, not the mtime (whose clock ticks
+    in milliseconds). The caller gets its own copy to change. Raises OSError and yaml.YAMLError as
+    reading and parsing do."""
+    path = Path(path)
+    text = path.read_text()
+    key = path.resolve()
+    hit = _READ.get(key)
+    if hit is None or hit[0] != text:
+        hit = (text, yaml.load(text, Loader=_LOADER))  # noqa: S506 - a safe loader
+        _READ[key] = hit
+    return copy.deepcopy(hit[1])
 
 
 def flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -68,7 +92,7 @@ def load_node_params(node_name: str, path: ParamsFiles = None) -> dict[str, Any]
     docs = []
     for p in params_paths(path):
         try:
-            docs.append((p, yaml.safe_load(p.read_text()) or {}))
+            docs.append((p, read_yaml(p) or {}))
         except (OSError, yaml.YAMLError) as exc:
             raise ConfigError(f"{p}: {exc}") from exc
     params: dict[str, Any] = {}

@@ -21,7 +21,7 @@ import yaml
 
 from par4_msgs_py import wiring
 
-from .config import WILDCARD, ConfigError, find_params_file, flatten, load_node_params
+from .config import WILDCARD, ConfigError, find_params_file, flatten, load_node_params, read_yaml
 
 SCHEMA_NAME = "parameter_schema.yaml"
 SCALAR_TYPES = ("bool", "integer", "double", "string")
@@ -246,7 +246,7 @@ def load(path: str | Path | None = None, params_file: str | Path | None = None) 
     """Read and check the schema; derived bounds are computed from `params_file` (par4.yaml)."""
     path = Path(path) if path else find_schema_file()
     try:
-        doc = yaml.safe_load(path.read_text()) or {}
+        doc = read_yaml(path) or {}
     except (OSError, yaml.YAMLError) as exc:
         raise SchemaError(f"{path}: {exc}") from exc
     raw_derived = doc.pop("derived", {}) or {}
@@ -322,7 +322,7 @@ def config_problems(schema: Schema | None = None, params_file: str | Path | None
     outside their own spec. Empty when they agree."""
     schema = schema or load(params_file=params_file)
     path = Path(params_file) if params_file else find_params_file()
-    doc = yaml.safe_load(path.read_text()) or {}
+    doc = read_yaml(path) or {}
     problems = []
     for section in sorted(set(doc) | set(schema.sections)):
         own = _own(doc, section)
@@ -347,7 +347,7 @@ def markdown_table(schema: Schema | None = None, params_file: str | Path | None 
     """The README's parameter tables, one per section, with par4.yaml's defaults."""
     schema = schema or load(params_file=params_file)
     path = Path(params_file) if params_file else find_params_file()
-    doc = yaml.safe_load(path.read_text()) or {}
+    doc = read_yaml(path) or {}
     lines = []
     for section, specs in schema.sections.items():
         own = _own(doc, section)

@@ -10,19 +10,23 @@ import gc
 import os
 import signal
 import sys
+import time
 from collections.abc import Callable, Iterator, Mapping, MutableMapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
 import rclpy
+from rclpy.clock_type import ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
+from rclpy.time import Time
 
+from .cdr import LayoutError, cdr_stamp
 from .convert import msg_class, qos_profile
 from .errors import ConfigError
-from .wiring import TOPICS, QoS
+from .wiring import CLOCK_READER, TOPICS, QoS
 
 
 def publisher(node: Node, key: str):
@@ -66,6 +70,46 @@ def _events_ready(nodes: Sequence[Node]) -> bool:
     """Every message-info callback of these nodes adapted for the EventsExecutor."""
     return all(sub._callback_type is not Subscription.CallbackType.WithMessageInfo
                or isinstance(sub.callback, _InfoCallback) for n in nodes for sub in n.subscriptions)
+
+
+def share_sim_clock(nodes: Sequence[Node]) -> Subscription | None:
+    """One reader of /clock for every node of this process on sim time, taken raw.
+
+    rclpy gives each node on sim time a TimeSource with a /clock subscription of its own, which
+    turns every tick into a Clock message object, a Time and an override per node: in a lockstep
+    graph composed into one process, one Python callback per node per period (bench/bench_cdr.py
+    prints what one costs either way). Here one raw subscription (the TimeSource's QoS: best
+    effort, depth 1; remapped as any node's /clock is) reads the stamp from the bytes and sets
+    every such node's clock, as TimeSource.clock_callback does, and the nodes' own /clock
+    subscriptions are removed. The TimeSources stay: `use_sim_time` still switches each node's
+    clock, and a TimeSource turned on later subscribes again by itself. A stamp that is not a
+    time (cut bytes, a negative time) is ignored; from a negative one rclpy's own callback raises
+    ValueError out of the executor, which ends the process. Returns the subscription (None: no
+    node on sim time, or an rclpy whose TimeSource does not look as this expects, which then
+    keeps its own readers)."""
+    sources = [(n, getattr(n, "_time_source", None)) for n in nodes]
+    sources = [(n, ts) for n, ts in sources
+               if ts is not None and ts.ros_time_is_active and getattr(ts, "_clock_sub", None) is not None
+               and isinstance(getattr(ts, "_associated_clocks", None), set)]
+    if not sources:
+        return None
+
+    def on_clock(raw: bytes) -> None:
+        try:
+            t = Time(nanoseconds=cdr_stamp(raw), clock_type=ClockType.ROS_TIME)
+        except LayoutError:
+            return
+        for _, ts in sources:
+            ts._last_time_set = t  # what TimeSource.attach_clock gives a clock attached later
+            for clock in ts._associated_clocks:
+                clock.set_ros_time_override(t)
+
+    t = TOPICS["clock"]
+    sub = sources[0][0].create_subscription(msg_class(t), t.relative, on_clock, qos_profile(CLOCK_READER), raw=True)
+    for node, ts in sources:
+        node.destroy_subscription(ts._clock_sub)
+        ts._clock_sub = None
+    return sub
 
 
 FASTDDS_PROFILE = Path(__file__).with_name("fastdds_profile.xml")
@@ -200,6 +244,7 @@ def _spin(factories: Sequence[Callable[[], Node]] | Callable[[], Node], stop: li
     try:
         for factory in factories:
             nodes.append(factory())
+        share_sim_clock(nodes)
         # Start-up objects never die: move them out of the collector's view, and collect young
         # objects less often, so a 200 Hz loop is not paused by full collections of them.
         gc.freeze()
@@ -213,7 +258,15 @@ def _spin(factories: Sequence[Callable[[], Node]] | Callable[[], Node], stop: li
         if own_loop is not None:
             own_loop(executor, lambda: bool(stop) or not rclpy.ok())
         else:
-            while not stop and rclpy.ok():
+            # The context is asked at most every 10 ms, not after every callback: rclpy.ok() takes a
+            # lock and two calls into rcl, 3 % of a composed lockstep loop's CPU.
+            ok, asked = nodes[0].context.ok, -1.0
+            while not stop:
+                now = time.monotonic()
+                if now - asked >= 0.01:
+                    if not ok():
+                        break
+                    asked = now
                 executor.spin_once(timeout_sec=0.1)
         if stop:
             why = f"signal {signal.Signals(stop[0]).name}"

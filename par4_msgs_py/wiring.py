@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from functools import cached_property
 
 PACKAGE = "par4"
 # Names: `name` below is the default cell's absolute name (/par4/joint_states: what tools, bags and
@@ -80,6 +81,9 @@ LATCHED = QoS(reliable=True, transient_local=True, depth=1)
 # get every pending one: keep the scenario's whole schedule.
 SCHEDULE = QoS(reliable=True, transient_local=True, depth=100)
 CLOCK = QoS(reliable=True, transient_local=False, depth=1000)  # as deep as a stream: the bag holds every tick
+# A node's own clock reader (rclpy's TimeSource, and par4's shared one, runtime.share_sim_clock):
+# only the newest time matters.
+CLOCK_READER = QoS(reliable=False, transient_local=False, depth=1)
 # The controller's reader of joint states: the newest sample only, so a stall is followed by one
 # answer to the present, never by a burst through a backlog (reliable: lockstep answers every state).
 LATEST = QoS(reliable=True, transient_local=False, depth=1)
@@ -93,18 +97,18 @@ class Layout:
     # Names of the rows of the outermost dimension, when they are signals rather than an index.
     rows: tuple[str, ...] = ()
 
-    @property
+    @cached_property  # asked on every message of the 200 Hz loop
     def shape(self) -> tuple[int, ...]:
         return tuple(size for _, size in self.dims)
 
-    @property
+    @cached_property
     def size(self) -> int:
         n = 1
         for s in self.shape:
             n *= s
         return n
 
-    @property
+    @cached_property
     def dimensions(self) -> tuple[tuple[str, int, int], ...]:
         """(label, size, stride) per dimension, outermost first, row-major: what a
         std_msgs/MultiArrayDimension of this layout carries."""

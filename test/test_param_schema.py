@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from par4_control import param_schema as ps
-from par4_control.config import DEFAULT_PARAMS_FILE, load_node_params
+from par4_control.config import DEFAULT_PARAMS_FILE, ConfigError, load_node_params
 from par4_control.controllers import Gains
 from par4_control.gain_check import validate
 from par4_msgs_py.wiring import CONTROLLER_TYPES as TYPES
@@ -201,3 +201,21 @@ def test_gain_check_refusals_say_what_the_parameter_is():
 def test_readme_parameter_table_is_the_generated_one():
     assert ps.markdown_table(SCHEMA) in README.read_text(), \
         "README parameter table is stale: run tools/update_readme.py"
+
+
+def test_a_parameter_file_is_read_again_when_its_text_changes_and_each_reader_gets_its_own_copy(tmp_path):
+    """read_yaml parses a file once per process; a rewrite of the same size within the same mtime
+    tick (a test, an operator's overlay) is still seen, and one reader's change never reaches the next."""
+    from par4_control.config import read_yaml
+
+    f = tmp_path / "p.yaml"
+    f.write_text("plant:\n  ros__parameters:\n    a: 1\n")
+    first = read_yaml(f)
+    assert first == {"plant": {"ros__parameters": {"a": 1}}}
+    first["plant"]["ros__parameters"]["a"] = 99
+    assert read_yaml(f)["plant"]["ros__parameters"]["a"] == 1
+    f.write_text("plant:\n  ros__parameters:\n    a: 2\n")  # same size, likely the same mtime
+    assert load_node_params("plant", f) == {"a": 2}
+    f.write_text("plant: [\n")
+    with pytest.raises(ConfigError):
+        load_node_params("plant", f)

@@ -176,3 +176,58 @@ def test_a_stop_group_is_signalled_together_before_any_is_waited_for():
     procs = [SimpleNamespace(popen=Popen(n)) for n in ("a", "b", "c")]
     assert stop_together(procs) == [0, 0, 0]
     assert calls == ["signal a", "signal b", "signal c", "wait a", "wait b", "wait c"]
+
+
+def test_nodes_on_sim_time_share_one_raw_clock_reader_that_survives_garbage():
+    """share_sim_clock: a process's nodes on sim time read /clock through one raw subscription
+    (rclpy gives each its own and turns every tick into objects); every node's clock follows it,
+    a node on wall time is left alone, and bytes that are no time are ignored, not raised."""
+    import time
+
+    import rclpy
+    from builtin_interfaces.msg import Time
+    from rclpy.parameter import Parameter
+    from rosgraph_msgs.msg import Clock
+
+    from par4_msgs_py.cdr import raw_clock
+    from par4_msgs_py.wiring import TOPICS
+
+    rclpy.init()
+    try:
+        sim = [Node(f"sim_probe{i}", parameter_overrides=[Parameter("use_sim_time", value=True)]) for i in range(3)]
+        wall = Node("wall_probe")
+        probe = Node("clock_publisher")
+        nodes = [*sim, wall]
+
+        def clock_subs() -> int:
+            return sum(s.topic_name == "/clock" for n in nodes for s in n.subscriptions)
+
+        assert clock_subs() == 3  # rclpy's own: one per node on sim time
+        assert runtime.share_sim_clock(nodes) is not None
+        assert clock_subs() == 1
+        assert runtime.share_sim_clock([wall]) is None  # nothing on sim time: nothing to share
+        executor = runtime.make_executor(nodes)
+        for n in (*nodes, probe):
+            executor.add_node(n)
+        pub = probe.create_publisher(Clock, TOPICS["clock"].relative, 10)
+        # cut bytes, and a negative time (rclpy's own reader raises ValueError out of the spin)
+        negative = b"\x00\x01\x00\x00" + (-5).to_bytes(4, "little", signed=True) + bytes(4)
+        garbage = [b"", b"\x00\x01\x00\x00\x01", bytes(raw_clock(Time(sec=0, nanosec=5)))[:8], negative]
+        deadline = time.monotonic() + 10
+        k = 0
+        while time.monotonic() < deadline:
+            k += 1
+            for g in garbage:
+                pub.publish(g)
+            pub.publish(raw_clock(Time(sec=100 + k, nanosec=250_000_000)))
+            executor.spin_once(timeout_sec=0.05)
+            if all(n.get_clock().now().nanoseconds >= 101_250_000_000 for n in sim):
+                break
+        assert all(n.get_clock().now().nanoseconds >= 101_250_000_000 for n in sim)
+        assert all(n.get_clock().now().nanoseconds % 1_000_000_000 == 250_000_000 for n in sim)
+        assert wall.get_clock().now().nanoseconds > 1_000_000_000 * 1_000_000_000  # still wall time
+        executor.shutdown()
+        for n in (*nodes, probe):
+            n.destroy_node()
+    finally:
+        rclpy.try_shutdown()

@@ -230,9 +230,9 @@ class ControllerNode(Node):
             return
         try:
             stamp_ns, q, qd, effort = self.read_state(raw)
-            if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+            if not (np.isfinite(q).all() and np.isfinite(qd).all()):  # methods: np.all's wrapper costs 3x
                 raise LayoutError("non-finite position or velocity")
-            if not np.all(np.isfinite(effort)):
+            if not np.isfinite(effort).all():
                 raise LayoutError("non-finite or missing effort (the drives' applied torque)")
         except LayoutError as exc:
             self.counts["bad_state"] += 1
@@ -376,7 +376,7 @@ class ControllerNode(Node):
         else:
             q_d, qd_d, qdd_d = reference.sample(now - self.ref_offset)
         outside = (q_d < self.q_min) | (q_d > self.q_max)
-        if np.any(outside):  # a reference beyond the joint limits is held at them
+        if outside.any():  # a reference beyond the joint limits is held at them
             self.counts["reference_clamped"] += 1
             q_d = np.clip(q_d, self.q_min, self.q_max)
             qd_d, qdd_d = np.where(outside, 0.0, qd_d), np.where(outside, 0.0, qdd_d)
@@ -389,7 +389,7 @@ class ControllerNode(Node):
         spent = time.perf_counter() - wall
         self.compute_us.append(spent * 1e6)
         self.compute_cpu_us.append((time.thread_time() - cpu) * 1e6)
-        if spent > self.sample_time:
+        if spent > self.sample_time and not self.lockstep:  # lockstep has no deadline: the plant waits
             self.counts["deadline_miss"] += 1
             if self.log_due("deadline"):
                 self.get_logger().warning(f"tick took {spent * 1e3:.1f} ms (> one period)")

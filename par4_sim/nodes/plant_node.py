@@ -45,12 +45,12 @@ import time
 from collections import deque
 
 import numpy as np
+from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
-from rclpy.time import Time
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool, Trigger
 
@@ -179,8 +179,9 @@ class PlantNode(Node):
             return self.plant.t
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def stamp(self):
-        return Time(nanoseconds=int(round(self.now() * 1e9))).to_msg()
+    def stamp(self) -> TimeMsg:
+        ns = int(round(self.now() * 1e9))  # what rclpy's Time(nanoseconds=ns).to_msg() gives, without it
+        return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
     # ---- safety state ---------------------------------------------------------------------------
     def disable(self, reason: str) -> None:
@@ -335,10 +336,10 @@ class PlantNode(Node):
         tau = self.command_for_period()
         fresh, self.fresh = self.fresh, False
         if tau is not None:
-            if np.any(self.outside):  # beyond a soft limit: nothing may push further out
+            if self.outside.any():  # beyond a soft limit: nothing may push further out
                 out = (self.outside & (self.last_q > self.q_max) & (tau > 0)) | \
                       (self.outside & (self.last_q < self.q_min) & (tau < 0))
-                if np.any(out):
+                if out.any():
                     self.counts["soft_limit_cuts"] += 1
                     tau = np.where(out, 0.0, tau)
                     fresh = True
@@ -359,7 +360,7 @@ class PlantNode(Node):
         self.step_us.append((time.perf_counter() - t0) * 1e6)
         self.check_link()
         self.counts["ticks"] += 1
-        if np.any(s.saturated):  # the drive clipped the command at its range over this period
+        if s.saturated.any():  # the drive clipped the command at its range over this period
             self.counts["saturated_ticks"] += 1
             self.saturated_s += s.saturated * self.period
         self.check_soft_limits(s.q, s.qd)
@@ -387,7 +388,7 @@ class PlantNode(Node):
                              | (q < np.minimum(self.extreme, self.q_min) - SOFT_LIMIT_TOLERANCE))
         crossed |= further
         self.outside = outside
-        if np.any(crossed) and self.enabled:
+        if crossed.any() and self.enabled:
             self.counts["soft_limit_trips"] += 1
             names = [JOINT_NAMES[i] for i in np.flatnonzero(crossed)]
             self.disable(f"soft limit crossed by {', '.join(names)} at q = {np.round(q, 3).tolist()} rad")
