@@ -10,6 +10,7 @@ import shutil
 import sys
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -184,7 +185,35 @@ def main(argv: list[str]) -> int:
 
     t_all = time.monotonic()
     bags = [out / "bags" / f"{CASES[c]}_{k}" for c, k in runs]
+    from .report.pipeline import ReportPipeline
+
+    # The report's work starts as each run ends, at idle priority beside the runs still going.
+    report = ReportPipeline(out, {CASES[c]: [b for (c2, _), b in zip(runs, bags, strict=True) if c2 == c]
+                                  for c in dict.fromkeys(c for c, _ in runs)})
+    try:
+        code = _run_all(runs, jobs, prepare, domains, out, args, duration, report.bag_done, report.release)
+        if code != 0:
+            return code
+        wall = time.monotonic() - t_all
+        print(f"all {len(runs)} runs in {wall:.1f} s ({jobs} at a time); writing the report", file=sys.stderr)
+        (out / "RUN_INFO").write_text(
+            f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, git {revision}, {len(runs)} runs of "
+            f"{duration:g} s simulated in {wall:.0f} s wall on {os.cpu_count()} cores, {jobs} at a time\n")
+        path = report.finish()
+    finally:
+        report.close()
+    print(f"report: {path}")
+    return 0
+
+
+def _run_all(runs: list[tuple[str, str]], jobs: int, prepare: Callable[[str, str], tuple[str, Path, GraphConfig]],
+             domains: list[int], out: Path, args: argparse.Namespace, duration: float,
+             done: Callable[[Path], None], core_free: Callable[[], None]) -> int:
+    """Every run, one at a time or side by side; each bag goes to `done` as its run ends well, and
+    `core_free` is called once a core has no run left to take (one at a time: from the start, a
+    lockstep graph keeps 1.3 of 2 cores busy)."""
     if jobs == 1:
+        core_free()
         for i, (case, ctrl) in enumerate(runs, 1):
             name, bag, cfg = prepare(case, ctrl)
             print(f"[{i}/{len(runs)}] {name}", file=sys.stderr)
@@ -197,24 +226,13 @@ def main(argv: list[str]) -> int:
             print(f"  {name}: {'ok' if code == 0 else 'FAILED'} in {time.monotonic() - t0:.1f} s", file=sys.stderr)
             if code != 0:
                 return code
-    else:
-        code = _run_side_by_side([prepare(c, k) for c, k in runs], domains, out, args.timeout)
-        if code != 0:
-            return code
-    wall = time.monotonic() - t_all
-    print(f"all {len(runs)} runs in {wall:.1f} s ({jobs} at a time); writing the report", file=sys.stderr)
-    (out / "RUN_INFO").write_text(
-        f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, git {revision}, {len(runs)} runs of "
-        f"{duration:g} s simulated in {wall:.0f} s wall on {os.cpu_count()} cores, {jobs} at a time\n")
-    from .report import analyse_bags, write_report
-
-    write_report(analyse_bags(bags), out)
-    print(f"report: {out / 'report.md'}")
-    return 0
+            done(bag)
+        return 0
+    return _run_side_by_side([prepare(c, k) for c, k in runs], domains, out, args.timeout, done, core_free)
 
 
 def _run_side_by_side(prepared: list[tuple[str, Path, GraphConfig]], domains: list[int], out: Path,
-                      timeout: float) -> int:
+                      timeout: float, done: Callable[[Path], None], core_free: Callable[[], None]) -> int:
     """The runs, len(domains) at a time, each slot on its own ROS domain; the first failure stops
     the rest (their graphs torn down as by Ctrl-C). Lockstep runs are deterministic, so each bag is
     the one a run alone gives (test_experiment_jobs)."""
@@ -224,9 +242,12 @@ def _run_side_by_side(prepared: list[tuple[str, Path, GraphConfig]], domains: li
     for d in domains:
         free.put(d)
     total = len(prepared)
+    started, started_lock = [0], threading.Lock()
 
-    def one(i: int, name: str, cfg: GraphConfig) -> int:
+    def one(i: int, name: str, bag: Path, cfg: GraphConfig) -> int:
         domain = free.get()
+        with started_lock:
+            started[0] += 1
         try:
             if stop.is_set():
                 return 130
@@ -238,12 +259,17 @@ def _run_side_by_side(prepared: list[tuple[str, Path, GraphConfig]], domains: li
             say(f"  {name}: {'ok' if code == 0 else 'FAILED'} in {time.monotonic() - t0:.1f} s")
             if code != 0:
                 stop.set()
+            else:
+                done(bag)
+            with started_lock:
+                if started[0] == total:  # no run waits for this slot: a core is free
+                    core_free()
             return code
         finally:
             free.put(domain)
 
     with ThreadPoolExecutor(max_workers=len(domains)) as pool:
-        futures = [pool.submit(one, i, name, cfg) for i, (name, _bag, cfg) in enumerate(prepared, 1)]
+        futures = [pool.submit(one, i, name, bag, cfg) for i, (name, bag, cfg) in enumerate(prepared, 1)]
         try:
             codes = [f.result() for f in futures]
         except KeyboardInterrupt:

@@ -42,6 +42,13 @@ def test_side_by_side_runs_give_the_runs_of_one_at_a_time(tmp_path, ros_env):
         for field in ("t", "q", "q_d", "tau"):
             assert np.allclose(getattr(ros, field)[:n], getattr(sim, field)[:n], atol=1e-9, rtol=0), (name, field)
     assert len((tmp_path / "jobs" / "metrics.csv").read_text().splitlines()) == 1 + 2 * 8
+    # The report written while the runs went (report.pipeline) is `par4 report`'s of the same bags.
+    from par4_tools.report import analyse_bags, write_report
+
+    alone = write_report(analyse_bags([tmp_path / "jobs" / "bags"], progress=False), tmp_path / "alone").parent
+    for name in ("report.md", "metrics.csv", *(f"figures/{p.name}" for p in (alone / "figures").glob("*.png"))):
+        assert (alone / name).read_bytes() == (tmp_path / "jobs" / name).read_bytes(), name
+    assert len(list((alone / "figures").glob("*.png"))) == 5
     # Each run went on its own domain, none on the caller's.
     base = int(ros_env["ROS_DOMAIN_ID"])
     used = {int(line.split("ROS_DOMAIN_ID ")[1].rstrip(")"))

@@ -293,9 +293,9 @@ def test_report_is_split_by_concern_and_decodes_joint_states_through_convert():
     import inspect
 
     from par4_msgs_py import convert
-    from par4_tools.report import align, compute, decode, model, plots, tables
+    from par4_tools.report import align, compute, decode, model, pipeline, plots, tables
 
-    for module in (align, compute, decode, model, plots, tables):
+    for module in (align, compute, decode, model, pipeline, plots, tables):
         assert len(inspect.getsource(module).splitlines()) <= 200, module.__name__
     assert align.joint_arrays is convert.joint_arrays
     assert set(decode.DECODERS) | {decode.TOPIC["joint_states"]} == set(decode.READ_TOPICS)

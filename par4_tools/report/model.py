@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from par4_control import metrics as M
-from par4_msgs_py.wiring import N_JOINTS, SYNC_PAIRS
+from par4_msgs_py.wiring import CONTROLLER_TYPES, N_JOINTS, SYNC_PAIRS
 
 from .. import timing
 
@@ -70,3 +71,17 @@ class RunMetrics:
     @property
     def sync_rmse_deg(self) -> np.ndarray:
         return np.degrees(self.metrics.sync_rmse) if self.metrics else np.full(len(SYNC_PAIRS), np.nan)
+
+
+# Figures drawn ahead (report.pipeline): (case, kind) -> (the group's bag paths, the file).
+Drawn = Mapping[tuple[str, str], tuple[tuple[Path, ...], Path]]
+
+
+def by_case(runs: Sequence[RunMetrics]) -> dict[str, list[RunMetrics]]:
+    """The runs per case, the cases sorted, each case's runs in the controllers' order."""
+    rank = {c: i for i, c in enumerate(CONTROLLER_TYPES)}
+    groups: dict[str, list[RunMetrics]] = {}
+    for r in runs:
+        groups.setdefault(r.case, []).append(r)
+    return {c: sorted(g, key=lambda r: (rank.get(r.controller, 99), r.controller, str(r.path)))
+            for c, g in sorted(groups.items())}

@@ -15,24 +15,15 @@ from par4_msgs_py.wiring import CONTROLLER_TYPES, N_JOINTS, SYNC_PAIRS
 from .. import timing
 from ..parallel import imap
 from .compute import recorded_limits
-from .model import NAMES, RunMetrics
+from .model import NAMES, Drawn, RunMetrics, by_case
 from .plots import FIGURES, draw_figure, draw_timing
-
-
-def _by_case(runs: Sequence[RunMetrics]) -> dict[str, list[RunMetrics]]:
-    rank = {c: i for i, c in enumerate(CONTROLLER_TYPES)}
-    groups: dict[str, list[RunMetrics]] = {}
-    for r in runs:
-        groups.setdefault(r.case, []).append(r)
-    return {c: sorted(g, key=lambda r: (rank.get(r.controller, 99), r.controller, str(r.path)))
-            for c, g in sorted(groups.items())}
 
 
 def write_csv(runs: Sequence[RunMetrics], path: Path) -> None:
     with path.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["case", "controller", "metric", "index", "rmse_deg"])
-        for case, group in _by_case(runs).items():
+        for case, group in by_case(runs).items():
             for r in group:
                 for metric, vals in (("tracking", r.tracking_rmse_deg), ("sync", r.sync_rmse_deg)):
                     for k, v in enumerate(vals, 1):
@@ -95,15 +86,21 @@ def _ordering(group: list[RunMetrics], pcase: int | None) -> list[str]:
     return out
 
 
-def write_report(runs: Sequence[RunMetrics], out_dir: str | Path, jobs: int | None = None) -> Path:
+def write_report(runs: Sequence[RunMetrics], out_dir: str | Path, jobs: int | None = None,
+                 drawn: Drawn | None = None) -> Path:
     """report.md, metrics.csv and figures/*.png in `out_dir`; returns the report's path. The
-    figures are drawn on up to `jobs` processes (default: every CPU)."""
+    figures are drawn on up to `jobs` processes (default: every CPU), except those in `drawn`
+    that were drawn from exactly the group of runs (by bag path) this report has for them."""
     out = Path(out_dir)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     write_csv(runs, out / "metrics.csv")
-    tasks = [(case, group, out / "figures", kind) for case, group in _by_case(runs).items() for kind in FIGURES]
-    drawn = list(imap(draw_figure, tasks, jobs))
-    figures = {case: [f for (c, *_), f in zip(tasks, drawn, strict=True) if c == case] for case, *_ in tasks}
+    tasks = [(case, group, out / "figures", kind) for case, group in by_case(runs).items() for kind in FIGURES]
+    ahead = {i: drawn[(t[0], t[3])][1] for i, t in enumerate(tasks)
+             if drawn and (t[0], t[3]) in drawn and drawn[(t[0], t[3])][0] == tuple(r.path for r in t[1])}
+    todo = [t for i, t in enumerate(tasks) if i not in ahead]
+    fresh = iter(list(imap(draw_figure, todo, jobs)))
+    files = [ahead[i] if i in ahead else next(fresh) for i in range(len(tasks))]
+    figures = {case: [f for (c, *_), f in zip(tasks, files, strict=True) if c == case] for case, *_ in tasks}
 
     lines = ["# par4 report", "",
              "RMSE per eq. 39 in degrees, e = q_d - q per joint and e_s = T e per adjacent pair (eq. 11-12),",
@@ -111,7 +108,7 @@ def write_report(runs: Sequence[RunMetrics], out_dir: str | Path, jobs: int | No
              "path's time window (from /par4/task_reference: its stamp to its last point, the lead-in",
              "before the stamp not counted) when the bag has one.", "",
              f"> Note: {M.PAPER_NOTE}", ""]
-    for case, group in _by_case(runs).items():
+    for case, group in by_case(runs).items():
         pcase = M.paper_case(case)
         tables = M.PAPER_TABLE_NUMBERS.get(pcase or 0)
         title = f"## Case `{case}`" + (f" (paper case study {pcase}, Tables {tables[0]}-{tables[1]})"
