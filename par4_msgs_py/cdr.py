@@ -62,10 +62,24 @@ class _Raw:
     (publish_raw): no message object is converted and serialised per publication. The bytes are
     rclpy's own for the same message, padding zeroed (test_raw_messages)."""
 
-    __slots__ = ("buf", "stamp_at", "at")
+    __slots__ = ("buf", "stamp_at", "at", "fixed")
 
-    def __init__(self, t: _CdrTemplate, stamp_at: int | None, at: Sequence[int]) -> None:
+    def __init__(self, t: _CdrTemplate, stamp_at: int | None, at: Sequence[int], sizes: Sequence[int]) -> None:
         self.buf, self.stamp_at, self.at = t.buf, stamp_at, tuple(at)
+        # Every byte but the stamp and the doubles, as (start, end, bytes): what says "this layout".
+        variable = sorted([(a, a + 8 * n) for a, n in zip(at, sizes, strict=True)]
+                          + ([(stamp_at, stamp_at + 8)] if stamp_at is not None else []))
+        fixed, pos = [], 0
+        for a, b in [*variable, (len(t.buf), len(t.buf))]:
+            if pos < a:
+                fixed.append((pos, a, bytes(t.buf[pos:a])))
+            pos = b
+        self.fixed = tuple(fixed)
+
+    def matches(self, data: bytes | memoryview) -> bool:
+        """`data` is a payload of this layout: every byte but the stamp and the doubles is the
+        template's (header, names, counts, zero padding), so it is canonical CDR as it is."""
+        return len(data) == len(self.buf) and all(data[a:b] == seg for a, b, seg in self.fixed)
 
     def _fill(self, stamp, blocks: Sequence[np.ndarray | Sequence[float]]) -> bytes:
         buf = self.buf
@@ -91,7 +105,7 @@ class RawJointState(_Raw):
         for name in _NAMES:
             t.string(name)
         at = [t.doubles(len(_NAMES)) for _ in range(3)]
-        super().__init__(t, 4, at)
+        super().__init__(t, 4, at, [len(_NAMES)] * 3)
 
     def __call__(self, stamp, position, velocity, effort) -> bytes:
         if not len(position) == len(velocity) == len(effort) == len(_NAMES):
@@ -106,7 +120,7 @@ class RawPose(_Raw):
         t = _CdrTemplate()
         t.buf += bytes(8)
         t.string(frame_id)
-        super().__init__(t, 4, [t.float64s(7)])
+        super().__init__(t, 4, [t.float64s(7)], [7])
 
     def __call__(self, stamp, position_and_orientation: Sequence[float]) -> bytes:
         if len(position_and_orientation) != 7:
@@ -126,7 +140,7 @@ class RawPacker(_Raw):
             t.u32(size)
             t.u32(stride)
         t.u32(0)  # data_offset
-        super().__init__(t, None, [t.doubles(layout.size)])
+        super().__init__(t, None, [t.doubles(layout.size)], [layout.size])
 
     def __call__(self, values: np.ndarray | Sequence[float]) -> bytes:
         arr = np.ascontiguousarray(values, dtype=np.float64)
@@ -138,6 +152,15 @@ class RawPacker(_Raw):
 def raw_clock(stamp) -> bytes:
     """A rosgraph_msgs/Clock as CDR bytes."""
     return b"\x00\x01\x00\x00" + _STAMP.pack(stamp.sec, stamp.nanosec)
+
+
+class RawClock(_Raw):
+    """A rosgraph_msgs/Clock's layout (raw_clock's bytes): the header, then the stamp."""
+
+    def __init__(self) -> None:
+        t = _CdrTemplate()
+        t.buf += bytes(8)
+        super().__init__(t, 4, [], [])
 
 
 class _Cursor:

@@ -193,3 +193,82 @@ def _trajectory_from_cdr(buf: memoryview, pause, chunk: int):
 
 
 FIELDS = ("positions", "velocities", "accelerations")
+
+
+def trajectory_cdr(sec: int, nanosec: int, frame_id: str, names: Sequence[str], t: np.ndarray,
+                   pos: np.ndarray, vel: np.ndarray, acc: np.ndarray) -> bytes:
+    """A trajectory_msgs/JointTrajectory (no efforts) as the CDR bytes rclpy serialises it to,
+    written straight from the arrays: a plan of 8,001 points as message objects took 85 ms to
+    build and 54 ms to serialise (bench/bench_plan.py prints both ways). time_from_start of
+    point k is round(t[k] * 1e9) ns, as trajectory_node.duration makes it (negative before the
+    stamp). rclpy's publish takes the bytes as they are; trajectory_from_cdr reads them back."""
+    t = np.asarray(t, dtype=np.float64)
+    blocks = [np.ascontiguousarray(a, dtype="<f8") for a in (pos, vel, acc)]
+    n, width = t.size, (blocks[0].shape[1] if blocks[0].ndim == 2 else 0)
+    if any(b.shape != (n, width) for b in blocks):
+        raise ValueError(f"positions, velocities and accelerations must all be ({n}, k) arrays")
+    head = _CdrText()
+    head.i32_u32(sec, nanosec)
+    head.string(frame_id)
+    head.u32(len(names))
+    for name in names:
+        head.string(name)
+    head.u32(n)
+    out = bytearray(head.buf)
+    ns = np.rint(t * 1e9).astype(np.int64)
+    secs, nsecs = (ns // 1_000_000_000).tolist(), (ns % 1_000_000_000).tolist()
+    # A point's bytes depend only on where it starts modulo 8 (CDR aligns doubles to 8 from the
+    # end of the 4-byte header): lay each phase out once, then copy the values in.
+    layouts: dict[int, tuple[bytearray, list[int], int]] = {}
+    rows = [b.tobytes() for b in blocks]
+    step = 8 * width
+    for k in range(n):
+        phase = (len(out) - 4) % 8
+        if phase not in layouts:
+            p = _CdrText(phase)
+            at = [p.doubles(width) for _ in range(3)]
+            p.u32(0)  # effort
+            dur = p.i32_u32(0, 0)
+            layouts[phase] = (p.buf[4 + phase:], [a - 4 - phase for a in at], dur - 4 - phase)
+        tpl, at, dur = layouts[phase]
+        base = len(out)
+        out += tpl
+        for field in range(3):
+            out[base + at[field]:base + at[field] + step] = rows[field][k * step:(k + 1) * step]
+        _I32_U32.pack_into(out, base + dur, secs[k], nsecs[k])
+    return bytes(out)
+
+
+_I32_U32 = struct.Struct("<iI")
+
+
+class _CdrText:
+    """A little-endian CDR writer for trajectory_cdr; `phase` bytes of padding stand for the
+    payload before (its offset modulo 8), so a point laid out alone aligns as it will in place."""
+
+    def __init__(self, phase: int = 0) -> None:
+        self.buf = bytearray(b"\x00\x01\x00\x00") + bytes(phase)
+
+    def align(self, n: int) -> None:
+        self.buf += bytes(-(len(self.buf) - 4) % n)
+
+    def u32(self, v: int) -> None:
+        self.align(4)
+        self.buf += struct.pack("<I", v)
+
+    def i32_u32(self, a: int, b: int) -> int:
+        self.align(4)
+        self.buf += _I32_U32.pack(a, b)
+        return len(self.buf) - 8
+
+    def string(self, text: str) -> None:
+        data = text.encode() + b"\x00"
+        self.u32(len(data))
+        self.buf += data
+
+    def doubles(self, n: int) -> int:
+        self.u32(n)
+        if n:
+            self.align(8)
+        self.buf += bytes(8 * n)
+        return len(self.buf) - 8 * n

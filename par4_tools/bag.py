@@ -108,13 +108,29 @@ def deserialize(data: bytes | memoryview, msgtype: str) -> Any:
 
 def canonical(data: bytes | memoryview, msgtype: str) -> bytes:
     """Re-encode CDR so that equal messages are equal bytes (padding zeroed); validates as it goes.
-    Types without a bool take `cdr_canon`'s walk over the bytes (the same result, 4-7x cheaper);
-    the others the round trip through the typestore."""
+    A payload in the loop nodes' own layout is canonical as it is; other types without a bool
+    take `cdr_canon`'s walk over the bytes (the same result, 4-7x cheaper); the others the round
+    trip through the typestore."""
+    if any(layout.matches(data) for layout in _own_layouts().get(msgtype, ())):
+        return bytes(data)
     store = typestore()
     fast = cdr_canon.canonical(data, msgtype, store)
     if fast is not None:
         return fast
     return round_trip(data, msgtype)
+
+
+@lru_cache(maxsize=1)
+def _own_layouts() -> dict[str, tuple]:
+    """The loop nodes' own payloads (par4_msgs_py.cdr: 5 of a lockstep bag's 5.1 messages per
+    tick), which are canonical as they come wherever they match their template: no walk needed."""
+    from par4_msgs_py import cdr
+
+    return {"sensor_msgs/msg/JointState": (cdr.RawJointState(),),
+            "geometry_msgs/msg/PoseStamped": (cdr.RawPose(wiring.BASE_FRAME),),
+            "std_msgs/msg/Float64MultiArray": (cdr.RawPacker(wiring.COMMAND_LAYOUT),
+                                               cdr.RawPacker(wiring.CONTROLLER_STATE_LAYOUT)),
+            "rosgraph_msgs/msg/Clock": (cdr.RawClock(),)}
 
 
 def round_trip(data: bytes | memoryview, msgtype: str) -> bytes:

@@ -154,3 +154,37 @@ def test_a_controller_states_first_value_is_read_in_place():
         else:
             with pytest.raises(IndexError):
                 cdr_canon.first_of_float64_array(raw, store)
+
+
+def test_the_loop_nodes_own_payloads_are_kept_as_they_are_only_when_canonical_already():
+    """bag.canonical keeps a payload laid out as the loop nodes' own templates unwalked: that is
+    the walk's and the round trip's result, odd doubles (NaN payloads, -0, inf) and any stamp
+    included; dirty padding or header options miss the template and are walked as before."""
+    import struct
+
+    from par4_msgs_py import cdr
+    from par4_msgs_py.wiring import BASE_FRAME, COMMAND_LAYOUT, CONTROLLER_STATE_LAYOUT
+
+    odd = [struct.unpack("<d", struct.pack("<Q", 0x7FF8_0000_DEAD_BEEF))[0], -0.0, float("inf"), -1e-310]
+    rng = np.random.default_rng(7)
+    js, pose, clock = cdr.RawJointState(), cdr.RawPose(BASE_FRAME), cdr.RawClock()
+    cmd, state = cdr.RawPacker(COMMAND_LAYOUT), cdr.RawPacker(CONTROLLER_STATE_LAYOUT)
+    for k in range(20):
+        stamp = Time(sec=int(rng.integers(-2**31, 2**31)), nanosec=int(rng.integers(0, 2**32)))
+        v = rng.normal(size=CONTROLLER_STATE_LAYOUT.size)
+        v[:4] = odd if k % 2 else v[:4]
+        made = [("sensor_msgs/msg/JointState", js, js(stamp, v[:4], v[4:8], v[8:12])),
+                ("geometry_msgs/msg/PoseStamped", pose, pose(stamp, v[:7])),
+                ("rosgraph_msgs/msg/Clock", clock, cdr.raw_clock(stamp)),
+                ("std_msgs/msg/Float64MultiArray", cmd, cmd(v[:COMMAND_LAYOUT.size])),
+                ("std_msgs/msg/Float64MultiArray", state, state(v))]
+        for msgtype, layout, raw in made:
+            assert layout.matches(raw), msgtype
+            assert bag.canonical(raw, msgtype) == raw == bag.round_trip(raw, msgtype), msgtype
+            assert cdr_canon.canonical(raw, msgtype, bag.typestore()) == raw, msgtype
+            dirty = _dirty(raw, msgtype, RNG)
+            if dirty != raw:
+                assert not layout.matches(dirty) and bag.canonical(dirty, msgtype) == raw, msgtype
+            options = raw[:2] + b"\x01\x02" + raw[4:]
+            assert not layout.matches(options)
+            assert bag.canonical(options, msgtype) == bag.round_trip(options, msgtype), msgtype

@@ -11,6 +11,7 @@ from rclpy.serialization import serialize_message
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from par4_control.nodes.controller_node import reference_from_cdr
+from par4_msgs_py import convert
 from par4_msgs_py.convert import trajectory_from_cdr
 from par4_msgs_py.wiring import JOINT_NAMES
 
@@ -78,3 +79,32 @@ def test_a_cut_or_garbled_payload_is_a_value_error_at_every_length():
         trajectory_from_cdr(head[:-4] + b"\xff\xff\xff\xff")  # 4 billion points in a few bytes
     with pytest.raises(ValueError, match="little-endian"):
         trajectory_from_cdr(bytes([0, 0, 0, 0]) + raw[4:])  # big-endian encapsulation
+
+
+@pytest.mark.parametrize("n, width, frame", [(0, 4, ""), (1, 4, "base_link"), (3, 4, "b"), (801, 4, ""),
+                                             (5, 3, "xy"), (4, 1, "abc"), (2, 0, "e")])
+def test_a_plan_written_as_bytes_is_the_message_rclpy_would_send(n, width, frame):
+    """convert.trajectory_cdr, which the trajectory generator publishes: rclpy deserialises it to the
+    message objects it replaces (negative times of the lead-in included), it is canonical CDR (what
+    the recorder keeps of the objects' own bytes on the wire), and the controller reads it back."""
+    from rclpy.serialization import deserialize_message
+
+    from par4_control.nodes.trajectory_node import trajectory_msg
+    from par4_tools import bag
+
+    rng = np.random.default_rng(n + width)
+    t = np.round(rng.uniform(-2.0, 40.0, n), 3)
+    names = [f"j{k}" for k in range(width)]
+    pos, vel, acc = (rng.normal(size=(n, width)) for _ in range(3))
+    msg = trajectory_msg(names, t, pos, vel, acc)
+    msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id = 1797915786, 123456789, frame
+    raw = convert.trajectory_cdr(1797915786, 123456789, frame, names, t, pos, vel, acc)
+    assert deserialize_message(raw, JointTrajectory) == msg
+    assert bag.canonical(raw, "trajectory_msgs/msg/JointTrajectory") == raw
+    if width == 4:
+        sec, nanosec, got_names, got_t, q, qd, qdd = trajectory_from_cdr(raw)
+        assert (sec, nanosec, got_names) == (1797915786, 123456789, names)
+        for got, want in ((q, pos), (qd, vel), (qdd, acc)):
+            assert got.tobytes() == np.ascontiguousarray(want).tobytes()
+    with pytest.raises(ValueError):
+        convert.trajectory_cdr(0, 0, "", names, t, pos, vel[:-1] if n else np.zeros((1, width)), acc)

@@ -21,6 +21,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from par4_control.config import ConfigError
 from par4_control.nodes.parameters import declare_from_config
 from par4_control.trajectory import check_rates, path_from_params, plan
+from par4_msgs_py.convert import trajectory_cdr
 from par4_msgs_py.runtime import publisher, run_node, subscription
 from par4_msgs_py.wiring import BASE_FRAME, JOINT_NAMES, POSE_NAMES, SERVICES
 
@@ -132,18 +133,18 @@ class TrajectoryGenerator(Node):
         if why:
             self.refuse(why)
             return
-        ref = trajectory_msg(JOINT_NAMES, self.plan.t, q, qd, qdd)
-        task = trajectory_msg(POSE_NAMES, self.plan.t, self.plan.pose, self.plan.vel, self.plan.acc)
-        # The start is taken once the messages are built (a loaded machine takes a while over 2 x 401
-        # points), so start_delay is the time the readers really have before the plan begins. The
-        # stamp is the path's start: the lead-in's points lie before it (negative time_from_start).
+        # The stamp is the path's start: the lead-in's points lie before it (negative time_from_start).
+        # start_delay counts from here, once the plan is checked: the time the readers really have.
         lead = float(self.params["start_delay"]) + self.plan.lead_in
         start = Time(nanoseconds=self.get_clock().now().nanoseconds + int(round(lead * 1e9)),
                      clock_type=self.get_clock().clock_type)
-        ref.header.stamp = task.header.stamp = start.to_msg()
-        self.ref_pub.publish(ref)
-        self.task_pub.publish(task)
-        self.end_time = Time.from_msg(ref.header.stamp).nanoseconds * 1e-9 + float(self.plan.t[-1])
+        stamp = start.to_msg()
+        # Published as the CDR bytes the message objects would serialise to (convert.trajectory_cdr,
+        # test_trajectory): 2 x 8,001 point objects cost 0.3 s of CPU to build and serialise.
+        for pub, names, pos, vel, acc in ((self.ref_pub, JOINT_NAMES, q, qd, qdd),
+                                          (self.task_pub, POSE_NAMES, self.plan.pose, self.plan.vel, self.plan.acc)):
+            pub.publish(trajectory_cdr(stamp.sec, stamp.nanosec, "", names, self.plan.t, pos, vel, acc))
+        self.end_time = start.nanoseconds * 1e-9 + float(self.plan.t[-1])
         self.get_logger().info(
             f"reference published: start {start.nanoseconds * 1e-9:.3f} s, end {self.end_time:.3f} s")
 

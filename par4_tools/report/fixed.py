@@ -20,18 +20,13 @@ class _Fixed:
     """A recorded payload laid out exactly as the one our nodes send (their own template,
     par4_msgs_py.cdr; the bag holds it canonical: padding zeroed), read at fixed offsets; anything
     else goes through the typestore. The structure bytes (everything but the stamp and the
-    doubles) are compared whole."""
+    doubles) are compared whole (the template's own `matches`)."""
 
-    def __init__(self, raw: RawPacker | RawPose, skip_stamp: bool) -> None:
-        self.template, (self.at,) = bytes(raw.buf), raw.at  # one run of doubles, at the end
-        self.start = 12 if skip_stamp else 4
-
-    def matches(self, data: bytes) -> bool:
-        tpl = self.template
-        return len(data) == len(tpl) and data[:2] == tpl[:2] and data[self.start:self.at] == tpl[self.start:self.at]
+    def __init__(self, raw: RawPacker | RawPose) -> None:
+        self.template, (self.at,), self.matches = bytes(raw.buf), raw.at, raw.matches  # doubles at the end
 
 
-_CS, _POSE = _Fixed(RawPacker(CONTROLLER_STATE_LAYOUT), skip_stamp=False), _Fixed(RawPose(BASE_FRAME), skip_stamp=True)
+_CS, _POSE = _Fixed(RawPacker(CONTROLLER_STATE_LAYOUT)), _Fixed(RawPose(BASE_FRAME))
 
 
 def read_fixed(m: bag.RawMessage):
