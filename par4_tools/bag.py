@@ -425,6 +425,17 @@ def read_all(path: str | Path) -> dict[str, list[Any]]:
 def iter_raw(path: str | Path, topics: Sequence[str] | None = None) -> Iterator[RawMessage]:
     """Messages of a closed bag in log-time order (file order among equal log times), optionally
     only `topics`, with publish time and sequence (mcap's seeking reader: rosbags' drops both)."""
+    yield from _raw(path, topics, log_time_order=True)
+
+
+def read_raw(path: str | Path, topics: Sequence[str] | None = None) -> list[RawMessage]:
+    """iter_raw's messages in its order, as a list: read in file order and sorted by log time
+    (a stable sort keeps file order among equal times, as mcap's heap does), which takes half
+    the time of mcap's ordered reading (0.26 against 0.47 s for a 40 s run's bag)."""
+    return sorted(_raw(path, topics, log_time_order=False), key=lambda m: m.log_time_ns)
+
+
+def _raw(path: str | Path, topics: Sequence[str] | None, log_time_order: bool) -> Iterator[RawMessage]:
     mcap = mcap_file(path)
     damage = mcap_damage(mcap)
     if damage:
@@ -438,7 +449,7 @@ def iter_raw(path: str | Path, topics: Sequence[str] | None = None) -> Iterator[
         chosen = None if wanted is None else [c.topic for c in summary.channels.values() if c.topic in wanted]
         if chosen is not None and not chosen:
             return
-        for schema, channel, msg in reader.iter_messages(topics=chosen, log_time_order=True):
+        for schema, channel, msg in reader.iter_messages(topics=chosen, log_time_order=log_time_order):
             yield RawMessage(channel.topic, schema.name if schema else "", msg.log_time, msg.data,
                              msg.publish_time, msg.sequence)
 

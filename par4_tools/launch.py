@@ -181,7 +181,13 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None,
                 return 1
             if progress is not None:
                 progress()
-            time.sleep(0.1)
+            if generator is not None:  # its end ends the run: seen at once, not at the next look
+                try:
+                    generator.popen.wait(0.1)
+                except subprocess.TimeoutExpired:
+                    pass
+            else:
+                time.sleep(0.1)
     except KeyboardInterrupt:
         code = 130 if generator is not None or not procs else code
     finally:

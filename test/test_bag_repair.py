@@ -169,3 +169,22 @@ def test_play_refuses_an_unrepaired_bag_naming_the_fix(complete, tmp_path, ros_e
                           timeout=120, cwd=REPO, env=ros_env)
     assert proc.returncode == 2
     assert f"par4 bag repair {killed}" in proc.stderr
+
+
+def test_a_bag_read_whole_comes_in_the_order_of_mcaps_time_ordered_reader(tmp_path):
+    """bag.read_raw (file order, sorted by log time) against iter_raw (mcap's heap): the same
+    messages in the same order, with log times out of file order, equal ones, and across chunks."""
+    path = tmp_path / "shuffled"
+    rng = np.random.default_rng(3)
+    with bag.BagWriter(path, CUSTOM, chunk_bytes=2048) as w:
+        for key in wiring.RECORDED:
+            w.add_topic(wiring.TOPICS[key].name, wiring.TOPICS[key].type, wiring.TOPICS[key].qos)
+        for i in range(400):
+            topic = (JS, CS)[int(rng.integers(2))]
+            log = 10**9 + 1_000_000 * int(rng.integers(0, 60))  # many equal, most out of order
+            w.write(topic, log, payload(topic, i), publish_time_ns=log + i, sequence=i + 1)
+    key = [(m.topic, m.log_time_ns, m.publish_time_ns, m.sequence, bytes(m.data)) for m in bag.iter_raw(path)]
+    assert [(m.topic, m.log_time_ns, m.publish_time_ns, m.sequence, bytes(m.data)) for m in bag.read_raw(path)] == key
+    assert [k[1] for k in key] == sorted(k[1] for k in key) and len(key) == 400
+    only = [m.sequence for m in bag.read_raw(path, [CS])]
+    assert only == [k[3] for k in key if k[0] == CS]

@@ -62,7 +62,10 @@ class TrajectoryGenerator(Node):
         self.asked = 0.0
         self.end_time: float | None = None
         self.exit_code = 0
-        self.timer = self.create_timer(0.05, self.step, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        # 100 Hz of wall time: the end of the plan is seen within 10 ms (a lockstep graph runs on at
+        # 6-7x real time until the launcher has stopped it, recorded and paid for; at 20 Hz the
+        # mean wait was 25 ms, 0.17 s simulated).
+        self.timer = self.create_timer(0.01, self.step, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"path {self.params['path']}: waiting for the platform pose and the IK service")
 
     def on_pose(self, msg) -> None:

@@ -58,10 +58,10 @@ def align(dec: Decoded, warnings: list[str]) -> RunData:
     if dec.pose:
         d.path_xy = np.asarray(dec.pose, float)
     task = dec.task
-    if task is not None and task.points:
-        names = list(task.joint_names)
+    if task is not None and task.t.size:
+        names = list(task.names)
         ix = [names.index(c) if c in names else k for k, c in enumerate(("x", "y"))]
-        d.ref_xy = np.array([[p.positions[ix[0]], p.positions[ix[1]]] for p in task.points])
+        d.ref_xy = task.positions[:, ix]
     d.events = _events(dec.faults, dec.params, log, d.t)
     if dec.plans:
         d.window = (min(p[0] for p in dec.plans), max(p[1] for p in dec.plans))

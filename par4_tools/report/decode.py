@@ -12,9 +12,10 @@ import numpy as np
 from par4_msgs_py.wiring import CONTROLLER_STATE_LAYOUT, FAULT_FIELDS, TOPICS
 
 from .. import bag, timing
-from .fixed import read_fixed
+from .fixed import Plan, plan_of, read_fixed, read_plan
 
 TOPIC = {k: t.name for k, t in TOPICS.items()}
+PLANS = {TOPIC["reference"], TOPIC["task_reference"]}
 READ_TOPICS = [TOPIC[k] for k in ("controller_state", "joint_states", "platform_pose", "task_reference",
                                   "reference", "fault_state", "parameter_events")]
 TIMING_ONLY = [t for t in timing.TOPICS_NEEDED if t not in READ_TOPICS]  # read, not decoded here
@@ -44,7 +45,7 @@ def read_messages(path: Path) -> tuple[dict[str, str], list[bag.RawMessage], lis
     damage = bag.needs_repair(path)
     if damage is None:
         custom = bag.read_info(path).custom_data
-        msgs = list(bag.iter_raw(path, _in_cell(wanted, custom)))
+        msgs = bag.read_raw(path, _in_cell(wanted, custom))
     else:
         custom = {str(k): str(v) for k, v in bag.sidecar(path).get("custom_data", {}).items()}
         real = set(_in_cell(wanted, custom))
@@ -87,7 +88,7 @@ class Decoded:
     cs_log: list[int] = field(default_factory=list)
     js_raw: list[bag.RawMessage] = field(default_factory=list)  # decoded only without controller_state
     pose: list[tuple[float, float]] = field(default_factory=list)
-    task: Any = None  # the latest task reference
+    task: Plan | None = None  # the latest task reference
     refs: list[tuple[float, np.ndarray, np.ndarray]] = field(default_factory=list)  # (start, times, positions)
     plans: list[tuple[float, float]] = field(default_factory=list)  # task references' [start, end]
     faults: list[tuple[int, np.ndarray]] = field(default_factory=list)
@@ -106,20 +107,19 @@ def _platform_pose(d: Decoded, m: bag.RawMessage, msg) -> None:
 
 
 def _task_reference(d: Decoded, m: bag.RawMessage, msg) -> None:
-    d.task = msg
-    if msg.points:
+    plan = msg if isinstance(msg, Plan) else plan_of(msg)
+    d.task = plan
+    if plan.t.size:
         # The path's window: from the stamp (the path's start; a lead-in's points lie before it, at
         # negative time_from_start, and are not measured) to the last point.
-        first, last = (pt.time_from_start.sec + pt.time_from_start.nanosec * 1e-9
-                       for pt in (msg.points[0], msg.points[-1]))
-        stamp = header_seconds(msg.header)
-        d.plans.append((stamp + max(first, 0.0), stamp + last))
+        first, last = float(plan.t[0]), float(plan.t[-1])
+        d.plans.append((plan.stamp + max(first, 0.0), plan.stamp + last))
 
 
 def _reference(d: Decoded, m: bag.RawMessage, msg) -> None:
-    if msg.points:
-        times = np.array([p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in msg.points])
-        d.refs.append((header_seconds(msg.header), times, np.array([list(p.positions) for p in msg.points])))
+    plan = msg if isinstance(msg, Plan) else plan_of(msg)
+    if plan.t.size:
+        d.refs.append((plan.stamp, plan.t, plan.positions))
 
 
 def _fault_state(d: Decoded, m: bag.RawMessage, msg) -> None:
@@ -153,7 +153,8 @@ def decode(msgs: Iterable[bag.RawMessage], warnings: list[str]) -> Decoded:
         decoder = DECODERS.get(m.topic)
         if decoder is None:  # read for the timing analysis only
             continue
-        msg = read_fixed(m)  # the hot streams' own layout: no message objects (5x cheaper)
+        # The hot streams' own layout and plans: no message objects (5x cheaper).
+        msg = read_plan(m) if m.topic in PLANS else read_fixed(m)
         try:
             if msg is None:
                 msg = bag.deserialize(m.data, m.msgtype)

@@ -1,14 +1,18 @@
 """The report's hot streams read in place: a controller state or a platform pose recorded in our
 nodes' own layout is read at fixed offsets instead of through the typestore (5x cheaper over a
-40 s bag's 17,000 of them); any other layout returns None and is deserialised as before."""
+40 s bag's 17,000 of them); any other layout returns None and is deserialised as before. A plan
+(reference, task reference) of 4-value points is read straight into arrays as the controller
+reads it (convert.trajectory_from_cdr: 0.33 s of typestore a 40 s bag otherwise)."""
 
 from __future__ import annotations
 
 import struct
+from dataclasses import dataclass
 
 import numpy as np
 
 from par4_msgs_py.cdr import RawPacker, RawPose
+from par4_msgs_py.convert import trajectory_from_cdr
 from par4_msgs_py.wiring import BASE_FRAME, CONTROLLER_STATE_LAYOUT, TOPICS
 
 from .. import bag
@@ -39,3 +43,31 @@ def read_fixed(m: bag.RawMessage):
 
 
 _XY = struct.Struct("<dd")
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A JointTrajectory as the report uses it: the stamp (s), names, time_from_start (s) and
+    positions (one row a point)."""
+
+    stamp: float
+    names: list[str]
+    t: np.ndarray
+    positions: np.ndarray
+
+
+def read_plan(m: bag.RawMessage) -> Plan | None:
+    """A recorded plan of 4-value points read in place (the same doubles as the typestore's
+    sec + nanosec * 1e-9 and positions), else None."""
+    try:
+        sec, nanosec, names, t, q, _, _ = trajectory_from_cdr(m.data)
+    except ValueError:
+        return None
+    return Plan(sec + nanosec * 1e-9, names, t, q)
+
+
+def plan_of(msg) -> Plan:
+    """The same from a deserialised trajectory_msgs/JointTrajectory (any point width)."""
+    return Plan(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9, list(msg.joint_names),
+                np.array([p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in msg.points]),
+                np.array([list(p.positions) for p in msg.points]))

@@ -18,7 +18,7 @@ import os
 import sys
 import threading
 from collections.abc import Mapping, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, wait
 from pathlib import Path
 
 from ..parallel import default_jobs
@@ -51,7 +51,9 @@ class ReportPipeline:
         self.analyses: dict[Path, Future[RunMetrics]] = {}
         self.figures: dict[str, list[tuple[tuple[str, str], tuple[Path, ...], Future[Path]]]] = {}
         ctx = multiprocessing.get_context("spawn")  # see parallel.py: the caller may hold a ROS context
-        self.lock = threading.Lock()  # runs side by side end on threads of their own
+        # Runs side by side end on threads of their own, analyses on the pool's (re-entrant: a
+        # done callback runs at once, under the lock, where its future is done already).
+        self.lock = threading.RLock()
         self.held: list[Path] | None = []  # ended bags not yet handed to the workers (None: released)
         self.pool = ProcessPoolExecutor(max_workers=max(1, jobs or default_jobs()), mp_context=ctx,
                                         initializer=_idle_priority)
@@ -62,21 +64,33 @@ class ReportPipeline:
             if self.held is not None:
                 self.held.append(Path(bag))
                 return
-            self.analyses[Path(bag)] = self.pool.submit(analyse_bag, Path(bag))
-            self._draw_ready()
+            self._analyse(Path(bag))
 
     def release(self) -> None:
         """A core is free of runs: hand the ended bags over, and every later one as it ends."""
         with self.lock:
             held, self.held = self.held or [], None
             for bag in held:
-                self.analyses[bag] = self.pool.submit(analyse_bag, bag)
-            self._draw_ready()
+                self._analyse(bag)
 
-    def _draw_ready(self, wait: bool = False) -> None:
+    def _analyse(self, bag: Path) -> None:
+        future = self.pool.submit(analyse_bag, bag)
+        self.analyses[bag] = future
+        future.add_done_callback(self._analysed)  # a case's figures start as its last bag is read
+
+    def _analysed(self, _: Future) -> None:
+        with self.lock:
+            try:
+                self._draw_ready()
+            except RuntimeError:  # the pool is shut down (close() on the way out): nothing to draw
+                pass
+
+    def _draw_ready(self, final: bool = False) -> None:
+        """Under the lock; never blocks (`final`: every analysis is done, raise a failed one)."""
         for case, bags in self.cases.items():
             futures = [self.analyses.get(b) for b in bags]
-            if case in self.figures or not all(f is not None and (wait or f.done()) for f in futures):
+            ready = all(f is not None and f.done() and (final or f.exception() is None) for f in futures)
+            if case in self.figures or not ready:  # a failed analysis is raised by finish()
                 continue
             runs = [f.result() for f in futures if f is not None]
             jobs = []
@@ -93,8 +107,11 @@ class ReportPipeline:
         missing = [b for b in self.bags if b not in self.analyses]
         if missing:
             raise RuntimeError(f"report pipeline: no run ended for {', '.join(map(str, missing))}")
+        # Waited for outside the lock: the pool's thread takes it in _analysed before it can hand
+        # over the next result.
+        wait(list(self.analyses.values()))
         with self.lock:
-            self._draw_ready(wait=True)
+            self._draw_ready(final=True)
         runs = []
         for i, bag in enumerate(self.bags, 1):
             runs.append(self.analyses[bag].result())
