@@ -79,7 +79,14 @@ class _Raw:
     def matches(self, data: bytes | memoryview) -> bool:
         """`data` is a payload of this layout: every byte but the stamp and the doubles is the
         template's (header, names, counts, zero padding), so it is canonical CDR as it is."""
-        return len(data) == len(self.buf) and all(data[a:b] == seg for a, b, seg in self.fixed)
+        if len(data) != len(self.buf):
+            return False
+        if not isinstance(data, bytes):
+            data = bytes(data)
+        for a, _, seg in self.fixed:
+            if not data.startswith(seg, a):  # compared in place, no slice made
+                return False
+        return True
 
     def _fill(self, stamp, blocks: Sequence[np.ndarray | Sequence[float]]) -> bytes:
         buf = self.buf

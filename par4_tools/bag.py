@@ -38,7 +38,6 @@ from binascii import crc32
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
-from io import BytesIO
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -61,7 +60,7 @@ from rosbags.interfaces import (
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer, WriterError
 from rosbags.rosbag2.enums import CompressionMode
 from rosbags.rosbag2.metadata import parse_qos
-from rosbags.rosbag2.storage_mcap import McapWriter, write_record, write_uint16, write_uint32, write_uint64
+from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
@@ -180,6 +179,9 @@ def git_revision(repo: str | Path | None = None) -> str:
     return out.stdout.strip() or "unknown"
 
 
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log, publish
+
+
 class _ChunkedMcapWriter(McapWriter):
     """rosbags' MCAP storage with a configurable chunk size, an explicit flush, and message records
     that keep a publish time and a sequence number of their own."""
@@ -198,13 +200,12 @@ class _ChunkedMcapWriter(McapWriter):
         chunk.message_start_time = min(timestamp, chunk.message_start_time)
         chunk.message_end_time = max(timestamp, chunk.message_end_time)
         chunk.msgs[connection.id].append((timestamp, chunk.bio.tell()))
-        rec = BytesIO()
-        write_uint16(rec, connection.id)
-        write_uint32(rec, sequence & 0xFFFFFFFF)
-        write_uint64(rec, timestamp)
-        write_uint64(rec, publish)
-        rec.write(data)
-        write_record(chunk.bio, 0x05, rec)
+        # The Message record (opcode 0x05, its length, channel, sequence, log and publish time, the
+        # data) as write_record writes it, packed in one call: a BytesIO and five writes a message
+        # were a quarter of the recorder's CPU.
+        chunk.bio.write(_MESSAGE_HEAD.pack(0x05, 22 + len(data), connection.id, sequence & 0xFFFFFFFF,
+                                           timestamp, publish))
+        chunk.bio.write(data)
         if chunk.bio.tell() >= self.chunk_bytes:
             self.flush()
 

@@ -188,3 +188,24 @@ def test_a_bag_read_whole_comes_in_the_order_of_mcaps_time_ordered_reader(tmp_pa
     assert [k[1] for k in key] == sorted(k[1] for k in key) and len(key) == 400
     only = [m.sequence for m in bag.read_raw(path, [CS])]
     assert only == [k[3] for k in key if k[0] == CS]
+
+
+def test_a_message_record_is_the_one_rosbags_writes_field_by_field():
+    """The recorder's packed Message record (bag._MESSAGE_HEAD) against rosbags' own writers: the
+    same bytes, sequence wrapped to 32 bits, for any payload length."""
+    from io import BytesIO
+
+    from rosbags.rosbag2.storage_mcap import write_record, write_uint16, write_uint32, write_uint64
+
+    cases = ((1, 7, 10**18, 10**18 - 5, b""), (300, 2**32 + 9, 1, 2, bytes(range(256)) * 3))
+    for channel, seq, log, pub, data in cases:
+        rec = BytesIO()
+        write_uint16(rec, channel)
+        write_uint32(rec, seq & 0xFFFFFFFF)
+        write_uint64(rec, log)
+        write_uint64(rec, pub)
+        rec.write(data)
+        want = BytesIO()
+        write_record(want, 0x05, rec)
+        got = bag._MESSAGE_HEAD.pack(0x05, 22 + len(data), channel, seq & 0xFFFFFFFF, log, pub) + data
+        assert got == want.getvalue()

@@ -70,7 +70,10 @@ def _grid(group: list[RunMetrics], title: str, panels: Sequence[str], series, yl
     """2 x 2 time plots, one panel per joint (or pair), every run overlaid in its paper style."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(11, 7), layout="constrained")
+    # Fixed margins, not layout="constrained": that solver redraws the figure to place it, 40 % of
+    # the report's figure time (2.44 against 1.47 s for a case's five).
+    fig = Figure(figsize=(11, 7))
+    fig.subplots_adjust(left=0.07, right=0.985, bottom=0.075, top=0.9, wspace=0.2, hspace=0.22)
     axes = fig.subplots(2, 2, sharex=True).ravel()
     ref_run = next((r for r in group if r.data.t.size), None)
     for j, ax in enumerate(axes):
@@ -122,7 +125,8 @@ def draw_figure(job: tuple[str, list[RunMetrics], Path, str]) -> Path:
         return _grid(group, f"{case}: control signal (Fig. 10)", joints,
                      lambda r: r.data.tau, "tau (N·m)", fig_dir / f"{name}_control.png")
     assert kind == "xy", kind
-    fig = Figure(figsize=(6, 6), layout="constrained")
+    fig = Figure(figsize=(6, 6))
+    fig.subplots_adjust(left=0.14, right=0.97, bottom=0.09, top=0.94)
     ax = fig.subplots()
     ref = next((r.data.ref_xy for r in group if r.data.ref_xy.size), None)
     if ref is not None:
