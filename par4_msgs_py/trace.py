@@ -6,10 +6,16 @@ sequence number). At exit the node writes `DIR/<node>.trace.npz`. A row costs ab
 never allocates (1.7–2.6 µs measured on this machine under load, 0.3 µs when tracing is off), small
 against a 5 ms period. The DDS timestamps are on the system clock; `clock_offset_ns` in the file
 (system - monotonic, read at start) maps them.
+
+A callback wrapped by `watch` that runs longer than `PAR4_TRACE_STALL_MS` (default 50 ms) has
+every thread's Python stack written to `DIR/<node>.stalls.txt` at that moment, while it is still
+stuck (faulthandler's watchdog thread): where a stalled tick waits, not only that it did.
 """
 
 from __future__ import annotations
 
+import faulthandler
+import functools
 import gc
 import os
 import time
@@ -38,8 +44,10 @@ class Trace:
         self.rows = np.zeros((CAPACITY if self.path else 0, 5), dtype=np.int64)
         self.n = 0
         self.offset = time.time_ns() - time.monotonic_ns()
+        self._stalls = None
         if self.path is not None:
             gc.callbacks.append(self._on_gc)  # collections pause every thread of the process
+            self.stall_s = float(os.environ.get("PAR4_TRACE_STALL_MS", "50")) / 1000.0
 
     def _on_gc(self, phase: str, info: dict) -> None:
         self.event(GC_START if phase == "start" else GC_STOP,
@@ -59,9 +67,31 @@ class Trace:
             row[4] = info.get("publication_sequence_number", 0)
         self.n += 1
 
+    def watch(self, fn):
+        """`fn` as is when tracing is off; else wrapped so that a call still running after
+        stall_s dumps every thread's stack (see the module's docstring)."""
+        if self.path is None:
+            return fn
+
+        @functools.wraps(fn)
+        def watched(*args, **kwargs):
+            if self._stalls is None:  # faulthandler writes to the descriptor itself: no buffer
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self._stalls = open(self.path.with_name(self.path.name.replace(".trace.npz", ".stalls.txt")), "wb", 0)
+            faulthandler.dump_traceback_later(self.stall_s, repeat=False, file=self._stalls)
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                faulthandler.cancel_dump_traceback_later()
+        return watched
+
     def save(self) -> None:
         if self.path is None:
             return
+        if self._stalls is not None:
+            faulthandler.cancel_dump_traceback_later()
+            self._stalls.close()
+            self._stalls = None
         if self._on_gc in gc.callbacks:
             gc.callbacks.remove(self._on_gc)
         self.path.parent.mkdir(parents=True, exist_ok=True)

@@ -37,3 +37,28 @@ def test_collections_are_traced(tmp_path):
     rows = np.load(tmp_path / "plant.trace.npz")["rows"]
     assert {GC_START, GC_STOP} <= set(rows[:, 0].tolist())
     assert t._on_gc not in gc.callbacks  # saving unhooks it
+
+
+def test_a_watched_callback_that_stalls_leaves_every_threads_stack(tmp_path, monkeypatch):
+    """Trace.watch: off, the callback itself; on, a call still running after PAR4_TRACE_STALL_MS
+    has the stacks written while it is stuck (naming where), and a quick one writes nothing."""
+    import time
+
+    def stuck_in_here(x: int) -> int:
+        time.sleep(0.3)
+        return x + 1
+
+    def quick(x: int) -> int:
+        return x
+
+    assert Trace("off", None).watch(quick) is quick
+    monkeypatch.setenv("PAR4_TRACE_STALL_MS", "30")
+    trace = Trace("probe", str(tmp_path))
+    assert trace.watch(quick)(3) == 3
+    assert trace.watch(stuck_in_here)(1) == 2
+    assert trace.watch(quick)(4) == 4
+    time.sleep(0.1)  # a cancelled watch never fires late
+    trace.save()
+    text = (tmp_path / "probe.stalls.txt").read_text()
+    assert text.count("Timeout (0:00:00.030000)!") == 1 and "stuck_in_here" in text
+    assert trace.watch(quick).__wrapped__ is quick  # rclpy reads the callback's own signature

@@ -108,7 +108,7 @@ class ControllerNode(Node):
         self.rows = np.zeros(CONTROLLER_STATE_LAYOUT.shape)  # refilled each tick
         self.diag_pub = publisher(self, "diagnostics")
         # Taken raw and read straight into arrays (cdr.JointStateReader): no message object.
-        self.state_sub = subscription(self, "joint_states", self.on_state, raw=True, qos=LATEST)
+        self.state_sub = subscription(self, "joint_states", self.trace.watch(self.on_state), raw=True, qos=LATEST)
         self.read_state = JointStateReader()
         subscription(self, "drive_enabled", self.on_drive_enabled)
         self.add_on_set_parameters_callback(self.on_set_parameters)
@@ -162,7 +162,7 @@ class ControllerNode(Node):
         if self.lockstep:
             self.create_timer(0.02, self.retry_pending, clock=steady)
         else:
-            self.create_timer(self.sample_time, self.on_timer)
+            self.create_timer(self.sample_time, self.trace.watch(self.on_timer))
         # On the auxiliary thread, right after a tick (between_ticks): building the report takes
         # milliseconds of Python, which on the loop's thread could delay a tick.
         self.aux.node.create_timer(1.0, self.on_diagnostics_timer, clock=steady)
