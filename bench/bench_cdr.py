@@ -5,7 +5,8 @@ Prints figures, asserts nothing.
     .venv/bin/python bench/bench_cdr.py [--n 5000]
 
 - the recorder's canonical CDR: walking the bytes (par4_tools.cdr_canon) against the typestore
-  round trip it replaces, for a joint state and a controller state;
+  round trip it replaces, for a joint state and a controller state; and a joint state in the
+  plant's own template layout, kept as it is, against walked;
 - a joint state and a command as the loop nodes publish them: filled from a template
   (par4_msgs_py.cdr) against built as a message object and serialised by rclpy;
 - a suppressed throttled warning: rclpy's throttle_duration_sec against LogThrottle;
@@ -31,7 +32,7 @@ from rclpy.serialization import serialize_message  # noqa: E402
 from par4_msgs_py import cdr, convert  # noqa: E402
 from par4_msgs_py.throttle import LogThrottle  # noqa: E402
 from par4_msgs_py.wiring import COMMAND_LAYOUT, CONTROLLER_STATE_LAYOUT  # noqa: E402
-from par4_tools import bag  # noqa: E402
+from par4_tools import bag, cdr_canon  # noqa: E402
 
 
 def us(fn, n: int) -> float:
@@ -54,6 +55,11 @@ def main() -> int:
         walk, trip = us(lambda: bag.canonical(raw, t), n), us(lambda: bag.round_trip(raw, t), n)  # noqa: B023
         print(f"canonical CDR, {name}: walk {walk:.1f} us, round trip {trip:.1f} us ({trip / walk:.1f}x)")
     raw_js, raw_cmd = cdr.RawJointState(), cdr.RawPacker(COMMAND_LAYOUT)
+    own = raw_js(stamp, q, q, q)  # the plant's own bytes: canonical as they come (bag._own_layouts)
+    kept, walked = us(lambda: bag.canonical(own, "sensor_msgs/msg/JointState"), n), \
+        us(lambda: cdr_canon.canonical(own, "sensor_msgs/msg/JointState", bag.typestore()), n)
+    print(f"canonical CDR, joint state in the plant's own layout: kept as it is {kept:.1f} us, walked {walked:.1f} us "
+          f"({walked / kept:.1f}x)")
     a = us(lambda: raw_js(stamp, q, q, q), n)
     b = us(lambda: serialize_message(convert.joint_state(stamp, q, q, q)), n)
     print(f"joint state to publish: template {a:.1f} us, message object + rclpy serialisation {b:.1f} us "

@@ -72,8 +72,9 @@ def run(layout: str, duration: float, out: Path) -> dict[str, float]:
     while proc.poll() is None:
         for pid in _children(proc.pid):
             got = _cpu(pid)
-            if got is not None:  # an exiting process has no cmdline left: keep the name it had
-                last[pid] = (last[pid][0] if pid in last and last[pid][0] else got[0], got[1])
+            if got is not None:  # the latest name: a child seen between fork and exec still has its
+                # parent's command line, and an exiting one has none left (then keep the last)
+                last[pid] = (got[0] or (last[pid][0] if pid in last else ""), got[1])
         time.sleep(0.05)
     wall = time.monotonic() - t0
     per: dict[str, float] = {}
