@@ -2,7 +2,9 @@
 """How long the controller takes to read a plan: a 40 s JointTrajectory (8001 points at 5 ms),
 read the way it was (rclpy's deserialisation into Python objects, then arrays) against the way it
 is (the raw CDR read straight into arrays: convert.trajectory_from_cdr), in one run, alternating;
-then the longest stretch of that reading between two of its pauses. Prints figures, asserts nothing.
+then the longest stretch of that reading between two of its pauses; and the writing side, what
+the trajectory generator publishes: message objects built and serialised by rclpy against
+convert.trajectory_cdr. Prints figures, asserts nothing.
 
     .venv/bin/python bench/bench_plan.py [--reps 5]
 """
@@ -69,6 +71,21 @@ def main() -> int:
         stretches.append(float(np.max(np.diff(marks))) * 1e3)
     print(f"longest stretch between pauses (what a tick may wait): median {np.median(stretches):.2f} ms, "
           f"max {max(stretches):.2f} ms, {len(marks) - 2} pauses")
+    from par4_control.nodes.trajectory_node import trajectory_msg
+    from par4_msgs_py.convert import trajectory_cdr
+
+    t = np.arange(n) * 0.005
+    built, written = [], []
+    for _ in range(args.reps):
+        t0 = time.perf_counter()
+        serialize_message(trajectory_msg(JOINT_NAMES, t, q, q, q))
+        t1 = time.perf_counter()
+        trajectory_cdr(0, 0, "", JOINT_NAMES, t, q, q, q)
+        written.append(time.perf_counter() - t1)
+        built.append(t1 - t0)
+    b, w = np.median(built) * 1e3, np.median(written) * 1e3
+    print(f"plan to publish, median of {args.reps}: message objects + rclpy serialisation {b:.1f} ms, "
+          f"trajectory_cdr {w:.1f} ms ({b / w:.1f}x)")
     return 0
 
 

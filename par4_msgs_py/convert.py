@@ -198,8 +198,8 @@ FIELDS = ("positions", "velocities", "accelerations")
 def trajectory_cdr(sec: int, nanosec: int, frame_id: str, names: Sequence[str], t: np.ndarray,
                    pos: np.ndarray, vel: np.ndarray, acc: np.ndarray) -> bytes:
     """A trajectory_msgs/JointTrajectory (no efforts) as the CDR bytes rclpy serialises it to,
-    written straight from the arrays: a plan of 8,001 points as message objects took 85 ms to
-    build and 54 ms to serialise (bench/bench_plan.py prints both ways). time_from_start of
+    written straight from the arrays, several times cheaper than message objects built and
+    serialised (bench/bench_plan.py prints both ways for 8,001 points). time_from_start of
     point k is round(t[k] * 1e9) ns, as trajectory_node.duration makes it (negative before the
     stamp). rclpy's publish takes the bytes as they are; trajectory_from_cdr reads them back."""
     t = np.asarray(t, dtype=np.float64)

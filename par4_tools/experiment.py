@@ -187,7 +187,7 @@ def main(argv: list[str]) -> int:
     bags = [out / "bags" / f"{CASES[c]}_{k}" for c, k in runs]
     from .report.pipeline import ReportPipeline
 
-    # The report's work starts as each run ends, at idle priority beside the runs still going.
+    # The report's work starts once a core has no run left to take, at idle priority (report.pipeline).
     report = ReportPipeline(out, {CASES[c]: [b for (c2, _), b in zip(runs, bags, strict=True) if c2 == c]
                                   for c in dict.fromkeys(c for c, _ in runs)})
     try:

@@ -89,7 +89,7 @@ def test_a_plan_written_as_bytes_is_the_message_rclpy_would_send(n, width, frame
     the recorder keeps of the objects' own bytes on the wire), and the controller reads it back."""
     from rclpy.serialization import deserialize_message
 
-    from par4_control.nodes.trajectory_node import trajectory_msg
+    from par4_control.nodes.trajectory_node import STAMP, trajectory_msg
     from par4_tools import bag
 
     rng = np.random.default_rng(n + width)
@@ -101,6 +101,9 @@ def test_a_plan_written_as_bytes_is_the_message_rclpy_would_send(n, width, frame
     raw = convert.trajectory_cdr(1797915786, 123456789, frame, names, t, pos, vel, acc)
     assert deserialize_message(raw, JointTrajectory) == msg
     assert bag.canonical(raw, "trajectory_msgs/msg/JointTrajectory") == raw
+    later = bytearray(convert.trajectory_cdr(0, 0, frame, names, t, pos, vel, acc))  # stamped once built
+    STAMP.pack_into(later, 4, 1797915786, 123456789)
+    assert bytes(later) == raw
     if width == 4:
         sec, nanosec, got_names, got_t, q, qd, qdd = trajectory_from_cdr(raw)
         assert (sec, nanosec, got_names) == (1797915786, 123456789, names)

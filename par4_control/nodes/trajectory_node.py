@@ -8,6 +8,7 @@ the plan, which is how `par4 launch` knows a run is over.
 
 from __future__ import annotations
 
+import struct
 import time
 
 import numpy as np
@@ -27,6 +28,7 @@ from par4_msgs_py.wiring import BASE_FRAME, JOINT_NAMES, POSE_NAMES, SERVICES
 
 IK_RETRY = 10.0  # s of wall time without an IK answer before the request is sent again
 READERS_WAIT = 10.0  # s at most, at the end, for the plan's readers to have it
+STAMP = struct.Struct("<iI")  # builtin_interfaces/Time: sec, nanosec
 
 
 def duration(t: float) -> Duration:
@@ -136,17 +138,21 @@ class TrajectoryGenerator(Node):
         if why:
             self.refuse(why)
             return
-        # The stamp is the path's start: the lead-in's points lie before it (negative time_from_start).
-        # start_delay counts from here, once the plan is checked: the time the readers really have.
+        # Published as the CDR bytes the message objects would serialise to (convert.trajectory_cdr,
+        # test_reference_cdr): 2 x 8,001 point objects cost 0.3 s of CPU to build and serialise.
+        plans = [bytearray(trajectory_cdr(0, 0, "", names, self.plan.t, pos, vel, acc))
+                 for names, pos, vel, acc in ((JOINT_NAMES, q, qd, qdd),
+                                              (POSE_NAMES, self.plan.pose, self.plan.vel, self.plan.acc))]
+        # The start is taken once the plans are built, so start_delay is the time the readers really
+        # have before the plan begins. The stamp is the path's start: the lead-in's points lie
+        # before it (negative time_from_start).
         lead = float(self.params["start_delay"]) + self.plan.lead_in
         start = Time(nanoseconds=self.get_clock().now().nanoseconds + int(round(lead * 1e9)),
                      clock_type=self.get_clock().clock_type)
         stamp = start.to_msg()
-        # Published as the CDR bytes the message objects would serialise to (convert.trajectory_cdr,
-        # test_trajectory): 2 x 8,001 point objects cost 0.3 s of CPU to build and serialise.
-        for pub, names, pos, vel, acc in ((self.ref_pub, JOINT_NAMES, q, qd, qdd),
-                                          (self.task_pub, POSE_NAMES, self.plan.pose, self.plan.vel, self.plan.acc)):
-            pub.publish(trajectory_cdr(stamp.sec, stamp.nanosec, "", names, self.plan.t, pos, vel, acc))
+        for pub, raw in zip((self.ref_pub, self.task_pub), plans, strict=True):
+            STAMP.pack_into(raw, 4, stamp.sec, stamp.nanosec)  # header.stamp: right after the CDR header
+            pub.publish(bytes(raw))
         self.end_time = start.nanoseconds * 1e-9 + float(self.plan.t[-1])
         self.get_logger().info(
             f"reference published: start {start.nanoseconds * 1e-9:.3f} s, end {self.end_time:.3f} s")
