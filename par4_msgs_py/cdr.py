@@ -28,10 +28,12 @@ class LayoutError(ValueError):
 
 
 class _CdrTemplate:
-    """Builds a little-endian CDR payload once, noting where the values go (offsets into it)."""
+    """Builds a little-endian CDR payload once, noting where the values go (offsets into it).
+    `phase` bytes of padding stand for what precedes a part laid out alone (its offset modulo 8,
+    convert.trajectory_cdr's points), so it aligns as it will in place."""
 
-    def __init__(self) -> None:
-        self.buf = bytearray(b"\x00\x01\x00\x00")  # encapsulation: CDR_LE, no options
+    def __init__(self, phase: int = 0) -> None:
+        self.buf = bytearray(b"\x00\x01\x00\x00") + bytes(phase)  # encapsulation: CDR_LE, no options
 
     def align(self, n: int) -> None:
         self.buf += bytes(-(len(self.buf) - 4) % n)  # alignment counts from after the header
@@ -46,10 +48,16 @@ class _CdrTemplate:
         self.u32(len(data))
         self.buf += data
 
+    def i32_u32(self, a: int, b: int) -> int:
+        """A builtin_interfaces Time or Duration (sec, nanosec); its offset."""
+        self.align(4)
+        self.buf += _STAMP.pack(a, b)
+        return len(self.buf) - 8
+
     def doubles(self, n: int) -> int:
-        """A float64 sequence of n zeros; its first value's offset."""
+        """A float64 sequence of n zeros; its first value's offset (an empty one is not aligned)."""
         self.u32(n)
-        return self.float64s(n)
+        return self.float64s(n) if n else len(self.buf)
 
     def float64s(self, n: int) -> int:
         self.align(8)

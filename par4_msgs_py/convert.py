@@ -14,7 +14,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from .cdr import LayoutError, check_dims, in_joint_order
+from .cdr import LayoutError, _CdrTemplate, check_dims, in_joint_order
 from .wiring import JOINT_NAMES, Layout, QoS, Topic
 
 
@@ -207,7 +207,7 @@ def trajectory_cdr(sec: int, nanosec: int, frame_id: str, names: Sequence[str], 
     n, width = t.size, (blocks[0].shape[1] if blocks[0].ndim == 2 else 0)
     if any(b.shape != (n, width) for b in blocks):
         raise ValueError(f"positions, velocities and accelerations must all be ({n}, k) arrays")
-    head = _CdrText()
+    head = _CdrTemplate()
     head.i32_u32(sec, nanosec)
     head.string(frame_id)
     head.u32(len(names))
@@ -225,7 +225,7 @@ def trajectory_cdr(sec: int, nanosec: int, frame_id: str, names: Sequence[str], 
     for k in range(n):
         phase = (len(out) - 4) % 8
         if phase not in layouts:
-            p = _CdrText(phase)
+            p = _CdrTemplate(phase)
             at = [p.doubles(width) for _ in range(3)]
             p.u32(0)  # effort
             dur = p.i32_u32(0, 0)
@@ -235,40 +235,8 @@ def trajectory_cdr(sec: int, nanosec: int, frame_id: str, names: Sequence[str], 
         out += tpl
         for field in range(3):
             out[base + at[field]:base + at[field] + step] = rows[field][k * step:(k + 1) * step]
-        _I32_U32.pack_into(out, base + dur, secs[k], nsecs[k])
+        _DURATION.pack_into(out, base + dur, secs[k], nsecs[k])
     return bytes(out)
 
 
-_I32_U32 = struct.Struct("<iI")
-
-
-class _CdrText:
-    """A little-endian CDR writer for trajectory_cdr; `phase` bytes of padding stand for the
-    payload before (its offset modulo 8), so a point laid out alone aligns as it will in place."""
-
-    def __init__(self, phase: int = 0) -> None:
-        self.buf = bytearray(b"\x00\x01\x00\x00") + bytes(phase)
-
-    def align(self, n: int) -> None:
-        self.buf += bytes(-(len(self.buf) - 4) % n)
-
-    def u32(self, v: int) -> None:
-        self.align(4)
-        self.buf += struct.pack("<I", v)
-
-    def i32_u32(self, a: int, b: int) -> int:
-        self.align(4)
-        self.buf += _I32_U32.pack(a, b)
-        return len(self.buf) - 8
-
-    def string(self, text: str) -> None:
-        data = text.encode() + b"\x00"
-        self.u32(len(data))
-        self.buf += data
-
-    def doubles(self, n: int) -> int:
-        self.u32(n)
-        if n:
-            self.align(8)
-        self.buf += bytes(8 * n)
-        return len(self.buf) - 8 * n
+_DURATION = struct.Struct("<iI")  # time_from_start: sec, nanosec
