@@ -238,7 +238,11 @@ def one_hold(states: list[tuple[float, np.ndarray]], last_cmd: np.ndarray, drive
         return None, ("the final torque is not the probe's last command: the watchdog tripped while the "
                       "commander lived (3 periods late), or its last command reached the probe only")
     if end == len(states) - 1:
-        return None, "torque still on at the end of the wait"
+        # Either the drives kept it (a watchdog failure) or the probe stopped hearing the plant:
+        # how long the states it did get still showed the dead commander's torque tells them apart.
+        span_ms = 1e3 * (states[end][0] - states[start][0])
+        return None, (f"torque still on at the end of the wait: the last {end - start + 1} states the probe "
+                      f"heard, over {span_ms:.0f} ms, carried the dead commander's last command")
     return end - start, ""
 
 
