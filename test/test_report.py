@@ -323,4 +323,34 @@ def test_the_hot_streams_are_read_in_place_as_the_typestore_reads_them():
         pose.pose.position.x, pose.pose.position.y = rng.normal(size=2)
         m = bag.RawMessage(fixed.TOPIC["platform_pose"], pose_type, 0, bag.serialize(pose, pose_type))
         got = fixed.read_fixed(m)
-        assert got == ((pose.pose.position.x, pose.pose.position.y) if frame == BASE_FRAME else None)
+        stamp = pose.header.stamp.sec + pose.header.stamp.nanosec * 1e-9
+        assert got == ((stamp, pose.pose.position.x, pose.pose.position.y) if frame == BASE_FRAME else None)
+
+
+def test_figures_end_with_the_path_so_identical_runs_give_identical_figures(tmp_path):
+    """A lockstep run goes on past its path until the launcher has stopped it, for a number of
+    ticks that varies from run to run; the figures stop at the path's end, so what comes after
+    (here: different values on each side) leaves every figure's bytes as they were, while a
+    change inside the path does not."""
+    from par4_tools.report.model import Event, RunData, RunMetrics
+    from par4_tools.report.plots import FIGURES, draw_figure
+
+    def run(tail: int, seed: int, bump: float = 0.0) -> RunMetrics:
+        t = np.round(np.arange(-100, 401 + tail) * 0.005, 9)  # the path is 0..2 s
+        rng = np.random.default_rng(seed)
+        q_d = np.sin(np.outer(t, [1.0, 2.0, 3.0, 4.0]))
+        q = q_d + 0.01 * np.cos(np.outer(t, [1.0, 1.5, 2.0, 2.5]))
+        q[t > 2.0 + 1e-9] += rng.normal(size=(int((t > 2.0 + 1e-9).sum()), 4))  # the tail differs
+        q[200] += bump
+        data = RunData(t=t, q_d=q_d, q=q, tau=3 * q, codes=np.zeros(t.size), path_xy=0.1 * q[:, :2], path_t=t,
+                       ref_xy=0.1 * q_d[t <= 2.0 + 1e-9, :2], window=(0.0, 2.0),  # the plan: the same
+                       events=[Event(1.0, "alpha_1=0.8", "fault"), *([Event(2.3, "kp: [1]", "parameter")] * tail)])
+        return RunMetrics(tmp_path / f"bag{seed}", "case1_nominal", "spd_tde", {}, data, None, np.full(4, 10.0))
+
+    def figures(group: list[RunMetrics], name: str) -> dict[str, bytes]:
+        return {kind: draw_figure(("case1_nominal", group, tmp_path / name, kind)).read_bytes() for kind in FIGURES}
+
+    short, long_ = figures([run(0, 1)], "short"), figures([run(300, 2)], "long")
+    assert short == long_
+    changed = figures([run(0, 1, bump=0.5)], "changed")
+    assert all(changed[k] != short[k] for k in ("joints", "tracking_error", "control", "xy"))

@@ -56,7 +56,8 @@ def align(dec: Decoded, warnings: list[str]) -> RunData:
     else:
         log = np.zeros(0)
     if dec.pose:
-        d.path_xy = np.asarray(dec.pose, float)
+        pose = np.asarray(dec.pose, float)
+        d.path_t, d.path_xy = pose[:, 0], pose[:, 1:]
     task = dec.task
     if task is not None and task.t.size:
         names = list(task.names)
@@ -68,7 +69,7 @@ def align(dec: Decoded, warnings: list[str]) -> RunData:
     # Time axis from the trajectory's start (0 in lockstep already), not the epoch of a real-time run.
     origin = d.window[0] if d.window is not None else (float(d.t[0]) if d.t.size else 0.0)
     if origin:
-        d.t = d.t - origin
+        d.t, d.path_t = d.t - origin, d.path_t - origin
         d.events = [replace(e, t=e.t - origin) for e in d.events]
         d.window = (d.window[0] - origin, d.window[1] - origin) if d.window is not None else None
     return d

@@ -87,7 +87,7 @@ class Decoded:
     cs_rows: list[np.ndarray] = field(default_factory=list)  # controller states (signal x joint)
     cs_log: list[int] = field(default_factory=list)
     js_raw: list[bag.RawMessage] = field(default_factory=list)  # decoded only without controller_state
-    pose: list[tuple[float, float]] = field(default_factory=list)
+    pose: list[tuple[float, float, float]] = field(default_factory=list)  # (stamp s, x, y)
     task: Plan | None = None  # the latest task reference
     refs: list[tuple[float, np.ndarray, np.ndarray]] = field(default_factory=list)  # (start, times, positions)
     plans: list[tuple[float, float]] = field(default_factory=list)  # task references' [start, end]
@@ -103,7 +103,8 @@ def _controller_state(d: Decoded, m: bag.RawMessage, msg) -> None:
 
 
 def _platform_pose(d: Decoded, m: bag.RawMessage, msg) -> None:
-    d.pose.append(msg if isinstance(msg, tuple) else (msg.pose.position.x, msg.pose.position.y))
+    d.pose.append(msg if isinstance(msg, tuple)
+                  else (header_seconds(msg.header), msg.pose.position.x, msg.pose.position.y))
 
 
 def _task_reference(d: Decoded, m: bag.RawMessage, msg) -> None:

@@ -38,11 +38,13 @@ def read_fixed(m: bag.RawMessage):
     if m.topic == TOPIC["controller_state"] and _CS.matches(m.data):
         return np.frombuffer(m.data, dtype="<f8", count=CONTROLLER_STATE_LAYOUT.size, offset=_CS.at).astype(float)
     if m.topic == TOPIC["platform_pose"] and _POSE.matches(m.data):
-        return _XY.unpack_from(m.data, _POSE.at)
+        sec, nanosec = _STAMP.unpack_from(m.data, 4)  # header.stamp, right after the CDR header
+        return (sec + nanosec * 1e-9, *_XY.unpack_from(m.data, _POSE.at))
     return None
 
 
 _XY = struct.Struct("<dd")
+_STAMP = struct.Struct("<iI")
 
 
 @dataclass(frozen=True)

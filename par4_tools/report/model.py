@@ -33,6 +33,7 @@ class RunData:
     tau: np.ndarray = field(default_factory=lambda: np.zeros((0, N_JOINTS)))
     codes: np.ndarray = field(default_factory=lambda: np.zeros(0))
     path_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    path_t: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the poses' stamps, on t's axis
     ref_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     events: list[Event] = field(default_factory=list)
     # The planned trajectory's [start, end] (s): the metrics cover it, as the paper's 40 s circle.

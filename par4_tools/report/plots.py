@@ -48,12 +48,26 @@ def _style(r: RunMetrics, k: int) -> tuple[str, str]:
     return STYLE.get(r.controller, (OTHER_COLOURS[k % len(OTHER_COLOURS)], ":"))
 
 
+def _end(r: RunMetrics) -> float:
+    """Where a run's plots end: its planned path's end. The ticks a run goes on for until the
+    launcher has stopped it vary from run to run (the path and the metrics do not), so a figure
+    that showed them would differ between two identical lockstep runs."""
+    return r.data.window[1] + 1e-9 if r.data.window is not None else np.inf
+
+
+def _shown(r: RunMetrics) -> int:
+    """How many of the run's ticks its time plots show (see _end)."""
+    return int(np.searchsorted(r.data.t, _end(r), side="right"))
+
+
 def _mark_events(ax, r: RunMetrics, colour: str, drawn: set[tuple[float, str]]) -> None:
     """Vertical lines with labels; an event every run shares (a scenario's fault) is drawn once."""
     from matplotlib.transforms import blended_transform_factory
 
     trans = blended_transform_factory(ax.transData, ax.transAxes)
     for e in r.data.events:
+        if e.t > _end(r):
+            continue
         key = (round(e.t, 3), e.label)
         if key in drawn:
             continue
@@ -79,13 +93,15 @@ def _grid(group: list[RunMetrics], title: str, panels: Sequence[str], series, yl
     for j, ax in enumerate(axes):
         drawn: set[tuple[float, str]] = set()
         if reference is not None and ref_run is not None:
-            ax.plot(ref_run.data.t, reference(ref_run)[:, j], color="black", ls="-", lw=1.2, label="desired")
+            n = _shown(ref_run)
+            ax.plot(ref_run.data.t[:n], reference(ref_run)[:n, j], color="black", ls="-", lw=1.2, label="desired")
         for k, r in enumerate(group):
             if not r.data.t.size:
                 continue
             colour, ls = _style(r, k)
-            ax.plot(r.data.t, series(r)[:, j], color=colour, ls=ls, lw=1.0, label=NAMES.get(r.controller,
-                                                                                        r.controller))
+            n = _shown(r)
+            ax.plot(r.data.t[:n], series(r)[:n, j], color=colour, ls=ls, lw=1.0,
+                    label=NAMES.get(r.controller, r.controller))
             _mark_events(ax, r, colour, drawn)
         ax.set_title(f"({'abcd'[j]}) {panels[j]}", fontsize=9)
         ax.set_ylabel(ylabel)
@@ -134,7 +150,8 @@ def draw_figure(job: tuple[str, list[RunMetrics], Path, str]) -> Path:
     for k, r in enumerate(group):
         if r.data.path_xy.size:
             colour, ls = _style(r, k)
-            ax.plot(1000 * r.data.path_xy[:, 0], 1000 * r.data.path_xy[:, 1], color=colour, ls=ls, lw=1.0,
+            xy = r.data.path_xy[r.data.path_t <= _end(r)] if r.data.path_t.size else r.data.path_xy
+            ax.plot(1000 * xy[:, 0], 1000 * xy[:, 1], color=colour, ls=ls, lw=1.0,
                     label=NAMES.get(r.controller, r.controller))
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (mm)")
