@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import os
 import subprocess
 import sys
@@ -375,16 +376,23 @@ def test_a_changed_watchdog_is_honoured(probe, ros_env):
 
 @contextmanager
 def fifo_scheduling(priority: int = 50) -> Iterator[None]:
-    """This process's threads on SCHED_FIFO for a while (root here; skipped where refused)."""
+    """This process's threads on SCHED_FIFO for a while (root here; skipped where refused), and no
+    garbage collection meanwhile: this test process is the commander, and late in the suite a full
+    collection of its heap takes longer than a period (29 ms with the suite's imports alone): one at
+    the wrong moment makes it miss the one answer the watchdog test allows it (the likeliest cause
+    of that test's one trip in five full suites on 2026-12-22; alone it passed 5 of 5)."""
     tids = [int(t) for t in os.listdir("/proc/self/task")]
     try:
         for tid in tids:
             os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
     except (OSError, AttributeError) as exc:
         pytest.skip(f"SCHED_FIFO refused ({exc}): a plain-Python commander is too often late")
+    gc.collect()
+    gc.disable()
     try:
         yield
     finally:
+        gc.enable()
         for tid in tids:
             with suppress(OSError):
                 os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
