@@ -6,6 +6,7 @@ parameter files and their schema); this module imports nothing of par4's above p
 
 from __future__ import annotations
 
+import faulthandler
 import gc
 import os
 import signal
@@ -183,13 +184,18 @@ def stop_on_signals() -> Iterator[list[int]]:
     Once a stop is asked for, a further SIGINT is ignored to the end of the process: a terminal's
     Ctrl-C reaches every node and `ros2 launch` forwards its own SIGINT on top, which must not kill
     a node on its way out (exit -2). SIGTERM then ends the process at once, even inside native
-    code: that is launch's escalation for a node that did not stop in time."""
+    code: that is launch's escalation for a node that did not stop in time. On its way it writes
+    every thread's Python stack to stderr (the node's log), which says where the stop hung."""
     stop: list[int] = []
 
     def on_signal(signum, frame) -> None:
         stop.append(signum)
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        try:  # C-level: the stacks, then the default action (the process ends with -15)
+            faulthandler.register(signal.SIGTERM, all_threads=True, chain=True)
+        except (AttributeError, ValueError, OSError, RuntimeError):
+            pass  # no usable stderr (closed, no descriptor): the plain default action stays
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:

@@ -35,6 +35,21 @@ def test_sigterm_after_a_stop_request_ends_the_process_at_once(ros_env):
     assert proc.returncode == -signal.SIGTERM, (proc.returncode, proc.stdout, proc.stderr)
 
 
+def test_a_node_killed_by_sigterm_on_its_way_out_says_where_it_hung(ros_env):
+    """The escalation's SIGTERM writes the stuck process's Python stacks to stderr (the node's log,
+    which the launcher shows) before it ends it, still with -15."""
+    proc = _run("def hung_in_destroy_node():\n"
+                "    time.sleep(30)\n"
+                "with stop_on_signals() as stop:\n"
+                "    os.kill(os.getpid(), signal.SIGINT)\n"
+                "import threading\n"
+                "threading.Timer(0.3, lambda: os.kill(os.getpid(), signal.SIGTERM)).start()\n"
+                "hung_in_destroy_node()\n"
+                "print('outlived SIGTERM')\n", ros_env)
+    assert proc.returncode == -signal.SIGTERM, (proc.returncode, proc.stdout, proc.stderr)
+    assert "hung_in_destroy_node" in proc.stderr and "outlived" not in proc.stdout, proc.stderr
+
+
 def test_without_a_signal_the_previous_handlers_come_back(ros_env):
     proc = _run("with stop_on_signals():\n"
                 "    pass\n"
