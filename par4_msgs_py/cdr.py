@@ -51,7 +51,7 @@ class _CdrTemplate:
     def i32_u32(self, a: int, b: int) -> int:
         """A builtin_interfaces Time or Duration (sec, nanosec); its offset."""
         self.align(4)
-        self.buf += _STAMP.pack(a, b)
+        self.buf += TIME.pack(a, b)
         return len(self.buf) - 8
 
     def doubles(self, n: int) -> int:
@@ -99,14 +99,14 @@ class _Raw:
     def _fill(self, stamp, blocks: Sequence[np.ndarray | Sequence[float]]) -> bytes:
         buf = self.buf
         if self.stamp_at is not None:
-            _STAMP.pack_into(buf, self.stamp_at, stamp.sec, stamp.nanosec)
+            TIME.pack_into(buf, self.stamp_at, stamp.sec, stamp.nanosec)
         for at, values in zip(self.at, blocks, strict=True):
             data = np.ascontiguousarray(values, dtype=np.float64).tobytes()
             buf[at:at + len(data)] = data
         return bytes(buf)
 
 
-_STAMP = struct.Struct("<iI")
+TIME = struct.Struct("<iI")  # builtin_interfaces Time and Duration: sec (int32), nanosec (uint32)
 
 
 class RawJointState(_Raw):
@@ -166,7 +166,7 @@ class RawPacker(_Raw):
 
 def raw_clock(stamp) -> bytes:
     """A rosgraph_msgs/Clock as CDR bytes."""
-    return b"\x00\x01\x00\x00" + _STAMP.pack(stamp.sec, stamp.nanosec)
+    return b"\x00\x01\x00\x00" + TIME.pack(stamp.sec, stamp.nanosec)
 
 
 class RawClock(_Raw):
@@ -226,29 +226,32 @@ def cdr_stamp(raw: bytes) -> int:
     LayoutError for a cut payload or a negative time (which rclpy's Time refuses)."""
     if len(raw) < 12 or raw[:2] != b"\x00\x01":
         raise LayoutError("not a little-endian CDR payload with a stamp")
-    sec, nanosec = _STAMP.unpack_from(raw, 4)
+    sec, nanosec = TIME.unpack_from(raw, 4)
     if sec < 0 or nanosec >= 1_000_000_000:
         raise LayoutError(f"stamp {sec} s {nanosec} ns is not a time")
     return sec * 1_000_000_000 + nanosec
 
 
+def set_stamp(buf: bytearray, sec: int, nanosec: int) -> None:
+    """Write a message's leading builtin_interfaces/Time (header.stamp, a Clock), as cdr_stamp
+    reads it: right after the 4-byte CDR header."""
+    TIME.pack_into(buf, 4, sec, nanosec)
+
+
 class JointStateReader:
     """A serialised sensor_msgs/JointState (a raw subscription's bytes) -> (stamp ns, q, qd,
     effort), as `cdr_stamp` and `joint_arrays` read the deserialised message; LayoutError for a
-    payload that is not a joint state. A state laid out as RawJointState's (the bridge's own) is
-    read at fixed offsets; any other (names in another order, a frame_id) is parsed."""
+    payload that is not a joint state. A state laid out as RawJointState's (the bridge's own:
+    `_Raw.matches`) is read at fixed offsets; any other (names in another order, a frame_id) is
+    parsed."""
 
     def __init__(self) -> None:
         t = RawJointState()
-        self._template, self._at = bytes(t.buf), t.at
-        n, (p, v, e) = len(_NAMES), t.at
-        # Everything but the stamp and the doubles: the bytes that say "this layout".
-        self._fixed = ((12, p), (p + 8 * n, v), (v + 8 * n, e))
+        self._at, self._matches = t.at, t.matches
 
     def __call__(self, raw: bytes) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
         stamp = cdr_stamp(raw)
-        tpl = self._template
-        if len(raw) == len(tpl) and all(raw[a:b] == tpl[a:b] for a, b in self._fixed):
+        if self._matches(raw):
             q, qd, effort = (np.frombuffer(raw, dtype="<f8", count=len(_NAMES), offset=at).astype(np.float64)
                              for at in self._at)
             return stamp, q, qd, effort
@@ -284,15 +287,15 @@ def in_joint_order(names: list[str], fields: Sequence[np.ndarray]) -> tuple[np.n
 class ArrayReader:
     """A serialised Float64MultiArray -> `unpack(layout, msg)`'s array, with its checks (layout
     empty or the wiring's, data_offset 0, the size, finite values); LayoutError otherwise. The
-    wiring's own layout is checked as one byte comparison."""
+    wiring's own layout is recognised by its template's structure bytes (`_Raw.matches`)."""
 
     def __init__(self, layout: Layout) -> None:
         t = RawPacker(layout)
-        self.layout, self._template, (self._at,) = layout, bytes(t.buf), t.at
+        self.layout, (self._at,), self._matches = layout, t.at, t.matches
 
     def __call__(self, raw: bytes, require_finite: bool = True) -> np.ndarray:
-        layout, tpl = self.layout, self._template
-        if len(raw) == len(tpl) and raw[4:self._at] == tpl[4:self._at] and raw[:2] == b"\x00\x01":
+        layout = self.layout
+        if self._matches(raw):
             data = np.frombuffer(raw, dtype="<f8", count=layout.size, offset=self._at).astype(np.float64)
         else:
             try:

@@ -14,7 +14,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from .cdr import LayoutError, _CdrTemplate, check_dims, in_joint_order
+from .cdr import TIME, LayoutError, _CdrTemplate, check_dims, in_joint_order
 from .wiring import JOINT_NAMES, Layout, QoS, Topic
 
 
@@ -131,7 +131,7 @@ def _trajectory_from_cdr(buf: memoryview, pause, chunk: int):
         raise ValueError("not a little-endian CDR payload")
     end = len(buf)
     u32 = struct.Struct("<I").unpack_from
-    i32_u32 = struct.Struct("<iI").unpack_from
+    i32_u32 = TIME.unpack_from
     pos = 4  # offsets in the buffer; CDR aligns relative to the data after the 4-byte header
 
     def string(p: int) -> tuple[str, int]:
@@ -235,8 +235,6 @@ def trajectory_cdr(sec: int, nanosec: int, frame_id: str, names: Sequence[str], 
         out += tpl
         for field in range(3):
             out[base + at[field]:base + at[field] + step] = rows[field][k * step:(k + 1) * step]
-        _DURATION.pack_into(out, base + dur, secs[k], nsecs[k])
+        TIME.pack_into(out, base + dur, secs[k], nsecs[k])  # time_from_start
     return bytes(out)
 
-
-_DURATION = struct.Struct("<iI")  # time_from_start: sec, nanosec

@@ -89,7 +89,8 @@ def test_a_plan_written_as_bytes_is_the_message_rclpy_would_send(n, width, frame
     the recorder keeps of the objects' own bytes on the wire), and the controller reads it back."""
     from rclpy.serialization import deserialize_message
 
-    from par4_control.nodes.trajectory_node import STAMP, trajectory_msg
+    from par4_control.nodes.trajectory_node import trajectory_msg
+    from par4_msgs_py.cdr import set_stamp
     from par4_tools import bag
 
     rng = np.random.default_rng(n + width)
@@ -102,7 +103,7 @@ def test_a_plan_written_as_bytes_is_the_message_rclpy_would_send(n, width, frame
     assert deserialize_message(raw, JointTrajectory) == msg
     assert bag.canonical(raw, "trajectory_msgs/msg/JointTrajectory") == raw
     later = bytearray(convert.trajectory_cdr(0, 0, frame, names, t, pos, vel, acc))  # stamped once built
-    STAMP.pack_into(later, 4, 1797915786, 123456789)
+    set_stamp(later, 1797915786, 123456789)
     assert bytes(later) == raw
     if width == 4:
         sec, nanosec, got_names, got_t, q, qd, qdd = trajectory_from_cdr(raw)

@@ -8,7 +8,6 @@ the plan, which is how `par4 launch` knows a run is over.
 
 from __future__ import annotations
 
-import struct
 import time
 
 import numpy as np
@@ -22,13 +21,13 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from par4_control.config import ConfigError
 from par4_control.nodes.parameters import declare_from_config
 from par4_control.trajectory import check_rates, path_from_params, plan
+from par4_msgs_py.cdr import set_stamp
 from par4_msgs_py.convert import trajectory_cdr
 from par4_msgs_py.runtime import publisher, run_node, subscription
 from par4_msgs_py.wiring import BASE_FRAME, JOINT_NAMES, POSE_NAMES, SERVICES
 
 IK_RETRY = 10.0  # s of wall time without an IK answer before the request is sent again
 READERS_WAIT = 10.0  # s at most, at the end, for the plan's readers to have it
-STAMP = struct.Struct("<iI")  # builtin_interfaces/Time: sec, nanosec
 
 
 def duration(t: float) -> Duration:
@@ -151,7 +150,7 @@ class TrajectoryGenerator(Node):
                      clock_type=self.get_clock().clock_type)
         stamp = start.to_msg()
         for pub, raw in zip((self.ref_pub, self.task_pub), plans, strict=True):
-            STAMP.pack_into(raw, 4, stamp.sec, stamp.nanosec)  # header.stamp: right after the CDR header
+            set_stamp(raw, stamp.sec, stamp.nanosec)
             pub.publish(bytes(raw))
         self.end_time = start.nanoseconds * 1e-9 + float(self.plan.t[-1])
         self.get_logger().info(

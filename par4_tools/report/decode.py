@@ -12,7 +12,7 @@ import numpy as np
 from par4_msgs_py.wiring import CONTROLLER_STATE_LAYOUT, FAULT_FIELDS, TOPICS
 
 from .. import bag, timing
-from .fixed import Plan, plan_of, read_fixed, read_plan
+from .fixed import Plan, read_fixed, read_plan
 
 TOPIC = {k: t.name for k, t in TOPICS.items()}
 PLANS = {TOPIC["reference"], TOPIC["task_reference"]}
@@ -64,6 +64,13 @@ def _in_cell(topics: list[str], custom: dict[str, str]) -> list[str]:
 
 def header_seconds(header) -> float:
     return header.stamp.sec + header.stamp.nanosec * 1e-9
+
+
+def plan_of(msg) -> Plan:
+    """fixed.read_plan's Plan from a deserialised trajectory_msgs/JointTrajectory (any point width)."""
+    return Plan(header_seconds(msg.header), list(msg.joint_names),
+                np.array([p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in msg.points]),
+                np.array([list(p.positions) for p in msg.points]))
 
 
 def _param_value(v) -> str:

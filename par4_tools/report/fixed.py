@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from par4_msgs_py.cdr import RawPacker, RawPose
+from par4_msgs_py.cdr import TIME, RawPacker, RawPose
 from par4_msgs_py.convert import trajectory_from_cdr
 from par4_msgs_py.wiring import BASE_FRAME, CONTROLLER_STATE_LAYOUT, TOPICS
 
@@ -38,13 +38,12 @@ def read_fixed(m: bag.RawMessage):
     if m.topic == TOPIC["controller_state"] and _CS.matches(m.data):
         return np.frombuffer(m.data, dtype="<f8", count=CONTROLLER_STATE_LAYOUT.size, offset=_CS.at).astype(float)
     if m.topic == TOPIC["platform_pose"] and _POSE.matches(m.data):
-        sec, nanosec = _STAMP.unpack_from(m.data, 4)  # header.stamp, right after the CDR header
+        sec, nanosec = TIME.unpack_from(m.data, 4)  # header.stamp, right after the CDR header
         return (sec + nanosec * 1e-9, *_XY.unpack_from(m.data, _POSE.at))
     return None
 
 
 _XY = struct.Struct("<dd")
-_STAMP = struct.Struct("<iI")
 
 
 @dataclass(frozen=True)
@@ -66,10 +65,3 @@ def read_plan(m: bag.RawMessage) -> Plan | None:
     except ValueError:
         return None
     return Plan(sec + nanosec * 1e-9, names, t, q)
-
-
-def plan_of(msg) -> Plan:
-    """The same from a deserialised trajectory_msgs/JointTrajectory (any point width)."""
-    return Plan(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9, list(msg.joint_names),
-                np.array([p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in msg.points]),
-                np.array([list(p.positions) for p in msg.points]))

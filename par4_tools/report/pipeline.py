@@ -5,10 +5,10 @@ ended run's bag is analysed and a case's figures are drawn as soon as its bags a
 worker processes at idle priority, beside the runs still going. Started earlier, while every core
 had a run, the work only slowed the runs: `make run`'s nine runs took 60.8 s against 54.6 s and
 the whole gained 0.4 s. Once the last run has ended only what is left of this, the last bag's
-analysis, its case's figures and the text remain. The output is
-what `par4 report` writes from the same bags (test_experiment_jobs holds the two byte for byte):
-the same analyse_bag and draw_figure, and write_report takes a figure drawn early only for the
-very group of runs it would have drawn it from.
+analysis, its case's figures and the text remain. The output is what `par4 report` writes from
+the same bags (test_experiment_jobs holds the two byte for byte): the same analyse_bag and
+draw_figure, and write_report takes a figure drawn early only for the very group of runs it would
+have drawn it from.
 """
 
 from __future__ import annotations
