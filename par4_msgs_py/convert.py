@@ -14,7 +14,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from .cdr import TIME, LayoutError, _CdrTemplate, check_dims, in_joint_order
+from .cdr import TIME, LayoutError, _CdrTemplate, _Cursor, check_dims, in_joint_order
 from .wiring import JOINT_NAMES, Layout, QoS, Topic
 
 
@@ -121,37 +121,24 @@ def trajectory_from_cdr(raw: bytes, pause: Callable[[], None] | None = None, chu
     loop's ticks. ValueError for anything that is not a
     trajectory of 4-joint points (the controller's reference_from_cdr checks the rest)."""
     try:
-        return _trajectory_from_cdr(memoryview(raw).cast("B"), pause, max(1, chunk))
+        return _trajectory_from_cdr(bytes(raw), pause, max(1, chunk))
     except struct.error as exc:
         raise ValueError(f"malformed JointTrajectory: {exc}") from exc
 
 
-def _trajectory_from_cdr(buf: memoryview, pause, chunk: int):
-    if len(buf) < 4 or buf[0] != 0 or buf[1] != 1:
-        raise ValueError("not a little-endian CDR payload")
-    end = len(buf)
+def _trajectory_from_cdr(raw: bytes, pause, chunk: int):
+    head = _Cursor(raw)  # the header and the names, as the joint-state reader reads them
+    sec, nanosec = TIME.unpack_from(raw, head.pos)
+    head.pos += TIME.size
+    head.string()  # header.frame_id
+    count = head.u32()
+    if count > (len(raw) - head.pos) // 5:
+        raise ValueError(f"{count} joint names cannot fit in {len(raw)} bytes")
+    names = [head.string() for _ in range(count)]
+    # The points (the hot part): one loop over plain offsets; their doubles are gathered after it.
+    buf, pos, end = raw, head.pos, len(raw)
     u32 = struct.Struct("<I").unpack_from
     i32_u32 = TIME.unpack_from
-    pos = 4  # offsets in the buffer; CDR aligns relative to the data after the 4-byte header
-
-    def string(p: int) -> tuple[str, int]:
-        p += -(p - 4) % 4
-        (n,) = u32(buf, p)
-        if n == 0 or p + 4 + n > end:
-            raise ValueError("malformed string")
-        return bytes(buf[p + 4:p + 3 + n]).decode("utf-8", "replace"), p + 4 + n
-
-    sec, nanosec = i32_u32(buf, pos)
-    _, pos = string(pos + 8)  # header.frame_id
-    pos += -(pos - 4) % 4
-    (count,) = u32(buf, pos)
-    pos += 4
-    if count > (end - pos) // 5:
-        raise ValueError(f"{count} joint names cannot fit in {end} bytes")
-    names = []
-    for _ in range(count):
-        name, pos = string(pos)
-        names.append(name)
     pos += -(pos - 4) % 4
     (n_points,) = u32(buf, pos)
     pos += 4

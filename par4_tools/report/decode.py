@@ -9,12 +9,11 @@ from typing import Any
 
 import numpy as np
 
-from par4_msgs_py.wiring import CONTROLLER_STATE_LAYOUT, FAULT_FIELDS, TOPICS
+from par4_msgs_py.wiring import CONTROLLER_STATE_LAYOUT, FAULT_FIELDS
 
 from .. import bag, timing
-from .fixed import Plan, read_fixed, read_plan
+from .fixed import TOPIC, Plan, read_fixed, read_plan
 
-TOPIC = {k: t.name for k, t in TOPICS.items()}
 PLANS = {TOPIC["reference"], TOPIC["task_reference"]}
 READ_TOPICS = [TOPIC[k] for k in ("controller_state", "joint_states", "platform_pose", "task_reference",
                                   "reference", "fault_state", "parameter_events")]

@@ -17,7 +17,7 @@ from par4_msgs_py.wiring import BASE_FRAME, CONTROLLER_STATE_LAYOUT, TOPICS
 
 from .. import bag
 
-TOPIC = {k: t.name for k, t in TOPICS.items()}
+TOPIC = {k: t.name for k, t in TOPICS.items()}  # key -> topic name; decode's too
 
 
 class _Fixed:
