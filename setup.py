@@ -12,7 +12,7 @@ setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(include=["par4_control*", "par4_sim*", "par4_can*", "par4_msgs_py*", "par4_tools*"]),
-    package_data={"par4_msgs_py": ["fastdds_profile.xml"]},
+    package_data={"par4_msgs_py": ["fastdds_profile.xml", "fastdds_localhost.xml", "fastdds_shm.xml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
@@ -22,7 +22,7 @@ setup(
         ("share/" + package_name + "/launch", glob("launch/*.py")),
     ],
     install_requires=["setuptools"],
-    zip_safe=False,  # par4_msgs_py/fastdds_profile.xml is handed to Fast DDS by its path
+    zip_safe=False,  # par4_msgs_py/fastdds_*.xml are handed to Fast DDS by their paths
     maintainer="par4 developers",
     maintainer_email="par4@example.com",
     description="SPD-TDE control of a 4-DOF parallel robot, with simulator, recorder and reports",

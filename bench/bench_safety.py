@@ -4,7 +4,7 @@ largest applied |tau| after a 0.5 s controller stall and at a real-time start (a
 steady-state peak), false watchdog trips in a nominal run. Prints figures, asserts nothing.
 
     .venv/bin/python bench/bench_safety.py [--kills 20] [--stall-runs 3] [--nominal-seconds 50]
-        [--nominal-runs 1] [--trace]
+        [--nominal-runs 1] [--cli-calls 20] [--trace]
 
 1. Watchdog hold: one real-time plant; a small commander process (`--commander`, below) answers
    every joint state with the gravity-holding torque of the start pose (so twenty-odd releases do
@@ -23,9 +23,12 @@ steady-state peak), false watchdog trips in a nominal run. Prints figures, asser
    (each sleeps 1 ms at a time; a wake-up 10 ms late is that CPU not running anything of ours).
    A trip inside such a stall of at least watchdog_periods - 1 periods is counted apart from the
    false ones: the controller on that CPU could not run, and no bridge can tell that from a crash.
-   With --trace the loop nodes write event traces into each run's folder (par4_msgs_py.trace);
+   With --trace the loop nodes of parts 2 and 3 write event traces into each run's folder
+   (par4_msgs_py.trace; a callback over 50 ms leaves every thread's stack in <node>.stalls.txt);
    tools/trace_around.py prints the events around each trip, tools/trace_late.py where each late
    period's round trip went.
+4. CLI: a real-time graph run while the real `ros2` CLI asks the controller for a parameter every
+   0.5 s (a new DDS participant each): watchdog trips and controller ticks over one period.
 """
 
 from __future__ import annotations
@@ -342,7 +345,7 @@ def watchdog_hold(kills: int, probe: Probe, log_dir: Path, watchdog_periods: int
 
 
 # ---- 2. stall and real-time start, judged from the bag --------------------------------------------------
-def stall_run(base: Path, probe: Probe) -> tuple[dict[str, list], dict[str, float], str]:
+def stall_run(base: Path, probe: Probe, trace: bool) -> tuple[dict[str, list], dict[str, float], str]:
     """One attacked run; returns the bag, the wall times (s) of path start, first enable, SIGSTOP
     and SIGCONT, and a note. The stall comes 2 s into the path as in the test, but never earlier
     than 1.5 s after the drives were first enabled (on a loaded machine the enable can come late)."""
@@ -352,7 +355,8 @@ def stall_run(base: Path, probe: Probe) -> tuple[dict[str, list], dict[str, floa
     cfg = GraphConfig(controller="spd_tde", mode="realtime", bag=str(base / "bag"), duration=STALL_PATH)
     with probe.lock:
         probe.enabled.clear()
-    procs = [start(spec, base, env()) for spec in build(cfg)]
+    environ = dict(env(), PAR4_TRACE_DIR=str(base / "trace")) if trace else env()
+    procs = [start(spec, base, environ) for spec in build(cfg)]
     by_name = {p.spec.executable: p for p in procs}
     times: dict[str, float] = {}
     note = ""
@@ -394,7 +398,7 @@ def stall_run(base: Path, probe: Probe) -> tuple[dict[str, list], dict[str, floa
     return read_all(base / "bag"), times, note
 
 
-def stall_and_start(runs: int, probe: Probe, out: Path) -> None:
+def stall_and_start(runs: int, probe: Probe, out: Path, trace: bool = False) -> None:
     from par4_sim import offline
 
     if runs <= 0:
@@ -405,11 +409,12 @@ def stall_and_start(runs: int, probe: Probe, out: Path) -> None:
     print(f"stall and start ({runs} real-time graph runs, {STALL_PATH:.0f} s circle, SPD-TDE): lockstep "
           f"steady-state peak (t > 1 s) {steady:.3f} N·m, lockstep start peak (t <= 0.5 s) {lockstep_start:.3f} N·m")
     stall_r, start_r, start_l = [], [], []
+    tripped_early = 0  # runs whose drives tripped before the stall: a false trip at the start
     for i in range(runs):
         base = out / f"run{i}"
         base.mkdir(parents=True, exist_ok=True)
         try:
-            bag, times, note = stall_run(base, probe)
+            bag, times, note = stall_run(base, probe, trace)
             js = bag[TOPICS["joint_states"].name]
             t = np.array([stamp(m) for m in js])
             effort = np.array([m.effort for m in js])
@@ -433,6 +438,11 @@ def stall_and_start(runs: int, probe: Probe, out: Path) -> None:
             before_peak = np.abs(effort[before]).max() if before.any() else float("nan")
             enabled = [m.data for m in bag[TOPICS["drive_enabled"].name]]
             late_start = t[first] - path_start
+            # A trip before the SIGSTOP is a false one (the drives were off before the stall came).
+            early = [float(m.group(1)) - times["stop"] for m in re.finditer(
+                r"\[ERROR\] \[([\d.]+)\] \[plant\]: torque off, brakes on: watchdog",
+                (base / "plant.log").read_text(errors="replace")) if float(m.group(1)) < times["stop"]]
+            slow = re.findall(r"tick took ([\d.]+) ms", (base / "controller.log").read_text(errors="replace"))
         except Exception as exc:  # noqa: BLE001 - a failed run is reported, the bench goes on
             print(f"  run {i + 1}: failed ({exc!r}); logs in {base}")
             continue
@@ -445,11 +455,17 @@ def stall_and_start(runs: int, probe: Probe, out: Path) -> None:
               f"N·m = {start_r[-1]:.2f}x steady, {start_l[-1]:.2f}x lockstep start (released {late_start:+.2f} s from "
               f"the path start); drive_enabled in the bag "
               f"{''.join('1' if e else '0' for e in enabled)}{'; ' + note if note else ''}")
+        tripped_early += bool(early)
+        if early or slow:
+            trips = ", ".join(f"{e:+.2f}" for e in early) or "-"
+            print(f"  run {i + 1}: watchdog trips before the SIGSTOP at {trips} s from it; controller ticks "
+                  f"over a period: {', '.join(slow) or '-'} ms (logs in {base})")
         if late_start > 0.5:
             print(f"  run {i + 1}: released after path start + 0.5 s: its start window is the release's first 0.5 s")
     if stall_r:
         print(f"  max over {len(stall_r)} runs: after the stall {max(stall_r):.2f}x steady; at the start "
-              f"{max(start_r):.2f}x steady, {max(start_l):.2f}x the lockstep start (target <= 1.2x)")
+              f"{max(start_r):.2f}x steady, {max(start_l):.2f}x the lockstep start (target <= 1.2x); "
+              f"a watchdog trip before the stall in {tripped_early} of {len(stall_r)}")
 
 
 # ---- 3. nominal real-time run -------------------------------------------------------------------------------
@@ -544,6 +560,61 @@ def nominal(seconds: float, runs: int, probe: Probe, out: Path, trace: bool = Fa
               f"> 10 ms {totals['over10']}")
 
 
+# ---- 4. an operator's CLI during a real-time run --------------------------------------------------------
+def cli_calls(calls: int, probe: Probe, out: Path, trace: bool = False) -> None:
+    """A real-time graph run (no bag) while the real `ros2` CLI asks the controller for a parameter
+    `calls` times, 0.5 s apart, from the drives' enable on (`ros2 param get --no-daemon`: a new DDS
+    participant each, as an operator's shell makes). Counts the plant's watchdog trips and the
+    controller's ticks over one period; each new participant had a chance to stall a node whose
+    middleware used shared memory (fastdds_profile.xml)."""
+    from par4_tools.graph import GraphConfig
+    from par4_tools.launch import run_graph
+
+    if calls <= 0:
+        return
+    ros2 = shutil.which("ros2") or str(Path(sys.executable).with_name("ros2"))
+    if not Path(ros2).exists():
+        print("cli: no ros2 CLI on this machine (make ros2-tools installs it from source archives)")
+        return
+    log_dir = out / "run"
+    log_dir.mkdir()
+    seconds = 2.0 * calls + 8.0  # a call takes about a second (a Python process, discovery)
+    with probe.lock:
+        probe.enabled.clear()
+    answers: list[tuple[int, float]] = []  # (exit status, s for the call)
+    refusals: Counter[str] = Counter()
+
+    def operator() -> None:
+        if not probe.wait_for(lambda: any(on for _, on in probe.enabled), 2 * WAIT):
+            return
+        for _ in range(calls):
+            t0 = time.monotonic()
+            done = subprocess.run([ros2, "param", "get", "--no-daemon", "/controller", "controller_type"],
+                                  env=env(), capture_output=True, text=True, timeout=WAIT)
+            answers.append((done.returncode, time.monotonic() - t0))
+            if done.returncode:
+                refusals[(done.stderr.strip() or done.stdout.strip() or "no output").splitlines()[-1][:120]] += 1
+            time.sleep(max(0.0, 0.5 - (time.monotonic() - t0)))
+
+    asking = threading.Thread(target=operator, daemon=True)
+    asking.start()
+    traces = {"PAR4_TRACE_DIR": str(log_dir / "trace")} if trace else None
+    code = run_graph(GraphConfig(controller="spd_tde", mode="realtime", duration=seconds), log_dir,
+                     timeout=5 * seconds + 120, env=traces)
+    asking.join(WAIT)
+    plant = (log_dir / "plant.log").read_text(errors="replace")
+    trips = plant.count("torque off, brakes on: watchdog")
+    slow = re.findall(r"tick took ([\d.]+) ms", (log_dir / "controller.log").read_text(errors="replace"))
+    ok = sum(rc == 0 for rc, _ in answers)
+    took = sorted(t for _, t in answers)
+    print(f"cli: {len(answers)} `ros2 param get` calls during {seconds:.0f} s of real time "
+          f"({ok} answered, p50 {1e3 * took[len(took) // 2] if took else float('nan'):.0f} ms each"
+          f"{'' if code == 0 else f'; run FAILED ({code})'}): watchdog trips {trips}; controller ticks over a "
+          f"period: {len(slow)}{' (' + ', '.join(slow) + ' ms)' if slow else ''}")
+    for why, n in refusals.items():
+        print(f"  not answered: {n} x {why}")
+
+
 def load() -> str:
     one, five, _ = os.getloadavg()
     return f"load average {one:.2f} (1 min), {five:.2f} (5 min) on {os.cpu_count()} CPUs"
@@ -555,9 +626,10 @@ def main() -> int:
     ap.add_argument("--stall-runs", type=int, default=3)
     ap.add_argument("--nominal-seconds", type=float, default=50.0)
     ap.add_argument("--nominal-runs", type=int, default=1)
+    ap.add_argument("--cli-calls", type=int, default=20, help="part 4: `ros2 param get` calls during a run")
     ap.add_argument("--host-stalls", type=float, help=argparse.SUPPRESS)  # the stall probe's seconds
     ap.add_argument("--cpu", type=int, default=0, help=argparse.SUPPRESS)  # and its CPU
-    ap.add_argument("--trace", action="store_true", help="nominal runs: the loop nodes write event traces")
+    ap.add_argument("--trace", action="store_true", help="stall and nominal runs: the loop nodes write event traces")
     ap.add_argument("--watchdog-periods", type=int, help="part 1 only: override the plant's (default: config)")
     ap.add_argument("--commander", type=float, nargs=5, help=argparse.SUPPRESS)  # code, tau x 4
     args = ap.parse_args()
@@ -579,8 +651,9 @@ def main() -> int:
     try:
         watchdog_hold(args.kills, probe, fresh("hold"), args.watchdog_periods)
         probe.drop_streams()
-        stall_and_start(args.stall_runs, probe, fresh("stall"))
+        stall_and_start(args.stall_runs, probe, fresh("stall"), args.trace)
         nominal(args.nominal_seconds, args.nominal_runs, probe, fresh("nominal"), args.trace)
+        cli_calls(args.cli_calls, probe, fresh("cli"), args.trace)
     finally:
         probe.close()
     print(f"bench_safety: {time.monotonic() - t0:.0f} s wall, {load()} at the end")

@@ -114,18 +114,37 @@ def share_sim_clock(nodes: Sequence[Node]) -> Subscription | None:
 
 
 FASTDDS_PROFILE = Path(__file__).with_name("fastdds_profile.xml")
+FASTDDS_LOCALHOST_PROFILE = Path(__file__).with_name("fastdds_localhost.xml")
+FASTDDS_SHM_PROFILE = Path(__file__).with_name("fastdds_shm.xml")
 PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+RANGE = "ROS_AUTOMATIC_DISCOVERY_RANGE"
+SHARED_MEMORY = "PAR4_SHARED_MEMORY"  # "1": Fast DDS's transports (a lockstep run's nodes, par4 launch)
 
 
 def middleware_defaults(environ: MutableMapping[str, str] = os.environ) -> str:
-    """Point Fast DDS at par4's profile (a 100 ms writer heartbeat, see the file) unless the user
-    has a profile of their own, which then wins whole. Must run before the process's first
-    participant (rclpy.init's first node). Returns which profile is in force."""
+    """Point Fast DDS at par4's profile unless the user has a profile of their own, which then wins
+    whole. Must run before the process's first participant (rclpy.init's first node). Returns
+    which profile is in force.
+
+    The profile (fastdds_profile.xml says why) gives a writer's heartbeat every 100 ms and keeps
+    the node off Fast DDS's shared-memory transport, whose port checks held a node's writes for
+    333 ms at a time. For ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST rmw_fastrtps sets the transports
+    itself (shared memory included) and ignores a profile's, so that range is given to rmw as
+    SYSTEM_DEFAULT with fastdds_localhost.xml, which discovers as rmw's LOCALHOST does. With
+    ROS_STATIC_PEERS as well, LOCALHOST is left to rmw (it adds the peers itself), and the node has
+    shared memory as before. PAR4_SHARED_MEMORY=1 keeps Fast DDS's transports (fastdds_shm.xml: the
+    heartbeat only): `par4 launch` sets it for a lockstep run, which has no deadline to miss."""
     own = next((environ[v] for v in PROFILE_VARIABLES if environ.get(v)), None)
     if own is not None:
         return own
-    environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(FASTDDS_PROFILE)
-    return str(FASTDDS_PROFILE)
+    profile = FASTDDS_PROFILE
+    if environ.get(SHARED_MEMORY, "").strip() == "1":
+        profile = FASTDDS_SHM_PROFILE
+    elif environ.get(RANGE, "").strip().upper() == "LOCALHOST" and not environ.get("ROS_STATIC_PEERS", "").strip():
+        environ[RANGE] = "SYSTEM_DEFAULT"
+        profile = FASTDDS_LOCALHOST_PROFILE
+    environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(profile)
+    return str(profile)
 
 
 def realtime_scheduling(priority: int, cpu: int = -1) -> str:

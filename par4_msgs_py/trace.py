@@ -79,10 +79,15 @@ class Trace:
                 self.path.parent.mkdir(parents=True, exist_ok=True)
                 self._stalls = open(self.path.with_name(self.path.name.replace(".trace.npz", ".stalls.txt")), "wb", 0)
             faulthandler.dump_traceback_later(self.stall_s, repeat=False, file=self._stalls)
+            began, wall = time.monotonic(), time.time()
             try:
                 return fn(*args, **kwargs)
             finally:
                 faulthandler.cancel_dump_traceback_later()
+                took = time.monotonic() - began
+                if took > self.stall_s:  # the stack above is this call's: say when and how long
+                    self._stalls.write(f"^ {fn.__name__} from {wall:.6f} (system clock) ran {took * 1e3:.1f} ms\n\n"
+                                       .encode())
         return watched
 
     def save(self) -> None:

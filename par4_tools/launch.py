@@ -36,6 +36,7 @@ from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from par4_msgs_py.runtime import SHARED_MEMORY
 from par4_msgs_py.wiring import CONTROLLER_TYPES, GRAPH_NODES, NODE_CLASSES, cell_namespace
 
 from .compose import parse as parse_compose
@@ -123,6 +124,16 @@ def _sigint_ok(code: int) -> bool:
     return code in (0, -signal.SIGINT, 128 + signal.SIGINT)
 
 
+def graph_env(cfg: GraphConfig, env: dict[str, str] | None = None) -> dict[str, str]:
+    """The nodes' environment: this process's, then `env`. A lockstep run's nodes keep Fast DDS's
+    shared memory (it has no deadline for the transport's 333 ms port checks to miss;
+    runtime.middleware_defaults), unless PAR4_SHARED_MEMORY says otherwise."""
+    out = dict(os.environ, **(env or {}), PYTHONUNBUFFERED="1")
+    if cfg.mode == "lockstep":
+        out.setdefault(SHARED_MEMORY, "1")
+    return out
+
+
 def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None,
               only: Collection[str] | None = None, env: dict[str, str] | None = None) -> int:
     """Start, supervise and stop the graph; returns the exit status (see the module doc).
@@ -132,7 +143,7 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None,
     Without the trajectory generator this launcher runs until stopped (SIGINT/SIGTERM, then 0) or
     a node fails."""
     log_dir.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ, **(env or {}), PYTHONUNBUFFERED="1")
+    env = graph_env(cfg, env)
     # Only the main thread may take signals (par4 experiment --jobs runs graphs from worker
     # threads; its main thread stops them through `progress`, which raises KeyboardInterrupt).
     main_thread = threading.current_thread() is threading.main_thread()

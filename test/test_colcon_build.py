@@ -115,7 +115,8 @@ def test_colcon_builds_both_packages(tmp_path: Path) -> None:
     missing = [e for e in _executables() if not (par4_prefix / "lib" / "par4" / e).is_file()]
     assert not missing, f"executables missing from {par4_prefix / 'lib/par4'}: {missing}"
     # Package data the nodes read by path (the Fast DDS profile) is installed beside the code.
-    assert list(par4_prefix.rglob("par4_msgs_py/fastdds_profile.xml")), "fastdds_profile.xml not installed"
+    for profile in ("fastdds_profile.xml", "fastdds_localhost.xml", "fastdds_shm.xml"):
+        assert list(par4_prefix.rglob(f"par4_msgs_py/{profile}")), f"{profile} not installed"
     index = Path("share/ament_index/resource_index/packages")
     assert (par4_prefix / index / "par4").is_file()
     assert (msgs_prefix / index / "par4_msgs").is_file()

@@ -311,3 +311,26 @@ def test_the_control_loop_never_calls_a_service_itself():
 
     tick = inspect.getsource(controller_node.ControllerNode.tick)
     assert "ask_enable(" in tick and "request_enable(" not in tick and "call_async" not in tick
+
+
+def test_a_zero_torque_tick_that_overruns_its_period_is_a_deadline_miss():
+    """A tick without a fresh state commands zero torque; when that command goes out late (a
+    middleware write held it 290-330 ms at three real-time starts), the tick is counted and
+    logged as late like any other (it used to return before the check)."""
+    import threading
+    import types
+
+    from par4_control.nodes.controller_node import ControllerNode
+
+    node = ControllerNode.__new__(ControllerNode)  # the tick's own state, no ROS node behind it
+    warnings: list[str] = []
+    node.__dict__.update(
+        last_wall=None, periods=[], last_tick=-np.inf, _staged=None, _staged_lock=threading.Lock(),
+        params={"state_timeout": 0.01, "reference_timeout": 0.0}, reference=None, state=None, active_ticks=0,
+        counts={"stale_state": 0, "deadline_miss": 0}, ctrl=types.SimpleNamespace(hold=lambda: None),
+        log_due=lambda key: True, sample_time=0.005, lockstep=False)
+    node.get_logger = lambda: types.SimpleNamespace(warning=warnings.append)
+    node.publish = lambda now, tau, detail: time.sleep(0.02)  # the zero command's write, held 20 ms
+    node.tick(1.0)
+    assert node.counts == {"stale_state": 1, "deadline_miss": 1}
+    assert any(w.startswith("tick took") for w in warnings)

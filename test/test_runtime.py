@@ -12,6 +12,17 @@ from rclpy.node import Node
 from par4_msgs_py import runtime
 
 
+@pytest.fixture(autouse=True)
+def _environ_kept():
+    """run_node (called here in-process) sets this process's middleware environment: restored."""
+    import os
+
+    saved = dict(os.environ)
+    yield
+    os.environ.clear()
+    os.environ.update(saved)
+
+
 class Failing(Node):
     stops: list[str] = []
 
@@ -143,12 +154,109 @@ def test_the_loop_threads_are_pinned_to_the_asked_cpu_or_left_where_they_were():
 
 def test_nodes_get_par4s_fast_dds_profile_unless_the_user_has_one():
     env: dict[str, str] = {}
-    assert runtime.middleware_defaults(env) == env["FASTRTPS_DEFAULT_PROFILES_FILE"]
-    text = Path(env["FASTRTPS_DEFAULT_PROFILES_FILE"]).read_text()
-    assert "<heartbeatPeriod>" in text and 'is_default_profile="true"' in text
+    assert runtime.middleware_defaults(env) == env["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(runtime.FASTDDS_PROFILE)
+    for profile in (runtime.FASTDDS_PROFILE, runtime.FASTDDS_LOCALHOST_PROFILE):
+        text = profile.read_text()
+        assert "<heartbeatPeriod>" in text and 'is_default_profile="true"' in text
+        assert "<useBuiltinTransports>false</useBuiltinTransports>" in text and "<type>UDPv4</type>" in text
+        assert "SHM" not in text.split("-->")[-1]  # no shared memory outside the comments
     for var in runtime.PROFILE_VARIABLES:  # a profile of the user's own wins whole
-        own = {var: "/etc/my_profile.xml"}
-        assert runtime.middleware_defaults(own) == "/etc/my_profile.xml" and own == {var: "/etc/my_profile.xml"}
+        own = {var: "/etc/my_profile.xml", runtime.RANGE: "LOCALHOST"}
+        assert runtime.middleware_defaults(own) == "/etc/my_profile.xml"
+        assert own == {var: "/etc/my_profile.xml", runtime.RANGE: "LOCALHOST"}
+
+
+def test_a_localhost_range_is_given_to_rmw_as_the_profiles_own():
+    """rmw_fastrtps ignores a profile's transports for LOCALHOST (it adds shared memory): the range
+    becomes SYSTEM_DEFAULT with the localhost profile; any other range keeps its value; with
+    static peers LOCALHOST stays rmw's (it adds the peers)."""
+    env = {runtime.RANGE: "LOCALHOST"}
+    assert runtime.middleware_defaults(env) == str(runtime.FASTDDS_LOCALHOST_PROFILE)
+    assert env == {runtime.RANGE: "SYSTEM_DEFAULT",
+                   "FASTRTPS_DEFAULT_PROFILES_FILE": str(runtime.FASTDDS_LOCALHOST_PROFILE)}
+    text = runtime.FASTDDS_LOCALHOST_PROFILE.read_text()
+    assert "<address>127.0.0.1</address>" in text and "<metatrafficUnicastLocatorList>" in text
+    assert "Multicast" not in text.split("-->", 1)[1]
+    for other in ("SUBNET", "OFF", "SYSTEM_DEFAULT"):
+        env = {runtime.RANGE: other}
+        assert runtime.middleware_defaults(env) == str(runtime.FASTDDS_PROFILE) and env[runtime.RANGE] == other
+    env = {runtime.RANGE: "LOCALHOST", "ROS_STATIC_PEERS": "10.213.0.2"}
+    assert runtime.middleware_defaults(env) == str(runtime.FASTDDS_PROFILE) and env[runtime.RANGE] == "LOCALHOST"
+
+
+def test_a_lockstep_graphs_nodes_keep_shared_memory_and_a_real_time_ones_do_not(monkeypatch):
+    """`par4 launch` gives a lockstep run's nodes PAR4_SHARED_MEMORY=1 (no deadline to miss: Fast
+    DDS's own transports, 4 % faster), a real-time run's nothing; the user's value wins."""
+    from par4_tools.graph import GraphConfig
+    from par4_tools.launch import graph_env
+
+    monkeypatch.delenv(runtime.SHARED_MEMORY, raising=False)
+    lockstep, realtime = graph_env(GraphConfig(mode="lockstep")), graph_env(GraphConfig(mode="realtime"))
+    assert lockstep[runtime.SHARED_MEMORY] == "1" and runtime.SHARED_MEMORY not in realtime
+    assert graph_env(GraphConfig(mode="lockstep"), {runtime.SHARED_MEMORY: "0"})[runtime.SHARED_MEMORY] == "0"
+    env = {runtime.SHARED_MEMORY: "1", runtime.RANGE: "LOCALHOST"}
+    assert runtime.middleware_defaults(env) == str(runtime.FASTDDS_SHM_PROFILE)
+    assert env[runtime.RANGE] == "LOCALHOST"  # rmw's LOCALHOST, shared memory and all
+    text = runtime.FASTDDS_SHM_PROFILE.read_text()
+    assert "<heartbeatPeriod>" in text and "<userTransports>" not in text
+    env = {runtime.SHARED_MEMORY: "0", runtime.RANGE: "LOCALHOST"}
+    assert runtime.middleware_defaults(env) == str(runtime.FASTDDS_LOCALHOST_PROFILE)
+
+
+def test_a_nodes_process_maps_no_shared_memory_port_and_talks_to_one_that_does(ros_env, monkeypatch):
+    """A par4 node under the tests' LOCALHOST range (conftest) opens no Fast DDS shared-memory port
+    (whose checks held the node's writes for 333 ms at a time), and a plain rclpy process, which
+    has rmw's shared memory and UDP, still hears it and is heard by it."""
+    import time
+
+    node = (
+        "import sys, rclpy\n"
+        "from std_msgs.msg import String\n"
+        "from par4_msgs_py.runtime import run_node\n"
+        "class Echo(rclpy.node.Node):\n"
+        "    def __init__(self):\n"
+        "        super().__init__('echo')\n"
+        "        self.pub = self.create_publisher(String, 'back', 10)\n"
+        "        self.create_subscription(String, 'there', lambda m: self.pub.publish(m), 10)\n"
+        "import rclpy.node\n"
+        "sys.exit(run_node(Echo, ['echo']))\n"
+    )
+    for var in (*runtime.PROFILE_VARIABLES, runtime.SHARED_MEMORY):  # both sides as a user's shell has them
+        monkeypatch.delenv(var, raising=False)
+        ros_env.pop(var, None)
+    monkeypatch.setenv(runtime.RANGE, "LOCALHOST")
+    echo = subprocess.Popen([sys.executable, "-c", node], env=dict(ros_env, **{runtime.RANGE: "LOCALHOST"}),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        import rclpy
+        from std_msgs.msg import String
+
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, args=[])
+        try:
+            probe = rclpy.create_node("probe", context=ctx)
+            back: list[str] = []
+            probe.create_subscription(String, "back", lambda m: back.append(m.data), 10)
+            pub = probe.create_publisher(String, "there", 10)
+            executor = rclpy.executors.SingleThreadedExecutor(context=ctx)
+            executor.add_node(probe)
+            deadline = time.monotonic() + 30
+            while not back and time.monotonic() < deadline and echo.poll() is None:
+                pub.publish(String(data="ping"))
+                executor.spin_once(timeout_sec=0.1)
+            maps = Path(f"/proc/{echo.pid}/maps").read_text() if echo.poll() is None else ""
+            ours = Path("/proc/self/maps").read_text()
+        finally:
+            rclpy.shutdown(context=ctx)
+        assert back and back[0] == "ping", echo.stdout.read() if echo.poll() is not None else "no echo"
+        assert "fastrtps_port" in ours  # the probe is rmw's LOCALHOST: shared memory, as before
+        assert "/dev/shm/fastrtps_port" not in maps and "/dev/shm/fastrtps_" not in maps, maps[-2000:]
+    finally:
+        echo.send_signal(2)
+        try:
+            echo.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            echo.kill()
 
 
 def test_a_stop_group_is_signalled_together_before_any_is_waited_for():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
 from par4_msgs_py.trace import CMD_IN, GC_START, GC_STOP, TICK, Trace
@@ -61,4 +63,6 @@ def test_a_watched_callback_that_stalls_leaves_every_threads_stack(tmp_path, mon
     trace.save()
     text = (tmp_path / "probe.stalls.txt").read_text()
     assert text.count("Timeout (0:00:00.030000)!") == 1 and "stuck_in_here" in text
+    took = re.search(r"\^ stuck_in_here from ([\d.]+) \(system clock\) ran ([\d.]+) ms", text)
+    assert took and float(took.group(2)) >= 300 and abs(float(took.group(1)) - time.time()) < 60
     assert trace.watch(quick).__wrapped__ is quick  # rclpy reads the callback's own signature

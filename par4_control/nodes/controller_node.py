@@ -355,6 +355,7 @@ class ControllerNode(Node):
             if key != "drive_disabled" and self.log_due(key):
                 self.get_logger().warning(f"{stale}: commanding zero torque")
             self.publish(now, np.zeros(4), None)
+            self.check_deadline(time.perf_counter() - wall)  # a zero command can be late too
             return
         if self._reenter:
             self._reenter = False
@@ -389,7 +390,12 @@ class ControllerNode(Node):
         spent = time.perf_counter() - wall
         self.compute_us.append(spent * 1e6)
         self.compute_cpu_us.append((time.thread_time() - cpu) * 1e6)
-        if spent > self.sample_time and not self.lockstep:  # lockstep has no deadline: the plant waits
+        self.check_deadline(spent)
+
+    def check_deadline(self, spent: float) -> None:
+        """Count and log a tick (s of wall time) longer than one period; lockstep has no deadline:
+        the plant waits."""
+        if spent > self.sample_time and not self.lockstep:
             self.counts["deadline_miss"] += 1
             if self.log_due("deadline"):
                 self.get_logger().warning(f"tick took {spent * 1e3:.1f} ms (> one period)")
