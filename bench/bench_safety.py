@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Safety of the real-time loop (issue 8): watchdog hold over repeated kills of a commander, the
 largest applied |tau| after a 0.5 s controller stall and at a real-time start (as ratios to the
-steady-state peak), false watchdog trips in a nominal run. Prints figures, asserts nothing.
+steady-state peak), false watchdog trips in a nominal run and while an operator's `ros2` CLI calls
+come in. Prints figures, asserts nothing.
 
     .venv/bin/python bench/bench_safety.py [--kills 20] [--stall-runs 3] [--nominal-seconds 50]
         [--nominal-runs 1] [--cli-calls 20] [--trace]
@@ -27,8 +28,8 @@ steady-state peak), false watchdog trips in a nominal run. Prints figures, asser
    (par4_msgs_py.trace; a callback over 50 ms leaves every thread's stack in <node>.stalls.txt);
    tools/trace_around.py prints the events around each trip, tools/trace_late.py where each late
    period's round trip went.
-4. CLI: a real-time graph run while the real `ros2` CLI asks the controller for a parameter every
-   0.5 s (a new DDS participant each): watchdog trips and controller ticks over one period.
+4. CLI: a real-time graph run while the real `ros2` CLI asks the controller for a parameter, call
+   after call (a new DDS participant each): watchdog trips and controller ticks over one period.
 """
 
 from __future__ import annotations
@@ -563,10 +564,10 @@ def nominal(seconds: float, runs: int, probe: Probe, out: Path, trace: bool = Fa
 # ---- 4. an operator's CLI during a real-time run --------------------------------------------------------
 def cli_calls(calls: int, probe: Probe, out: Path, trace: bool = False) -> None:
     """A real-time graph run (no bag) while the real `ros2` CLI asks the controller for a parameter
-    `calls` times, 0.5 s apart, from the drives' enable on (`ros2 param get --no-daemon`: a new DDS
-    participant each, as an operator's shell makes). Counts the plant's watchdog trips and the
-    controller's ticks over one period; each new participant had a chance to stall a node whose
-    middleware used shared memory (fastdds_profile.xml)."""
+    `calls` times, one call after the other and at most every 0.5 s, from the drives' enable on
+    (`ros2 param get --no-daemon`: a new DDS participant each, as an operator's shell makes).
+    Counts the plant's watchdog trips and the controller's ticks over one period: new participants
+    must not stall the loop."""
     from par4_tools.graph import GraphConfig
     from par4_tools.launch import run_graph
 

@@ -28,6 +28,7 @@ from launch_ros.actions import Node
 from launch import LaunchDescription
 from par4_msgs_py.wiring import CONTROLLER_TYPES, cell_namespace
 from par4_tools.graph import MODES, GraphConfig, build, run_metadata
+from par4_tools.launch import middleware_env
 
 ARGUMENTS = {  # name: (default, description, choices or None)
     "controller": ("", "controller_type override (default: the params file's)", ["", *CONTROLLER_TYPES]),
@@ -57,11 +58,12 @@ def graph_config(context) -> GraphConfig:
 
 def _nodes(context):
     override_dir = Path(tempfile.mkdtemp(prefix="par4_launch_"))
+    cfg = graph_config(context)
     nodes = {
         spec.executable: Node(package="par4", executable=spec.executable, name=spec.executable, output="screen",
                               namespace=spec.namespace, remappings=list(spec.remaps),
-                              parameters=spec.params_file_list(override_dir))
-        for spec in build(graph_config(context))
+                              parameters=spec.params_file_list(override_dir), additional_env=middleware_env(cfg))
+        for spec in build(cfg)
     }
     control = [n for name, n in nodes.items() if name not in (RECORDER, GENERATOR)]
     stop_control = [EmitEvent(event=ShutdownProcess(process_matcher=matches_action(n))) for n in control]

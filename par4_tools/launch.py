@@ -124,13 +124,19 @@ def _sigint_ok(code: int) -> bool:
     return code in (0, -signal.SIGINT, 128 + signal.SIGINT)
 
 
+def middleware_env(cfg: GraphConfig) -> dict[str, str]:
+    """What a graph's nodes get on top of the caller's environment (here and in the ROS launch
+    file): a lockstep run's nodes keep Fast DDS's shared memory, since that run has no deadline for
+    the transport's 333 ms port checks to miss (runtime.middleware_defaults); a PAR4_SHARED_MEMORY
+    of the caller's own wins."""
+    return {SHARED_MEMORY: "1"} if cfg.mode == "lockstep" and SHARED_MEMORY not in os.environ else {}
+
+
 def graph_env(cfg: GraphConfig, env: dict[str, str] | None = None) -> dict[str, str]:
-    """The nodes' environment: this process's, then `env`. A lockstep run's nodes keep Fast DDS's
-    shared memory (it has no deadline for the transport's 333 ms port checks to miss;
-    runtime.middleware_defaults), unless PAR4_SHARED_MEMORY says otherwise."""
+    """The nodes' environment: this process's, then `env`, then middleware_env where neither says."""
     out = dict(os.environ, **(env or {}), PYTHONUNBUFFERED="1")
-    if cfg.mode == "lockstep":
-        out.setdefault(SHARED_MEMORY, "1")
+    for key, value in middleware_env(cfg).items():
+        out.setdefault(key, value)
     return out
 
 

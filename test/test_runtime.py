@@ -188,12 +188,15 @@ def test_a_lockstep_graphs_nodes_keep_shared_memory_and_a_real_time_ones_do_not(
     """`par4 launch` gives a lockstep run's nodes PAR4_SHARED_MEMORY=1 (no deadline to miss: Fast
     DDS's own transports, 4 % faster), a real-time run's nothing; the user's value wins."""
     from par4_tools.graph import GraphConfig
-    from par4_tools.launch import graph_env
+    from par4_tools.launch import graph_env, middleware_env
 
     monkeypatch.delenv(runtime.SHARED_MEMORY, raising=False)
     lockstep, realtime = graph_env(GraphConfig(mode="lockstep")), graph_env(GraphConfig(mode="realtime"))
     assert lockstep[runtime.SHARED_MEMORY] == "1" and runtime.SHARED_MEMORY not in realtime
     assert graph_env(GraphConfig(mode="lockstep"), {runtime.SHARED_MEMORY: "0"})[runtime.SHARED_MEMORY] == "0"
+    assert middleware_env(GraphConfig(mode="lockstep")) == {runtime.SHARED_MEMORY: "1"}  # the ROS launch file's
+    monkeypatch.setenv(runtime.SHARED_MEMORY, "0")
+    assert middleware_env(GraphConfig(mode="lockstep")) == {} and graph_env(GraphConfig())[runtime.SHARED_MEMORY] == "0"
     env = {runtime.SHARED_MEMORY: "1", runtime.RANGE: "LOCALHOST"}
     assert runtime.middleware_defaults(env) == str(runtime.FASTDDS_SHM_PROFILE)
     assert env[runtime.RANGE] == "LOCALHOST"  # rmw's LOCALHOST, shared memory and all
