@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import fcntl
 import itertools
 import os
 import re
@@ -640,6 +641,13 @@ def main() -> int:
         return host_stalls(args.host_stalls, args.cpu)
     out = REPO / "out" / "bench_safety"
     out.mkdir(parents=True, exist_ok=True)
+    # One invocation at a time: a second one would empty the folders the first one's graphs write.
+    lock = (out / ".lock").open("w")
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        print(f"bench_safety: another invocation is running (it holds {out / '.lock'})", file=sys.stderr)
+        return 1
     t0 = time.monotonic()
 
     def fresh(name: str) -> Path:
