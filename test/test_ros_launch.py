@@ -11,6 +11,7 @@ from their sources by `make setup`; these tests skip where they are not installe
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import itertools
 import json
@@ -278,8 +279,45 @@ def test_ctrl_c_stops_every_node_cleanly(ros_env, par4_prefix):
             os.killpg(proc.pid, signal.SIGINT)
         except ProcessLookupError:
             break
-    out = "".join(lines) + _finish(proc, timeout=60)
-    _assert_all_clean(out, CONTROL_NODES)
+    try:
+        out, _ = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        # Launch itself has been seen, under such a storm of SIGINTs, to miss a node's exit (the
+        # node a zombie it never reaps, which it then "escalates" to SIGTERM and SIGKILL) and to
+        # stay in its event loop after every node had ended: 2 in 10 tries on this code and on the
+        # one before it (cf. ros2/launch#207, "Launch hangs with multiple ctrl-c"). That is
+        # launch's; the nodes are judged by what they did. A node still running fails the test,
+        # and so does one that ended with a status other than 0.
+        members = _group_members(proc.pid)
+        alive = sorted(p for p, (state, _) in members.items() if state != "Z" and p != proc.pid)
+        unreaped = {p: status for p, (state, status) in members.items() if state == "Z"}
+        for pid in alive:  # a par4 node writes every thread's stack on a SIGTERM after a stop request
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGTERM)
+        time.sleep(2.0)
+        os.killpg(proc.pid, signal.SIGKILL)
+        out = "".join(lines) + proc.communicate()[0]
+        assert not alive, f"nodes still running 60 s after Ctrl-C: {alive}\n{out[-6000:]}"
+        assert all(status == 0 for status in unreaped.values()), f"exit statuses {unreaped}\n{out[-6000:]}"
+        clean = set(re.findall(r"\[INFO\] \[(\w+?)-\d+\]: process has finished cleanly", out))
+        assert not re.findall(r"process has died.*", out) and len(clean) + len(unreaped) == len(CONTROL_NODES), \
+            out[-6000:]
+        pytest.xfail(f"every node ended with status 0 ({len(unreaped)} of them not reaped by launch), but ros2 "
+                     "launch stayed in its event loop (ros2/launch#207)")
+    _assert_all_clean("".join(lines) + out, CONTROL_NODES)
+
+
+def _group_members(pgid: int) -> dict[int, tuple[str, int]]:
+    """A process group's members (from /proc): pid -> (state, the wait status's exit code; for a
+    zombie, how it ended)."""
+    members = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            with contextlib.suppress(OSError, IndexError, ValueError):
+                stat = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()
+                if int(stat[2]) == pgid:  # fields 3 on: state, ppid, pgrp, ..., 52 exit_code
+                    members[int(entry)] = (stat[0], int(stat[49]) >> 8 if stat[0] == "Z" else 0)
+    return members
 
 
 def test_a_node_refusing_its_configuration_ends_the_launch(ros_env, par4_prefix, tmp_path):
