@@ -14,7 +14,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from .cdr import TIME, LayoutError, _CdrTemplate, _Cursor, check_dims, in_joint_order
+from .cdr import _U32, TIME, LayoutError, _CdrTemplate, _Cursor, check_dims, in_joint_order
 from .wiring import JOINT_NAMES, Layout, QoS, Topic
 
 
@@ -137,7 +137,7 @@ def _trajectory_from_cdr(raw: bytes, pause, chunk: int):
     names = [head.string() for _ in range(count)]
     # The points (the hot part): one loop over plain offsets; their doubles are gathered after it.
     buf, pos, end = raw, head.pos, len(raw)
-    u32 = struct.Struct("<I").unpack_from
+    u32 = _U32.unpack_from
     i32_u32 = TIME.unpack_from
     pos += -(pos - 4) % 4
     (n_points,) = u32(buf, pos)

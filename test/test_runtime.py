@@ -213,15 +213,15 @@ def test_a_nodes_process_maps_no_shared_memory_port_and_talks_to_one_that_does(r
     import time
 
     node = (
-        "import sys, rclpy\n"
+        "import sys\n"
+        "from rclpy.node import Node\n"
         "from std_msgs.msg import String\n"
         "from par4_msgs_py.runtime import run_node\n"
-        "class Echo(rclpy.node.Node):\n"
+        "class Echo(Node):\n"
         "    def __init__(self):\n"
         "        super().__init__('echo')\n"
         "        self.pub = self.create_publisher(String, 'back', 10)\n"
         "        self.create_subscription(String, 'there', lambda m: self.pub.publish(m), 10)\n"
-        "import rclpy.node\n"
         "sys.exit(run_node(Echo, ['echo']))\n"
     )
     for var in (*runtime.PROFILE_VARIABLES, runtime.SHARED_MEMORY):  # both sides as a user's shell has them
