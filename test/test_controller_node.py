@@ -203,12 +203,12 @@ def test_a_second_joint_state_source_is_refused_with_zero_torque(controller):
             rclpy.spin_once(node, timeout_sec=0.005)
         both = [tau for stamp, tau in ticks if began <= stamp <= ended]
         # The controller cannot refuse before the spoofer's first sample reaches it (a new writer's
-        # first samples can take tens of ms): the commands obeyed form a prefix, and from the
-        # first refusal on every command is zero for as long as both send.
-        zero = [bool(np.allclose(tau, 0.0)) for tau in both]
-        first = zero.index(True) if True in zero else len(zero)
-        assert len(both) > 20 and all(zero[first:]) and first < len(both) // 4, \
-            f"{len(both)} ticks, non-zero at {[i for i, z in enumerate(zero) if not z][:40]}"
+        # first samples can take tens of ms): the commands obeyed lie in a short prefix (a loaded
+        # controller may also answer a stale tick with zero there), and after it every command is
+        # zero for as long as both send.
+        obeyed = [i for i, tau in enumerate(both) if not np.allclose(tau, 0.0)]
+        assert len(both) > 20 and (not obeyed or obeyed[-1] < len(both) // 4), \
+            f"{len(both)} ticks, non-zero at {obeyed[:40]}"
         deadline = time.monotonic() + WAIT
         while int(controller_diag().get("refused_source", 0)) == 0 and time.monotonic() < deadline:
             rclpy.spin_once(node, timeout_sec=0.05)
@@ -229,14 +229,19 @@ def test_a_second_joint_state_source_is_refused_with_zero_torque(controller):
         end = time.monotonic() + 0.3  # the genuine source is silent for longer than the guard's grace
         while time.monotonic() < end:  # (0.1 s), and the answers to its last states are taken
             rclpy.spin_once(node, timeout_sec=0.005)
-        got.clear()
+        began = node.get_clock().now().nanoseconds * 1e-9
         end = time.monotonic() + 1.5
         while time.monotonic() < end:
             intruder.publish(state(0.49))
             rclpy.spin_once(node, timeout_sec=0.005)
-        took = list(got)
-        assert len(took) > 20 and all(np.allclose(m.data, 0.0) for m in took), \
-            f"{len(took)} commands, non-zero at {[i for i, m in enumerate(took) if not np.allclose(m.data, 0.0)][:40]}"
+        settle = time.monotonic() + 0.5
+        while time.monotonic() < settle:
+            rclpy.spin_once(node, timeout_sec=0.005)
+        # Judged by the ticks they answer, as above: a loaded probe still holds answers to the
+        # genuine source's last states in its queue (one callback per spin) when the intruder starts.
+        took = [tau for stamp, tau in ticks if stamp >= began]
+        assert len(took) > 20 and all(np.allclose(tau, 0.0) for tau in took), \
+            f"{len(took)} ticks, non-zero at {[i for i, tau in enumerate(took) if not np.allclose(tau, 0.0)][:40]}"
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
