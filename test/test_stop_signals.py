@@ -37,17 +37,26 @@ def test_sigterm_after_a_stop_request_ends_the_process_at_once(ros_env):
 
 def test_a_node_killed_by_sigterm_on_its_way_out_says_where_it_hung(ros_env):
     """The escalation's SIGTERM writes the stuck process's Python stacks to stderr (the node's log,
-    which the launcher shows) before it ends it, still with -15."""
-    proc = _run("def hung_in_destroy_node():\n"
-                "    time.sleep(30)\n"
-                "with stop_on_signals() as stop:\n"
-                "    os.kill(os.getpid(), signal.SIGINT)\n"
-                "import threading\n"
-                "threading.Timer(0.3, lambda: os.kill(os.getpid(), signal.SIGTERM)).start()\n"
-                "hung_in_destroy_node()\n"
-                "print('outlived SIGTERM')\n", ros_env)
-    assert proc.returncode == -signal.SIGTERM, (proc.returncode, proc.stdout, proc.stderr)
-    assert "hung_in_destroy_node" in proc.stderr and "outlived" not in proc.stdout, proc.stderr
+    which the launcher shows) before it ends it, still with -15. The SIGTERM comes from outside, as
+    launch's does: a thread of the node's own that sent it and then ended would race the stack dump
+    (faulthandler walks every thread's state from the signal handler; one torn down meanwhile ended
+    a run with -11, once in a clean-clone suite)."""
+    proc = subprocess.Popen([sys.executable, "-c", PRELUDE + (
+        "def hung_in_destroy_node():\n"
+        "    print('hanging', flush=True)\n"
+        "    time.sleep(30)\n"
+        "with stop_on_signals() as stop:\n"
+        "    os.kill(os.getpid(), signal.SIGINT)\n"
+        "hung_in_destroy_node()\n"
+        "print('outlived SIGTERM')\n")], env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "hanging"
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == -signal.SIGTERM, (proc.returncode, out, err)
+    assert "hung_in_destroy_node" in err and "outlived" not in out, err
 
 
 def test_without_a_signal_the_previous_handlers_come_back(ros_env):
