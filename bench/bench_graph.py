@@ -4,7 +4,7 @@ mode period jitter, state -> command latency and deadline misses. Prints figures
 
     .venv/bin/python bench/bench_graph.py [--lockstep-seconds 10] [--realtime-seconds 50]
         [--layouts "-;plant,controller;plant,controller,fault_injector,ik_service"]
-        [--cpus="-1,-1;0,1;1,1"] [--no-lockstep]
+        [--cpus="-1,-1;0,1;1,1"] [--no-lockstep]   (--realtime-seconds 0: lockstep only)
 
 Each layout ("-" = one process per node; else the nodes `par4 launch --compose` puts in one
 process) runs the lockstep graph, then the real-time one, one after the other in this run; the
@@ -131,7 +131,7 @@ def realtime_figures(probe: Probe, cpus: tuple[int, int]) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lockstep-seconds", type=float, default=10.0)
-    ap.add_argument("--realtime-seconds", type=float, default=50.0)
+    ap.add_argument("--realtime-seconds", type=float, default=50.0, help="0: no real-time runs")
     ap.add_argument("--layouts", default="-;plant,controller;plant,controller,fault_injector,ik_service")
     ap.add_argument("--cpus", default="-1,-1", help='real time: "plant,controller" CPU pairs, ";"-separated')
     ap.add_argument("--no-lockstep", action="store_true", help="the real-time runs only")
@@ -159,7 +159,7 @@ def main() -> int:
                 factors[name] = sim / wall
                 print(f"lockstep real-time factor of the whole graph: {sim / wall:.2f}x ({sim:.1f} s simulated in "
                       f"{wall:.1f} s wall, plant tick 0 to stop; target >= 10x)", flush=True)
-            for cpus in pairs:
+            for cpus in pairs if args.realtime_seconds > 0 else ():
                 probe.diag.clear()
                 pin = "" if cpus == (-1, -1) else f"_cpus_{cpus[0]}_{cpus[1]}"
                 run("realtime", args.realtime_seconds, probe, REPO / "out" / "bench_graph" / f"realtime_{tag}{pin}",
