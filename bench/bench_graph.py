@@ -31,30 +31,41 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 from par4_control.controllers import Controller, Gains  # noqa: E402
 from par4_control.reference import JointReference  # noqa: E402
-from par4_msgs_py.convert import Packer  # noqa: E402
+from par4_msgs_py.cdr import RawPacker  # noqa: E402
 from par4_msgs_py.wiring import COMMAND_LAYOUT, CONTROLLER_STATE_LAYOUT, TOPICS  # noqa: E402
 
 
-def controller_compute(n: int = 20000) -> None:
+def controller_compute(n: int = 20000, paced: int = 2000) -> None:
+    """The tick's work back to back, then paced as the loop paces it (a 5 ms sleep before each):
+    the same code on a core that idled a period in between (caches, the hypervisor's halted vCPU)
+    is what the graph's /diagnostics figure measures, so the ratio of the two is printed too."""
     ctrl = Controller(Gains.configured())
     t = np.arange(8001) * 0.005
     q = 0.1 * np.sin(np.outer(t, np.ones(4)))
     ref = JointReference(0.0, t, q, q, q)
     rng = np.random.default_rng(0)
-    pack_cmd, pack_state = Packer(COMMAND_LAYOUT), Packer(CONTROLLER_STATE_LAYOUT)  # as the node packs
+    pack_cmd, pack_state = RawPacker(COMMAND_LAYOUT), RawPacker(CONTROLLER_STATE_LAYOUT)  # as the node packs
     rows = np.zeros(CONTROLLER_STATE_LAYOUT.shape)
-    times = []
-    for k in range(n):
-        q_m, qd_m = rng.normal(size=4) * 1e-3, rng.normal(size=4) * 1e-3
-        t0 = time.perf_counter()
-        a, b, c = ref.sample((k % 8000) * 0.005)
-        out = ctrl.update(a, b, c, q_m, qd_m)
-        pack_cmd(out.tau)
-        pack_state(rows)
-        times.append(time.perf_counter() - t0)
-    us = np.array(times) * 1e6
+
+    def ticks(count: int, sleep: float) -> np.ndarray:
+        times = []
+        for k in range(count):
+            q_m, qd_m = rng.normal(size=4) * 1e-3, rng.normal(size=4) * 1e-3
+            if sleep:
+                time.sleep(sleep)
+            t0 = time.perf_counter()
+            a, b, c = ref.sample((k % 8000) * 0.005)
+            out = ctrl.update(a, b, c, q_m, qd_m)
+            pack_cmd(out.tau)
+            pack_state(rows)
+            times.append(time.perf_counter() - t0)
+        return np.array(times[100:]) * 1e6
+
+    warm, cold = ticks(n, 0.0), ticks(paced, 0.005)
+    w50, w99, c50, c99 = (np.percentile(x, p) for x in (warm, cold) for p in (50, 99))
     print(f"controller compute per tick (SPD-TDE, reference lookup + law + 2 messages packed): "
-          f"p50 {np.percentile(us, 50):.1f} us, p99 {np.percentile(us, 99):.1f} us (target p99 < 100 us)")
+          f"p50 {w50:.1f} us, p99 {w99:.1f} us back to back (target p99 < 100 us); paced at 200 Hz "
+          f"p50 {c50:.1f} us, p99 {c99:.1f} us = {c50 / w50:.1f}x / {c99 / w99:.1f}x (same run)", flush=True)
 
 
 class Probe:
