@@ -6,13 +6,13 @@ on and off, and `ros2 topic pub` as a second commander is refused with torque of
 
 from __future__ import annotations
 
-import signal
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from nodeproc import stop_node
 from test_plant_node import Probe, holding
 
 from par4_msgs_py.wiring import SERVICES, TOPICS
@@ -118,16 +118,8 @@ def test_the_ros2_cli_meets_the_bridges_limits_enable_and_single_source(ros2, ro
         assert plant.poll() is None
     finally:
         if intruder is not None:
-            intruder.send_signal(signal.SIGINT)
-            try:
-                intruder.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                intruder.kill()
+            stop_node(intruder)
         probe.answer = None
         probe.close()
-        plant.send_signal(signal.SIGINT)
-        try:
-            plant.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            plant.kill()
+        stop_node(plant)
         log.close()
