@@ -18,7 +18,6 @@ from test_plant_node import Probe, holding
 from par4_msgs_py.wiring import SERVICES, TOPICS
 
 ROS2 = Path(sys.executable).parent / "ros2"
-WAIT = 30.0
 
 
 @pytest.fixture
