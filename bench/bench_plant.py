@@ -11,10 +11,13 @@ stops (every sub-step then runs as model.end_stop_substeps shorter ones).
 The cost floor is Pinocchio's own dynamics alone: after each period of the compiled run, as many
 pin::constraintDynamics calls as the integrator made in it (counted by the compiled core), at
 that period's last configuration, back to back in C++ with nothing else (timed apart from the
-period itself). Prints, best of --repeat runs, per backend: us per internal
-step and per control period, the real-time factor (wall clock / CPU time: other load on the machine
-slows the former), the share of the period spent in Integrator.advance, and the closure error at
-the end; then the floor and the ratios (plant / floor, python / compiled), and whether the two
+period itself). Each period is timed alone, by one pair of clock reads around Plant.step; a
+time.process_time() read is a system call on some VMs (1.1-1.7 us on this one), so one read's cost,
+measured at the start, is taken off each period's CPU time. Prints, best of --repeat runs, per
+backend: us per internal step and per control period, the real-time factor (wall clock / CPU time:
+other load on the machine slows the former), the share of the period spent in Integrator.advance
+(from a shorter run of its own that also times the integrator inside each period), and the
+closure error at the end; then the floor and the ratios (plant / floor, python / compiled), and whether the two
 backends gave the same states bit for bit. Plain figures, no assertions.
 """
 
@@ -48,12 +51,26 @@ def reference(params: dict, n: int, circle: bool) -> np.ndarray:
     return solve_ik(Robot.from_params(params), poses).q
 
 
+def clock_cost() -> float:
+    """s per time.process_time() call (a system call on some VMs: 1.7 us on this one), the median
+    of 21 blocks of 2000: one such call's cost falls inside each timed period and is taken off."""
+    f, blocks = time.process_time, []
+    for _ in range(21):
+        t = time.perf_counter()
+        for _ in range(2000):
+            f()
+        blocks.append((time.perf_counter() - t) / 2000)
+    return float(np.median(blocks))
+
+
 class Run:
     """One free run of the plant with one backend: times, and for the compiled one the floor,
     measured period by period right after each period (so that a burst of other load on the
-    machine hits both alike)."""
+    machine hits both alike). share=True also times Integrator.advance inside each period (its
+    own clock reads then add to the period, so such a run gives only the share)."""
 
-    def __init__(self, backend: str, seconds: float, circle: bool, stops: bool) -> None:
+    def __init__(self, backend: str, seconds: float, circle: bool, stops: bool, share: bool = False,
+                 clock: float = 0.0) -> None:
         params = dict(load_node_params("plant"), dynamics_backend=backend)
         plant = Plant(params, seed=0)
         n = int(round(seconds / plant.sample_time))
@@ -66,33 +83,35 @@ class Run:
         inner, advance = [0.0], it.advance
 
         def timed(*args: object) -> None:  # the integrator's share of the period
-            t = time.process_time()
+            t = time.perf_counter()
             advance(*args)
-            inner[0] += time.process_time() - t
+            inner[0] += time.perf_counter() - t
 
-        it.advance = timed
+        if share:
+            it.advance = timed
         core = it._core
         calls = core.dynamics_calls if core is not None else 0
         self.calls = 0
-        states, cpu, floor = [], 0.0, 0.0
-        cpu_clock = time.process_time
-        t0 = time.perf_counter()
+        states, cpu, wall, floor = [], 0.0, 0.0, 0.0
+        cpu_clock, wall_clock = time.process_time, time.perf_counter
         for k in range(n):
             tau = np.full(4, 95.0) if stops else KP * (q_ref[k] - s.q) - KD * s.qd
             c0 = cpu_clock()
+            w0 = wall_clock()
             s = plant.step(tau)
+            w1 = wall_clock()
             c1 = cpu_clock()
-            cpu += c1 - c0
+            cpu += c1 - c0 - clock  # about one process_time call lies inside [c0, c1]
+            wall += w1 - w0
             if core is not None:  # the same number of bare constraintDynamics calls, now
                 made = core.dynamics_calls - calls
                 calls += made
                 self.calls += made
                 c2 = cpu_clock()
                 core.dynamics_only(made)
-                floor += cpu_clock() - c2
+                floor += cpu_clock() - c2 - clock
             states.append(s.q_true)
-        self.wall = time.perf_counter() - t0 - floor
-        self.cpu, self.floor = cpu, floor
+        self.wall, self.cpu, self.floor = wall, cpu, floor
         self.inner, self.n, self.closure = inner[0], n, plant.closure_error()
         self.states = np.array(states)
 
@@ -115,18 +134,23 @@ def main() -> None:
     backends = ["python", "compiled"] if ok else ["python"]
     if not ok:
         print(f"  (compiled backend unavailable: {what})")
+    clock = clock_cost()
+    print(f"  (a process_time() call costs {clock * 1e6:.2f} us here: one per period is taken off the CPU "
+          "figures; the integrator's share comes from a run of its own, timed inside)")
     best: dict[str, Run] = {}
+    shares: dict[str, Run] = {}
     for _ in range(args.repeat):  # interleaved, so that a burst of other load hits both alike
         for b in backends:
-            r = Run(b, args.seconds, args.circle, args.stops)
+            r = Run(b, args.seconds, args.circle, args.stops, clock=clock)
             if b not in best or r.cpu < best[b].cpu:
                 best[b] = r
     for b in backends:
         r = best[b]
         n = r.n
+        shared = shares[b] = Run(b, min(args.seconds, 5.0), args.circle, args.stops, share=True, clock=clock)
         print(f"  {b:8s} us per internal step : {r.wall / n / steps * 1e6:8.1f} / {r.cpu / n / steps * 1e6:8.1f}")
         print(f"  {b:8s} us per control period: {r.wall / n * 1e6:8.1f} / {r.cpu / n * 1e6:8.1f}"
-              f"   (Integrator.advance {100 * r.inner / r.cpu:.0f} %)")
+              f"   (Integrator.advance {100 * shared.inner / shared.wall:.0f} % of the wall time)")
         print(f"  {b:8s} real-time factor     : {period * n / r.wall:8.1f} / {period * n / r.cpu:8.1f}")
         print(f"  {b:8s} closure error at end : {r.closure:.2e} m")
     if not ok:
@@ -136,7 +160,8 @@ def main() -> None:
     print(f"  floor    us per control period: {'':8s}   {fl / n * 1e6:8.1f}   "
           f"({cc.calls / n:.2f} constraintDynamics calls per period, {fl / cc.calls * 1e6:.1f} us each)")
     print(f"  ratios (CPU time): compiled plant / floor {cc.cpu / fl:.2f}, compiled Integrator.advance / "
-          f"floor {cc.inner / fl:.2f}, python / compiled {py.cpu / cc.cpu:.1f}")
+          f"floor {shares['compiled'].inner / shares['compiled'].floor:.2f} (its own run, wall / CPU), "
+          f"python / compiled {py.cpu / cc.cpu:.1f}")
     same = np.array_equal(py.states, cc.states)
     print(f"  python and compiled states bit-identical: {'yes' if same else 'NO'}"
           + ("" if same else f" (max |dq| {np.abs(py.states - cc.states).max():.1e} rad)"))

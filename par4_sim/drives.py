@@ -62,6 +62,7 @@ from par4_control.config import ConfigError, subtree
 from par4_control.dynamics import N_ACT, ClosedChainModel
 from par4_control.kinematics import solve_ik
 
+from . import model as _model
 from .faults import MAX_DELAY_STEPS, FaultState
 from .model import Integrator
 
@@ -260,6 +261,13 @@ class DriveBackend(ABC):
         r = self.read()
         return r.q, r.qd
 
+    def snapshot(self) -> tuple[np.ndarray, ...]:
+        """(q, qd, effort, saturated) of read(), truth()'s (q, qd) and pose, as new arrays: what a
+        period hands out (Plant.state). A backend may give it more cheaply than the three calls."""
+        r = self.read()
+        q_true, qd_true = self.truth()
+        return r.q, r.qd, r.effort, r.saturated, q_true, qd_true, self.pose
+
     @property
     def handing_over(self) -> bool:
         """After a release the servos hold the load until the next apply(); the plant node applies
@@ -307,6 +315,9 @@ class SimBackend(DriveBackend):
         self._encoder_step, self._h = drive.encoder_step, self.sample_time / self.internal_steps  # for _sense
         # dynamics_backend: auto | python | compiled (par4_sim.model); integrator.backend is the one in force
         self.integrator = Integrator(model, self.sample_time / self.internal_steps, dynamics_backend)
+        # With the compiled integrator the drive chain's arithmetic runs compiled too (the same
+        # module, the same bits: test_plant_core); the Python below stays the reference.
+        self._native = _model._plant_core if self.integrator.backend == "compiled" else None
         self._brake = False
         self.reset()
 
@@ -322,6 +333,7 @@ class SimBackend(DriveBackend):
             raise ValueError(f"cannot start at pose {pose.tolist()}: {ik.reason[0]}")
         self.integrator.reset(ik.q[0], pose_hint=pose)
         self._rng = np.random.default_rng(self.seed)
+        self._bitgen = self._rng.bit_generator.capsule  # the compiled _sense draws from the same stream
         self._cmd: np.ndarray | None = None  # conditioned command, None = torque off
         self._clipped = np.zeros(N_ACT, dtype=bool)  # of _cmd
         self._stale = 0  # advance() calls since the last apply()
@@ -347,7 +359,12 @@ class SimBackend(DriveBackend):
         return _condition(tau, self.drive)
 
     def apply(self, tau_cmd: np.ndarray) -> None:
-        self._cmd, self._clipped = _condition(validate_command(tau_cmd), self.drive)
+        tau = validate_command(tau_cmd)
+        if self._native is None:
+            self._cmd, self._clipped = _condition(tau, self.drive)
+        else:  # dac_codes and code_torque in one compiled call
+            cmd, clipped = self._native.condition(tau, *self.drive._dac)
+            self._cmd, self._clipped = np.array(cmd), np.array(clipped)
         self._stale = 0
         self._release_hold = False  # a command after the handover: from now on the commands drive
 
@@ -455,6 +472,11 @@ class SimBackend(DriveBackend):
         self._noise_std, self._dropout = f.sensor_noise_std, f.encoder_dropout
 
     def _sense(self) -> None:
+        if self._native is not None:  # the lines below, compiled
+            q, qd = self._native.sense(self._bitgen, self.integrator.q_list, self.integrator.q_before_last,
+                                       self._q_read, self._noise_std, self._dropout, self._encoder_step, self._h)
+            self._q_read, self._qd_read = np.array(q), np.array(qd)
+            return
         noise = self._rng.standard_normal(N_ACT).tolist()  # drawn every period: same stream
         draw = self._rng.random(N_ACT).tolist()  # whatever the faults
         std, p, step = self._noise_std, self._dropout, self._encoder_step
@@ -475,6 +497,15 @@ class SimBackend(DriveBackend):
             effort, saturated = self._holding_effort()
             return JointReading(self._q_read.copy(), self._qd_read.copy(), effort, saturated)
         return JointReading(self._q_read.copy(), self._qd_read.copy(), self._effort.copy(), self._saturated.copy())
+
+    def snapshot(self) -> tuple[np.ndarray, ...]:
+        """DriveBackend.snapshot without the JointReading in between (every period)."""
+        if self._held:
+            effort, saturated = self._holding_effort()
+        else:
+            effort, saturated = self._effort.copy(), self._saturated.copy()
+        it = self.integrator
+        return self._q_read.copy(), self._qd_read.copy(), effort, saturated, it.q, it.qd, self._pose.copy()
 
     @property
     def pose(self) -> np.ndarray:

@@ -18,7 +18,10 @@ Two implementations of advance, chosen by `backend` (the plant's dynamics_backen
 make setup against the pin wheel's Pinocchio): the same operations in the same order, so the same
 bits (test/test_plant_core.py), several times faster. "auto" takes the compiled one when it is built
 and importable (not after a colcon build, which does not compile it) and says which is in force
-(Integrator.backend, a log line).
+(Integrator.backend, a log line). With "compiled", SimBackend (par4_sim.drives) also runs its drive
+chain's per-period arithmetic through the same module (the DAC conditioning, the encoder model
+drawing from the same numpy Generator through numpy's own libnpyrandom), held equal to its Python
+reference by the same tests.
 """
 
 from __future__ import annotations
@@ -121,14 +124,16 @@ class Integrator:
         before the call.
         """
         m, h = self.model, self.h
-        tau = np.asarray(tau_joint, dtype=float).reshape(N_ACT).tolist()
-        w = None if wrench is None else np.asarray(wrench, dtype=float).reshape(4).tolist()
+        tau = np.asarray(tau_joint, dtype=float).reshape(N_ACT)
+        w = None if wrench is None else np.asarray(wrench, dtype=float).reshape(4)
         q, qd = self._q, self._qd
         if m.configured_q != q:  # someone used the model elsewhere (mass_matrix...): back on our branch
             m.configure(np.array(q), pose_hint=self._pose)
-        if self._core is not None:
+        if self._core is not None:  # the core reads the arrays' four doubles itself
             self._advance_compiled(tau, n_steps, w)
             return
+        tau = tau.tolist()
+        w = None if w is None else w.tolist()
         pose0 = m.pose
         try:
             m.close_at(q)
@@ -175,7 +180,7 @@ class Integrator:
         self._q, self._qd, self._pose = q, qd, m.pose
         self.q_before_last = q_prev
 
-    def _advance_compiled(self, tau: list[float], n_steps: int, w: list[float] | None) -> None:
+    def _advance_compiled(self, tau: np.ndarray, n_steps: int, w: np.ndarray | None) -> None:
         """advance() by par4_sim._plant_core: the loop above, in C++, on a copy of the model's cache
         (sent when the model's changed, taken back after)."""
         m, core = self.model, self._core

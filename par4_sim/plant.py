@@ -12,7 +12,7 @@ deterministic, so the same seed and commands give bit-identical states.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +39,17 @@ class PlantState:
     qd_true: np.ndarray
     pose: np.ndarray  # platform (x, y, z, theta), m and rad
     saturated: np.ndarray = field(default_factory=lambda: np.zeros(4, dtype=bool))  # DAC clipped effort
+
+    @classmethod
+    def of(cls, *values: Any) -> PlantState:
+        """PlantState(*values) with every field given, without the frozen __init__'s nine
+        object.__setattr__ calls (a third of Plant.state's cost, every period)."""
+        self = object.__new__(cls)
+        self.__dict__.update(zip(_STATE_FIELDS, values, strict=True))
+        return self
+
+
+_STATE_FIELDS = tuple(f.name for f in fields(PlantState))
 
 
 class Plant:
@@ -136,9 +147,9 @@ class Plant:
         return self.backend.tick
 
     def state(self) -> PlantState:
-        r = self.backend.read()
-        q_true, qd_true = self.backend.truth()
-        return PlantState(self.t, self.tick, r.q, r.qd, r.effort, q_true, qd_true, self.backend.pose, r.saturated)
+        b = self.backend
+        q, qd, effort, saturated, q_true, qd_true, pose = b.snapshot()
+        return PlantState.of(b.time, b.tick, q, qd, effort, q_true, qd_true, pose, saturated)
 
     def closure_error(self) -> float:
         """Loop-closure gap of the simulated mechanism (m), from Pinocchio's frames."""

@@ -93,7 +93,7 @@ def test_end_stops_brakes_and_timeout_are_bit_identical() -> None:
             cmd = np.array([95.0, 95.0, -95.0, 60.0]) if k < 120 else np.array([-95.0, 30.0, 95.0, -95.0])
             out.append(_rows(p.step(cmd, fresh=not 200 <= k < 230)))
     a, b = (np.array(r) for r in rows)
-    assert np.array_equal(a, b)
+    assert a.tobytes() == b.tobytes()  # bytes, as the bags compare: a -0.0 for a 0.0 counts
     assert plants[0].backend.timed_out == plants[1].backend.timed_out
     q = a[:, 12:16]
     hi, lo = np.array(PARAMS["model.end_stop_max"]), np.array(PARAMS["model.end_stop_min"])
@@ -145,3 +145,64 @@ def test_core_components_match_the_model() -> None:
         assert core.accelerations(qd, tau, wrench) == m.accelerations(qd, tau, wrench)
         assert core.penetrating() == m.penetrating()
     assert m.closure_error() < 1e-12
+
+
+@needs_core
+def test_drive_chain_is_bit_identical_under_noise_dropout_and_saturation() -> None:
+    """The drive chain's compiled arithmetic (DAC conditioning, encoder noise and dropout drawn from
+    the same numpy Generator, the speed estimate): every reading of every period equal, with
+    commands on the DAC's half steps (round half to even), beyond its range and non-finite ones
+    refused alike; and the readings really are noisy and dropped (the test keeps its point)."""
+    plants = [_plant(b) for b in ("python", "compiled")]
+    assert plants[0].backend._native is None and plants[1].backend._native is not None
+    drive = plants[0].backend.drive
+    half, _, step, tpv, _, hi = drive._dac
+    rng = np.random.default_rng(7)
+    hold = plants[0].holding_torque()
+    rows: list[list[np.ndarray]] = [[], []]
+    for p in plants:
+        p.set_faults(FaultState(sensor_noise_std=2e-4, encoder_dropout=0.25, command_delay_steps=1))
+    for k in range(120):
+        if k % 3 == 0:  # exactly between two codes: Python's round() goes to the even one
+            cmd = hold + (rng.integers(-20, 20, 4) + 0.5) * step * tpv
+        elif k % 3 == 1:
+            cmd = hold + rng.uniform(-3.0, 3.0, 4)
+        else:
+            cmd = np.array([hi + 1.0, -hi - 5.0, hi, 0.0])  # clipped both ways, the top code itself
+        for p, out in zip(plants, rows, strict=True):
+            out.append(_rows(p.step(cmd)))
+    for p in plants:
+        with pytest.raises(ValueError, match="not finite"):
+            p.step(np.array([0.0, np.nan, 0.0, 0.0]))
+    a, b = (np.array(r) for r in rows)
+    assert a.tobytes() == b.tobytes()  # bytes: a -0.0 for a 0.0 is a different bag
+    q, q_true, qd = a[:, 0:4], a[:, 12:16], a[:, 4:8]
+    assert np.any(np.abs(q - q_true) > 2 * drive.encoder_step), "no noise reached the readings"
+    assert np.any(qd == 0.0) and np.any(qd != 0.0), "no dropout (or nothing but dropout)"
+    assert a[:, 24:28].any(), "no command was clipped"
+    # The two conditioning paths agree on a sweep too, half codes and the range's ends included.
+    from par4_sim.drives import _condition
+
+    native = plants[1].backend._native
+    taus = np.concatenate([(np.arange(-half - 3, half + 3, 97)[:, None] + np.array([0.0, 0.5, -0.5, -0.3]))
+                           * step * tpv, rng.uniform(-2 * hi, 2 * hi, (200, 4)), [[-0.0, -1e-9, 1e-9, 0.0]]])
+    for tau in taus:
+        cmd, clipped = native.condition(tau, *drive._dac)
+        ref_cmd, ref_clipped = _condition(tau, drive)
+        assert np.array(cmd).tobytes() == ref_cmd.tobytes() and clipped == ref_clipped.tolist()
+    # And the encoder model on angles a fraction of a count either side of zero (Python's round()
+    # gives an int, so 0.0 where C's nearbyint gives -0.0), with and without dropout.
+    from types import SimpleNamespace
+
+    from par4_sim.drives import SimBackend
+
+    e = drive.encoder_step
+    for k in range(200):
+        qt, qp, qo = (rng.uniform(-3, 3, 4) * e).tolist(), (rng.uniform(-3, 3, 4) * e).tolist(), rng.normal(size=4)
+        std, p = (0.0, 0.0) if k % 2 else (0.7 * e, 0.3)
+        ref = SimpleNamespace(_native=None, _rng=np.random.default_rng(k), _noise_std=std, _dropout=p,
+                              _encoder_step=e, _h=0.001, _q_read=qo,
+                              integrator=SimpleNamespace(q_list=qt, q_before_last=qp))
+        SimBackend._sense(ref)
+        q, qd = native.sense(np.random.default_rng(k).bit_generator.capsule, qt, qp, qo, std, p, e, 0.001)
+        assert np.array(q).tobytes() == ref._q_read.tobytes() and np.array(qd).tobytes() == ref._qd_read.tobytes()

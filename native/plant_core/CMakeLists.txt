@@ -9,11 +9,18 @@ if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE Release)
 endif()
 
-find_package(Python3 REQUIRED COMPONENTS Interpreter Development.Module)
+find_package(Python3 REQUIRED COMPONENTS Interpreter Development.Module NumPy)
+# numpy's own random distributions (libnpyrandom.a, shipped in the wheel for extensions): the drive
+# model's sensor noise comes from the same numpy Generator in both paths (SimBackend._sense).
+execute_process(
+  COMMAND ${Python3_EXECUTABLE} -c "import numpy, os; print(os.path.join(os.path.dirname(numpy.__file__), 'random', 'lib'))"
+  OUTPUT_VARIABLE NPYRANDOM_DIR OUTPUT_STRIP_TRAILING_WHITESPACE COMMAND_ERROR_IS_FATAL ANY)
+find_library(NPYRANDOM npyrandom PATHS ${NPYRANDOM_DIR} NO_DEFAULT_PATH REQUIRED)
 find_package(pinocchio REQUIRED)
 
 Python3_add_library(_plant_core MODULE WITH_SOABI plant_core.cpp)
-target_link_libraries(_plant_core PRIVATE pinocchio::pinocchio_default)
+target_include_directories(_plant_core PRIVATE ${Python3_NumPy_INCLUDE_DIRS})
+target_link_libraries(_plant_core PRIVATE pinocchio::pinocchio_default ${NPYRANDOM})
 # Bit-identical to the Python reference: plain IEEE arithmetic in source order (no contraction into
 # FMA, no fast-math) and the libm calls themselves (no sin/cos pair folded into sincos).
 target_compile_options(_plant_core PRIVATE -O2 -ffp-contract=off -fno-fast-math

@@ -16,6 +16,7 @@
 
 #include <cmath>
 #include <cstdint>
+#include <cstring>
 #include <exception>
 #include <string>
 #include <vector>
@@ -24,6 +25,11 @@
 #include <pinocchio/multibody/data.hpp>
 #include <pinocchio/multibody/model.hpp>
 #include <pinocchio/serialization/model.hpp>
+
+extern "C" {
+#include <numpy/random/bitgen.h>
+double random_standard_normal(bitgen_t* bitgen_state);  // numpy/random/lib/libnpyrandom.a
+}
 
 namespace {
 
@@ -508,6 +514,23 @@ bool read_doubles(PyObject* seq, double* out, Py_ssize_t n, const char* what) {
   return true;
 }
 
+// Four doubles from a C-contiguous float64 buffer (a numpy array) or any sequence of floats.
+bool read4(PyObject* obj, double out[4], const char* what) {
+  if (PyObject_CheckBuffer(obj)) {
+    Py_buffer view;
+    if (PyObject_GetBuffer(obj, &view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) == 0) {
+      const bool ok = view.itemsize == 8 && view.format && std::string(view.format) == "d" &&
+                      view.len == 4 * 8;
+      if (ok) std::memcpy(out, view.buf, 4 * sizeof(double));
+      PyBuffer_Release(&view);
+      if (ok) return true;
+    } else {
+      PyErr_Clear();
+    }
+  }
+  return read_doubles(obj, out, 4, what);
+}
+
 // A sequence of `rows` sequences of `cols` doubles.
 bool read_matrix(PyObject* seq, double* out, Py_ssize_t rows, Py_ssize_t cols, const char* what) {
   PyObject* fast = PySequence_Fast(seq, what);
@@ -715,7 +738,7 @@ PyObject* Core_penetrating(PyCore* self, PyObject*) {
 bool read_wrench(PyObject* obj, double w[4], const double** wp) {
   *wp = nullptr;
   if (obj == Py_None) return true;
-  if (!read_doubles(obj, w, 4, "wrench")) return false;
+  if (!read4(obj, w, "wrench")) return false;
   *wp = w;
   return true;
 }
@@ -749,7 +772,7 @@ PyObject* Core_advance(PyCore* self, PyObject* args) {
   double q[4], qd[4], tau[4], w[4], q_out[4], qd_out[4], qprev[4];
   const double* wp;
   if (!read_doubles(q_o, q, 4, "q") || !read_doubles(qd_o, qd, 4, "qd") ||
-      !read_doubles(tau_o, tau, 4, "tau") || !read_wrench(w_o, w, &wp))
+      !read4(tau_o, tau, "tau") || !read_wrench(w_o, w, &wp))
     return nullptr;
   Core& c = *self->core;
   if (!c.has_key) {
@@ -799,9 +822,76 @@ PyGetSetDef Core_getset[] = {
 
 PyTypeObject CoreType = {PyVarObject_HEAD_INIT(nullptr, 0)};
 
+// ---- the drive chain's per-period arithmetic (par4_sim.drives), for SimBackend's compiled path ----
+
+// Python's round(x) of a float, as the float Python then computes with: round-half-even (nearbyint
+// in the default rounding mode), and an int, which has no sign of zero; + 0.0 turns nearbyint's
+// -0.0 (of -0.3, say) into that 0.0 (the bags compare bytes).
+inline double pyround(double x) { return std::nearbyint(x) + 0.0; }
+
+// sense(bitgen capsule, q_true, q_before_last, q_old, std, dropout, step, h) -> (q, qd) as lists:
+// SimBackend._sense's readings, drawing from the same numpy Generator (its BitGenerator's capsule,
+// numpy's own random_standard_normal) in the same order: 4 standard normals, then 4 uniforms.
+// Python's round() as pyround; the counts are integers below 2^53, so their difference is exact
+// as doubles too.
+PyObject* drive_sense(PyObject*, PyObject* args) {
+  PyObject *cap, *qt_o, *qp_o, *qo_o;
+  double std_, p, step, h;
+  if (!PyArg_ParseTuple(args, "OOOOdddd", &cap, &qt_o, &qp_o, &qo_o, &std_, &p, &step, &h)) return nullptr;
+  auto* bg = static_cast<bitgen_t*>(PyCapsule_GetPointer(cap, "BitGenerator"));
+  if (!bg) return nullptr;
+  double qt[4], qp[4], qo[4], noise[4], draw[4], q[4], qd[4];
+  if (!read4(qt_o, qt, "q_true") || !read4(qp_o, qp, "q_before_last") || !read4(qo_o, qo, "q_old"))
+    return nullptr;
+  for (int i = 0; i < 4; ++i) noise[i] = random_standard_normal(bg);
+  for (int i = 0; i < 4; ++i) draw[i] = bg->next_double(bg->state);
+  for (int i = 0; i < 4; ++i) {
+    const bool dropped = draw[i] < p;
+    q[i] = dropped ? qo[i] : pyround((qt[i] + std_ * noise[i]) / step) * step;
+    qd[i] = dropped ? 0.0 : (pyround(qt[i] / step) - pyround(qp[i] / step)) * step / h;
+  }
+  return Py_BuildValue("(NN)", list_of(q, 4), list_of(qd, 4));
+}
+
+// condition(tau, half, fs, step, tpv, lo, hi) -> (torque list, clipped list of bools): dac_codes and
+// code_torque of par4_sim.drives in one call, on a command validate_command has checked.
+PyObject* drive_condition(PyObject*, PyObject* args) {
+  PyObject* tau_o;
+  long long half;
+  double fs, step, tpv, lo, hi;
+  if (!PyArg_ParseTuple(args, "OLddddd", &tau_o, &half, &fs, &step, &tpv, &lo, &hi)) return nullptr;
+  double t[4], out[4];
+  if (!read4(tau_o, t, "tau")) return nullptr;
+  PyObject* clipped = PyList_New(4);
+  if (!clipped) return nullptr;
+  for (int i = 0; i < 4; ++i) {
+    if (!std::isfinite(t[i])) {  // validate_command's job; never a code from a NaN
+      Py_DECREF(clipped);
+      PyErr_SetString(PyExc_ValueError, "torque command is not finite");
+      return nullptr;
+    }
+    // min(max(round(min(max(t / tpv, -fs), fs) / step), -half), half - 1), as Python evaluates it
+    const double v = pymin(pymax(t[i] / tpv, -fs), fs);
+    double c = pyround(v / step);
+    if (c < (double)-half) c = (double)-half;
+    if (c > (double)(half - 1)) c = (double)(half - 1);
+    out[i] = c * step * tpv;
+    PyObject* b = (t[i] < lo || t[i] > hi) ? Py_True : Py_False;
+    Py_INCREF(b);
+    PyList_SET_ITEM(clipped, i, b);
+  }
+  return Py_BuildValue("(NN)", list_of(out, 4), clipped);
+}
+
+PyMethodDef module_methods[] = {
+    {"sense", drive_sense, METH_VARARGS, "SimBackend._sense's readings"},
+    {"condition", drive_condition, METH_VARARGS, "dac_codes + code_torque"},
+    {nullptr, nullptr, 0, nullptr}};
+
+
 PyModuleDef module_def = {PyModuleDef_HEAD_INIT, "_plant_core",
                           "par4_sim's compiled closed-chain integrator (see par4_sim.model)", -1,
-                          nullptr};
+                          module_methods};
 
 }  // namespace
 
