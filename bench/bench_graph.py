@@ -150,6 +150,8 @@ def main() -> int:
     pairs = [tuple(int(c) for c in part.split(",")) for part in args.cpus.split(";")]
     layouts = [() if part.strip() == "-" else tuple(n.strip() for n in part.split(","))
                for part in args.layouts.split(";")]
+    mode = os.environ.get("RMW_FASTRTPS_PUBLICATION_MODE", "unset: SYNCHRONOUS, rmw_fastrtps's default")
+    print(f"publication mode: RMW_FASTRTPS_PUBLICATION_MODE={mode}", flush=True)
     controller_compute()
     probe = Probe()
     factors: dict[str, float] = {}

@@ -39,6 +39,7 @@ from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.time import Time
 from std_srvs.srv import Trigger
@@ -303,7 +304,18 @@ class ControllerNode(Node):
         self.get_logger().info(f"stopping after {self.counts['ticks']} commands: {self.counts}")
         self.aux.stop()
         self.trace.save()
+        self.flush()
         super().destroy_node()
+
+    def flush(self, limit: float = 0.5) -> None:
+        """Let every reliable reader (a recorder) have the last command and controller state before
+        this node goes, as the plant does: a destroyed writer takes its unacknowledged samples with
+        it (a lost datagram is then never repaired). Bounded: a dead reader costs `limit` at most."""
+        deadline = time.monotonic() + limit
+        for pub in (self.cmd_pub, self.state_pub):
+            if not pub.wait_for_all_acked(Duration(seconds=max(0.01, deadline - time.monotonic()))):
+                self.get_logger().warning(f"{pub.topic_name}: not every reader acknowledged the last samples")
+                return
 
     def on_timer(self) -> None:
         """Real time: ticks come with the states; if they stop, command zero torque each period."""
