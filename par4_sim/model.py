@@ -42,6 +42,9 @@ except ImportError as _exc:  # not built (a colcon build), or built for another 
     _CORE_ERROR = str(_exc)
 
 BACKENDS = ("auto", "python", "compiled")
+# What this code calls in the module: one built before a function was added (a stale build next to
+# newer sources, e.g. copied, or after a colcon build that does not rebuild it) is not used.
+_CORE_API = ("Core", "sense", "condition")
 _log = logging.getLogger("par4_sim.model")
 
 
@@ -49,6 +52,10 @@ def compiled_backend() -> tuple[bool, str]:
     """(whether par4_sim._plant_core can be used, what it is or why not)."""
     if _plant_core is None:
         return False, f"par4_sim._plant_core not importable ({_CORE_ERROR}); run `make setup`"
+    missing = [name for name in _CORE_API if not hasattr(_plant_core, name)]
+    if missing:
+        return False, (f"par4_sim._plant_core is older than its sources (no {', '.join(missing)}); "
+                       "run `make setup`")
     return True, f"par4_sim._plant_core (C++, Pinocchio {_plant_core.PINOCCHIO_VERSION})"
 
 

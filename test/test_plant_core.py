@@ -49,6 +49,14 @@ def test_backend_choice(monkeypatch: pytest.MonkeyPatch) -> None:
     assert p.dynamics_backend == "python" and "python" in p.dynamics_backend_info
     p.reset()
     p.step(np.zeros(4))  # and it runs
+    # A stale build (without the drive chain's functions) is not used either: auto falls back.
+    monkeypatch.setattr(sim_model, "_plant_core", type("Stale", (), {"Core": object, "PINOCCHIO_VERSION": "x"}))
+    backend, info = resolve_backend("auto")
+    assert backend == "python" and "older than its sources (no sense, condition)" in info
+    p = Plant(dict(PARAMS, dynamics_backend="auto"))
+    assert p.backend._native is None
+    p.reset()
+    p.step(np.zeros(4))
 
 
 @needs_core
