@@ -18,6 +18,7 @@ from pathlib import Path
 
 import rclpy
 from rclpy.clock_type import ClockType
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -55,6 +56,19 @@ class _InfoCallback:
 
     def __call__(self, *args):
         return self.fn(*(args[0] if len(args) == 1 else args))
+
+
+def flush_publishers(node: Node, pubs: Sequence, limit: float = 0.5) -> bool:
+    """Let every reliable reader (a recorder) have the last samples of `pubs` (None entries are
+    skipped) before `node` goes: a destroyed writer takes its unacknowledged samples with it, so a
+    lost datagram is never repaired. Bounded: a dead or paused reader costs `limit` at most, and the
+    first writer not acknowledged is logged. Returns whether all were."""
+    deadline = time.monotonic() + limit
+    for pub in pubs:
+        if pub is not None and not pub.wait_for_all_acked(Duration(seconds=max(0.01, deadline - time.monotonic()))):
+            node.get_logger().warning(f"{pub.topic_name}: not every reader acknowledged the last samples")
+            return False
+    return True
 
 
 def with_message_info(sub):

@@ -39,7 +39,6 @@ from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.time import Time
 from std_srvs.srv import Trigger
@@ -53,7 +52,7 @@ from par4_control.reference import JointReference, Reentry
 from par4_msgs_py.aux_thread import AuxThread
 from par4_msgs_py.cdr import JointStateReader, LayoutError, RawPacker, cdr_stamp
 from par4_msgs_py.convert import trajectory_from_cdr
-from par4_msgs_py.runtime import publisher, realtime_scheduling, run_node, subscription
+from par4_msgs_py.runtime import flush_publishers, publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
 from par4_msgs_py.throttle import LogThrottle
 from par4_msgs_py.trace import CMD_OUT, STATE_IN, TICK, Trace
@@ -304,18 +303,8 @@ class ControllerNode(Node):
         self.get_logger().info(f"stopping after {self.counts['ticks']} commands: {self.counts}")
         self.aux.stop()
         self.trace.save()
-        self.flush()
+        flush_publishers(self, (self.cmd_pub, self.state_pub))  # a recorder's last command and state
         super().destroy_node()
-
-    def flush(self, limit: float = 0.5) -> None:
-        """Let every reliable reader (a recorder) have the last command and controller state before
-        this node goes, as the plant does: a destroyed writer takes its unacknowledged samples with
-        it (a lost datagram is then never repaired). Bounded: a dead reader costs `limit` at most."""
-        deadline = time.monotonic() + limit
-        for pub in (self.cmd_pub, self.state_pub):
-            if not pub.wait_for_all_acked(Duration(seconds=max(0.01, deadline - time.monotonic()))):
-                self.get_logger().warning(f"{pub.topic_name}: not every reader acknowledged the last samples")
-                return
 
     def on_timer(self) -> None:
         """Real time: ticks come with the states; if they stop, command zero torque each period."""

@@ -49,7 +49,6 @@ from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.duration import Duration
 from rclpy.node import Node
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool, Trigger
@@ -59,7 +58,7 @@ from par4_control.nodes.parameters import declare_from_config
 from par4_msgs_py import wiring
 from par4_msgs_py.cdr import ArrayReader, LayoutError, RawJointState, RawPose, raw_clock
 from par4_msgs_py.convert import unpack
-from par4_msgs_py.runtime import publisher, realtime_scheduling, run_node, subscription
+from par4_msgs_py.runtime import flush_publishers, publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
 from par4_msgs_py.throttle import LogThrottle
 from par4_msgs_py.trace import CMD_IN, DISABLE, STATE_OUT, TICK, Trace
@@ -485,19 +484,9 @@ class PlantNode(Node):
             f"{np.percentile(self.step_us or [0.0], 50):.0f} us, command wait p50 "
             f"{np.percentile(self.wait_us or [0.0], 50):.0f} us")
         self.plant.backend.close()  # after the safe stop's torque off went out
-        self.flush()
+        # A recorder's last state and the torque off, before the writers go with them.
+        flush_publishers(self, (self.clock_pub, self.js_pub, self.pose_pub, self.enabled_pub, self.diag_pub))
         super().destroy_node()
-
-    def flush(self, limit: float = 0.5) -> None:
-        """Let every reliable reader (a recorder) have the last state and the torque off before this
-        node goes: a destroyed writer takes its unacknowledged samples with it. Bounded: a dead
-        reader costs `limit` at most."""
-        deadline = time.monotonic() + limit
-        for pub in (self.clock_pub, self.js_pub, self.pose_pub, self.enabled_pub, self.diag_pub):
-            if pub is not None and not pub.wait_for_all_acked(
-                    Duration(seconds=max(0.01, deadline - time.monotonic()))):
-                self.get_logger().warning(f"{pub.topic_name}: not every reader acknowledged the last samples")
-                return
 
     # ---- diagnostics ------------------------------------------------------------------------------
     def publish_diagnostics(self) -> None:
