@@ -1,7 +1,7 @@
 # par4: `make run` (the paper's experiment) and `make test` do all set-up on a fresh machine.
 # The venv (.venv) is built from requirements.txt (the one place dependencies are pinned), the
-# interface package par4_msgs is built into it, par4 itself is installed editable, the simulator's
-# compiled integrator (par4_sim._plant_core) is built next to its sources, and the real
+# interface package par4_msgs is built into it, par4 itself is installed editable, the compiled hot
+# paths (par4_sim._plant_core, par4_control._control_core) are built next to their sources, and the real
 # launch / ros2cli are installed from source archives where present (tools/install_ros2_tools.sh).
 SHELL := /bin/bash
 PYTHON ?= python3
@@ -10,9 +10,9 @@ PY := $(VENV)/bin/python
 PIP_FILTER := grep -v "^WARNING: Location 'file:" || true
 OUT ?= out/experiment
 
-.PHONY: setup plant-core ros2-tools run test lint bench clean
+.PHONY: setup native ros2-tools run test lint bench clean
 
-setup: $(VENV)/.deps.stamp $(VENV)/.par4_msgs.stamp $(VENV)/.par4.stamp plant-core ros2-tools
+setup: $(VENV)/.deps.stamp $(VENV)/.par4_msgs.stamp $(VENV)/.par4.stamp native ros2-tools
 
 $(VENV)/.deps.stamp: requirements.txt
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -28,11 +28,12 @@ $(VENV)/.par4.stamp: $(VENV)/.deps.stamp setup.py setup.cfg
 	@set -o pipefail; $(PY) -m pip install -q --no-deps --no-build-isolation -e . 2>&1 | $(PIP_FILTER)
 	@touch $@
 
-# The simulator's compiled integrator (optional at run time: par4_sim.model falls back to Python).
-# Always asked: the script returns at once when the module (in par4_sim/, not in the venv) is
-# there and newer than its sources and the venv's dependencies.
-plant-core: $(VENV)/.deps.stamp
-	@bash tools/build_plant_core.sh $(VENV)
+# The simulator's compiled integrator and the controller's compiled tick (optional at run time:
+# par4_sim.model and par4_control.controllers fall back to Python). Always asked: the script returns
+# at once when the modules (in the packages, not in the venv) are there and newer than their
+# sources and the venv's dependencies.
+native: $(VENV)/.deps.stamp
+	@bash tools/build_native.sh $(VENV)
 
 # The real launch / launch_ros / ros2cli from their source archives, where those are on the machine
 # (the script skips, saying so, where they are not; it is a no-op when up to date).

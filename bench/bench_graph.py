@@ -4,12 +4,14 @@ mode period jitter, state -> command latency and deadline misses. Prints figures
 
     .venv/bin/python bench/bench_graph.py [--lockstep-seconds 10] [--realtime-seconds 50]
         [--layouts "-;plant,controller;plant,controller,fault_injector,ik_service"]
-        [--cpus="-1,-1;0,1;1,1"] [--no-lockstep]   (--realtime-seconds 0: lockstep only)
+        [--cpus="-1,-1;0,1;1,1"] [--backends "python;compiled"] [--no-lockstep]
+        (--realtime-seconds 0: lockstep only)
 
 Each layout ("-" = one process per node; else the nodes `par4 launch --compose` puts in one
 process) runs the lockstep graph, then the real-time one, one after the other in this run; the
 lockstep real-time factors are printed as ratios to the first layout's. `--cpus` repeats the
 real-time run per pair "plant CPU, controller CPU" (their `realtime_cpu`; -1 = any), in this run.
+`--backends` repeats every run per controller `compute_backend` (default: the configured one).
 """
 
 from __future__ import annotations
@@ -35,14 +37,17 @@ from par4_msgs_py.cdr import RawPacker  # noqa: E402
 from par4_msgs_py.wiring import COMMAND_LAYOUT, CONTROLLER_STATE_LAYOUT, TOPICS  # noqa: E402
 
 
-def controller_compute(n: int = 20000, paced: int = 2000) -> None:
+def controller_compute(backend: str, n: int = 20000, paced: int = 2000) -> float:
     """The tick's work back to back, then paced as the loop paces it (a 5 ms sleep before each):
     the same code on a core that idled a period in between (caches, the hypervisor's halted vCPU)
-    is what the graph's /diagnostics figure measures, so the ratio of the two is printed too."""
-    ctrl = Controller(Gains.configured())
+    is what the graph's /diagnostics figure measures, so the ratio of the two is printed too.
+    Returns the paced p99 (us)."""
+    ctrl = Controller(Gains.configured(), backend=backend)
     t = np.arange(8001) * 0.005
     q = 0.1 * np.sin(np.outer(t, np.ones(4)))
     ref = JointReference(0.0, t, q, q, q)
+    ref.use_compiled(ctrl.backend == "compiled")
+    out = np.empty((7, 4))
     rng = np.random.default_rng(0)
     pack_cmd, pack_state = RawPacker(COMMAND_LAYOUT), RawPacker(CONTROLLER_STATE_LAYOUT)  # as the node packs
     rows = np.zeros(CONTROLLER_STATE_LAYOUT.shape)
@@ -55,17 +60,18 @@ def controller_compute(n: int = 20000, paced: int = 2000) -> None:
                 time.sleep(sleep)
             t0 = time.perf_counter()
             a, b, c = ref.sample((k % 8000) * 0.005)
-            out = ctrl.update(a, b, c, q_m, qd_m)
-            pack_cmd(out.tau)
+            res = ctrl.update(a, b, c, q_m, qd_m, None, out)
+            pack_cmd(res.tau)
             pack_state(rows)
             times.append(time.perf_counter() - t0)
         return np.array(times[100:]) * 1e6
 
     warm, cold = ticks(n, 0.0), ticks(paced, 0.005)
     w50, w99, c50, c99 = (np.percentile(x, p) for x in (warm, cold) for p in (50, 99))
-    print(f"controller compute per tick (SPD-TDE, reference lookup + law + 2 messages packed): "
-          f"p50 {w50:.1f} us, p99 {w99:.1f} us back to back (target p99 < 100 us); paced at 200 Hz "
+    print(f"controller compute per tick ({ctrl.backend}; SPD-TDE, reference lookup + law + 2 messages "
+          f"packed): p50 {w50:.1f} us, p99 {w99:.1f} us back to back (target p99 < 100 us); paced at 200 Hz "
           f"p50 {c50:.1f} us, p99 {c99:.1f} us = {c50 / w50:.1f}x / {c99 / w99:.1f}x (same run)", flush=True)
+    return c99
 
 
 class Probe:
@@ -100,17 +106,22 @@ class Probe:
 
 
 def run(mode: str, seconds: float, probe: Probe, log: Path, compose: tuple[str, ...] = (),
-        cpus: tuple[int, int] = (-1, -1)) -> None:
+        cpus: tuple[int, int] = (-1, -1), backend: str = "") -> None:
     from par4_tools.graph import GraphConfig
     from par4_tools.launch import run_graph
 
     overlays: tuple[str, ...] = ()
-    if cpus != (-1, -1):  # the loop nodes pinned: a parameter overlay, as an operator would
+    lines = []  # pinned loop nodes, a compute backend: a parameter overlay, as an operator would
+    if cpus != (-1, -1):
+        lines += [f"plant:\n  ros__parameters:\n    realtime_cpu: {cpus[0]}\n",
+                  f"controller:\n  ros__parameters:\n    realtime_cpu: {cpus[1]}\n"]
+    if backend:
+        lines.append(f"controller:\n  ros__parameters:\n    compute_backend: {backend}\n")
+    for k, text in enumerate(lines):
         log.mkdir(parents=True, exist_ok=True)
-        overlay = log / "cpus.yaml"
-        overlay.write_text(f"plant:\n  ros__parameters:\n    realtime_cpu: {cpus[0]}\n"
-                           f"controller:\n  ros__parameters:\n    realtime_cpu: {cpus[1]}\n")
-        overlays = (str(overlay),)
+        overlay = log / f"overlay{k}.yaml"
+        overlay.write_text(text)
+        overlays += (str(overlay),)
     cfg = GraphConfig(controller="spd_tde", mode=mode, duration=seconds, compose=compose, overlays=overlays)
     code = run_graph(cfg, log, timeout=20 * seconds + 120)
     if code != 0:
@@ -146,23 +157,30 @@ def main() -> int:
     ap.add_argument("--layouts", default="-;plant,controller;plant,controller,fault_injector,ik_service")
     ap.add_argument("--cpus", default="-1,-1", help='real time: "plant,controller" CPU pairs, ";"-separated')
     ap.add_argument("--no-lockstep", action="store_true", help="the real-time runs only")
+    ap.add_argument("--backends", default="", help='controller compute_backend per run, ";"-separated '
+                    '(e.g. "python;compiled"); default: the configured one')
     args = ap.parse_args()
+    backends = [b.strip() for b in args.backends.split(";")] if args.backends else [""]
     pairs = [tuple(int(c) for c in part.split(",")) for part in args.cpus.split(";")]
     layouts = [() if part.strip() == "-" else tuple(n.strip() for n in part.split(","))
                for part in args.layouts.split(";")]
     mode = os.environ.get("RMW_FASTRTPS_PUBLICATION_MODE", "unset: SYNCHRONOUS, rmw_fastrtps's default")
     print(f"publication mode: RMW_FASTRTPS_PUBLICATION_MODE={mode}", flush=True)
-    controller_compute()
+    paced = {b or "auto": controller_compute(b or "auto") for b in backends}
+    if len(paced) > 1:
+        first = next(iter(paced.values()))
+        print("controller compute paced p99 vs " + next(iter(paced)) + " (same run): "
+              + ", ".join(f"{b}: {v / first:.2f}x" for b, v in list(paced.items())[1:]), flush=True)
     probe = Probe()
     factors: dict[str, float] = {}
     try:
-        for compose in layouts:
-            name = "+".join(compose) if compose else "one process per node"
-            tag = "_".join(compose) or "per_process"
+        for compose, backend in ((c, b) for c in layouts for b in backends):
+            name = ("+".join(compose) if compose else "one process per node") + (f", {backend}" if backend else "")
+            tag = ("_".join(compose) or "per_process") + (f"_{backend}" if backend else "")
             print(f"== layout: {name}", flush=True)
             log = REPO / "out" / "bench_graph" / f"lockstep_{tag}"
             if not args.no_lockstep:
-                run("lockstep", args.lockstep_seconds, probe, log, compose)
+                run("lockstep", args.lockstep_seconds, probe, log, compose, backend=backend)
             # From the plant's own log: wall stamps of tick 0 and of its stop, and the sim time reached.
             text = plant_log(log) if not args.no_lockstep else ""
             start = re.search(r"\[INFO\] \[([\d.]+)\] \[plant\]: subscribers and fault state present", text)
@@ -176,11 +194,11 @@ def main() -> int:
                 probe.diag.clear()
                 pin = "" if cpus == (-1, -1) else f"_cpus_{cpus[0]}_{cpus[1]}"
                 run("realtime", args.realtime_seconds, probe, REPO / "out" / "bench_graph" / f"realtime_{tag}{pin}",
-                    compose, cpus)
+                    compose, cpus, backend)
                 realtime_figures(probe, cpus)
         if len(factors) > 1:
             first = next(iter(factors.values()))
-            print("lockstep real-time factor vs one process per node (same run): "
+            print(f"lockstep real-time factor vs {next(iter(factors))} (same run): "
                   + ", ".join(f"{n}: {f / first:.2f}x" for n, f in list(factors.items())[1:]))
     finally:
         probe.close()

@@ -122,6 +122,7 @@ controller:
     realtime_priority: 50       # real time: SCHED_FIFO priority of every thread (0 = off; falls back to nice -10)
     realtime_cpu: -1            # real time: pin every thread to this CPU (-1 = any; see README, Real time)
     auto_enable: true           # ask the drive bridge for its first enable (/par4/start) once, when first active with a plan
+    compute_backend: auto       # auto | python | compiled: the tick's implementation (same bits; auto = compiled if built)
     gain_check:                 # poses (theta = 0) where the gain check evaluates the model's M(q): a grid
       grid_x: [-0.12, 0.0, 0.12]    # around the paper's working circle (z = -0.5 m, radius 0.1 m)
       grid_y: [-0.12, 0.0, 0.12]

@@ -182,6 +182,8 @@ controller:
                       description: "real time: SCHED_FIFO priority of the loop's threads (0 = off; falls back to nice -10)"}
   realtime_cpu: {type: integer, unit: "-", range: "[-1, 1023]", read_only: true,
                  description: "real time: pin the node's threads to this CPU (-1 = any; refused -> any, reported)"}
+  compute_backend: {type: string, unit: "-", choices: [auto, python, compiled], read_only: true,
+                    description: "the tick's law, reference sampling and state reading: python (reference), compiled (par4_control._control_core, same bits), auto = compiled if built"}
   gain_check.grid_x: {type: double_array, unit: m, length: "[1, inf)", read_only: true,
                       description: "x of the poses (a grid, theta = 0) where the gain check evaluates M(q)"}
   gain_check.grid_y: {type: double_array, unit: m, length: "[1, inf)", read_only: true,

@@ -21,6 +21,11 @@ difference of the measured positions centred on t-L, (q_{k-L+1} - 2 q_{k-L} + q_
 optionally low-passed (off by default, as in the paper).
 The histories are kept whatever law runs, so a switch to SPD-TDE finds valid past data; every
 switch of law or gains is blended over `blend_ticks` ticks from the old output to the new one.
+
+Two implementations of `update`, chosen by `backend`: "python", the reference below, and
+"compiled", par4_control._control_core (native/control_core): the same operations in the same
+order, so the same bytes (test/test_control_core.py). "auto" takes the compiled one when it is
+built and the law fits it (par4_control.compiled).
 """
 
 from __future__ import annotations
@@ -31,10 +36,13 @@ from typing import Any
 
 import numpy as np
 
+from . import compiled
 from .config import ConfigError
 from .metrics import SYNC_T as T_SYNC  # eq. 12, built from wiring.SYNC_PAIRS
 
 N = 4
+LAW_CODES = {"pd": 0, "spd": 1, "spd_tde": 2}  # the compiled core's law types
+MAX_COMPILED_DELAY = 62  # the compiled core keeps delay_steps + 2 <= 64 past samples
 
 
 @dataclass(frozen=True)
@@ -90,6 +98,29 @@ class Gains:
             return np.eye(N)
         return np.eye(N) + np.diag(self.beta) @ T_SYNC
 
+    def compiled_law(self) -> tuple | None:
+        """The law as the compiled core takes it, with what Python derives from the gains computed
+        here as the reference computes it; None where the core does not hold it (why_not_compiled)."""
+        if self.why_not_compiled():
+            return None
+        vec = lambda v: np.ascontiguousarray(v, dtype=np.float64)  # noqa: E731
+        a = 1.0 - np.exp(-2.0 * np.pi * self.accel_filter_hz * self.sample_time)
+        return (LAW_CODES[self.controller_type], vec(self.kp), vec(self.kd), vec(self.kp_star),
+                vec(self.kd_star), vec(self.m_bar), vec(self.torque_limit), vec(self.coupling()),
+                self.delay_steps, int(self.accel_filter_hz > 0), float(a), self.sample_time**2)
+
+    def why_not_compiled(self) -> str:
+        if self.controller_type not in LAW_CODES:
+            return f"controller_type {self.controller_type!r} is not one of {', '.join(LAW_CODES)}"
+        if not 1 <= self.delay_steps <= MAX_COMPILED_DELAY:  # 0 has no past to estimate from
+            return f"delay_steps {self.delay_steps} is outside [1, {MAX_COMPILED_DELAY}]"
+        if any(np.asarray(x).shape != (N,) for x in (self.kp, self.kd, self.kp_star, self.kd_star,
+                                                      self.m_bar, self.torque_limit, self.beta)):
+            return "a gain vector is not 4 long"
+        if (np.count_nonzero(self.coupling(), axis=1) > 2).any():  # not with T's two per row (eq. 12)
+            return "a row of I + beta T has more than two nonzero entries"
+        return ""
+
 
 # Derived from Gains, so a gain is declared once (its field; its value and spec live in config/):
 # the vector gains (diagonals of the paper's matrices), and every parameter of a gain set, which the
@@ -114,7 +145,9 @@ class Output:
 class Controller:
     """Stateful controller; `update` is called once per control period with measured q, qd."""
 
-    def __init__(self, gains: Gains, blend_ticks: int = 20, applied_tolerance: float = 0.0) -> None:
+    def __init__(self, gains: Gains, blend_ticks: int = 20, applied_tolerance: float = 0.0,
+                 backend: str = "auto") -> None:
+        self._core = None
         self.gains = gains
         self.blend_ticks = blend_ticks
         self.applied_tolerance = applied_tolerance  # N·m: the drive's command resolution
@@ -122,7 +155,38 @@ class Controller:
         self._blend_left = 0
         # Per gain set, what the law derives from it (coupling, -limit): built once, not per tick.
         self._derived_of: dict[int, tuple[Gains, np.ndarray, np.ndarray]] = {}
+        self.backend, self.backend_info = compiled.resolve(backend)  # "python" | "compiled", and why
+        if self.backend == "compiled":
+            why = gains.why_not_compiled()
+            if why and backend == "compiled":
+                raise ConfigError(f"compute_backend compiled: {why}")
+            if why:
+                self.backend, self.backend_info = "python", f"compute backend: python, since {why}"
+            else:
+                self._core = compiled.core.Core(gains.compiled_law(), self._blend_ticks, self._applied_tolerance)
         self.reset()
+
+    @property
+    def blend_ticks(self) -> int:
+        """Ticks a gain change blends over (read at every tick of a blend)."""
+        return self._blend_ticks
+
+    @blend_ticks.setter
+    def blend_ticks(self, ticks: int) -> None:
+        self._blend_ticks = int(ticks)
+        if self._core is not None:
+            self._core.set_blend_ticks(self._blend_ticks)
+
+    @property
+    def applied_tolerance(self) -> float:
+        """N·m: the drive's command resolution (see the module docstring)."""
+        return self._applied_tolerance
+
+    @applied_tolerance.setter
+    def applied_tolerance(self, tolerance: float) -> None:
+        self._applied_tolerance = float(tolerance)
+        if self._core is not None:
+            self._core.set_tolerance(self._applied_tolerance)
 
     def _derived(self, g: Gains) -> tuple[np.ndarray, np.ndarray]:
         entry = self._derived_of.get(id(g))
@@ -134,6 +198,9 @@ class Controller:
         return entry[1], entry[2]
 
     def reset(self) -> None:
+        if self._core is not None:
+            self._core.reset()
+            return
         depth = max(self.gains.delay_steps, 1) + 2
         self._q_hist: deque[np.ndarray] = deque(maxlen=depth)
         self._tau_hist: deque[np.ndarray] = deque(maxlen=depth)  # tau_{k-1}, tau_{k-2}, ... newest last
@@ -143,7 +210,15 @@ class Controller:
         self._previous, self._blend_left = None, 0
 
     def set_gains(self, gains: Gains) -> None:
-        """Take new (validated) gains at the next tick, blending from the old law's output."""
+        """Take new (validated) gains at the next tick, blending from the old law's output.
+        ConfigError (nothing changed) for a law the compiled core does not hold, when it runs."""
+        if self._core is not None:
+            law = gains.compiled_law()
+            if law is None:
+                raise ConfigError(f"the compiled controller cannot take these gains: {gains.why_not_compiled()}")
+            self._core.set_gains(law)
+            self.gains = gains
+            return
         if gains.delay_steps + 2 > (self._q_hist.maxlen or 0):
             self._q_hist = deque(self._q_hist, maxlen=gains.delay_steps + 2)
             self._tau_hist = deque(self._tau_hist, maxlen=gains.delay_steps + 2)
@@ -182,11 +257,19 @@ class Controller:
         return Output(g.m_bar * u + n_hat, e, e_s, big_e, big_e_dot, n_hat, u)
 
     def update(self, q_d: np.ndarray, qd_d: np.ndarray, qdd_d: np.ndarray, q: np.ndarray,
-               qd: np.ndarray, applied: np.ndarray | None = None) -> Output:
+               qd: np.ndarray, applied: np.ndarray | None = None, out: np.ndarray | None = None) -> Output:
         """One tick. `applied`: the drive output over the last period (the state's effort), which
         becomes tau_{k-1} of the TDE; None = this controller's previous command stands in.
         Inputs must be finite (the node checks); the output torque is saturated and a non-finite
-        result (which finite inputs cannot produce) is replaced by zero, never sent."""
+        result (which finite inputs cannot produce) is replaced by zero, never sent.
+        `out`: a C-ordered (7, 4) float64 array the compiled path fills and the Output's fields
+        view (Output's, in its order), so a caller that keeps one saves the allocation;
+        its rows are overwritten by the next tick."""
+        if self._core is not None:
+            rows = np.empty((7, N)) if out is None else out
+            self._core.update(_f64(q_d), _f64(qd_d), _f64(qdd_d), _f64(q), _f64(qd),
+                              None if applied is None else _f64(applied), rows)
+            return Output(*rows)
         self._q_hist.append(np.array(q, dtype=float))
         if self._seeded:
             self._seeded = False
@@ -215,6 +298,9 @@ class Controller:
         """Re-enter with tau_{k-1} = `tau`: the torque that last held the platform, where the brakes
         have kept it since. The estimate then starts from the load it carried, not from zero (which
         lets the platform sag until the estimator has learnt the load again)."""
+        if self._core is not None:
+            self._core.seed(_f64(tau))
+            return
         self.hold()
         self._tau_hist.append(np.array(tau, dtype=float))
         self._seeded = True
@@ -222,8 +308,18 @@ class Controller:
     def hold(self) -> None:
         """A tick with zero torque (stale input): the TDE's past is no longer contiguous, drop it.
         It re-enters from what the drives report, never from torque it remembers commanding."""
+        if self._core is not None:
+            self._core.hold()
+            return
         self._q_hist.clear()
         self._tau_hist.clear()
         self._pending_tau = None
         self._seeded = False
         self._qdd_filtered = np.zeros(N)
+
+
+def _f64(x) -> np.ndarray:
+    """x as the compiled core reads it: 4 float64, C order (a copy only where x is not already)."""
+    if type(x) is np.ndarray and x.dtype == np.float64 and x.flags.c_contiguous:
+        return x
+    return np.ascontiguousarray(x, dtype=np.float64)

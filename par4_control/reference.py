@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import compiled
+
 ON_GRID = 1e-6  # fraction of a sample: closer than this to a sample time uses the sample itself
 
 
@@ -24,6 +26,17 @@ class JointReference:
 
     def __post_init__(self) -> None:
         self._times = np.asarray(self.t, dtype=float).tolist()  # the same doubles, searched without numpy's call cost
+        self._arrays: tuple[np.ndarray, ...] | None = None
+        self.use_compiled(True)
+
+    def use_compiled(self, on: bool) -> None:
+        """Sample through par4_control._control_core (the same bits as sample_python) where `on`
+        and it is built; otherwise in Python."""
+        self._arrays = None
+        if on and compiled.available()[0]:
+            arrays = tuple(np.ascontiguousarray(a, dtype=np.float64) for a in (self.t, self.q, self.qd, self.qdd))
+            if arrays[0].shape == (len(self._times),) and all(a.shape == (len(self._times), 4) for a in arrays[1:]):
+                self._arrays = arrays
 
     @property
     def start(self) -> float:
@@ -35,6 +48,15 @@ class JointReference:
         return self.t0 + self._times[-1]
 
     def sample(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q_d, qd_d, qdd_d) at node time `now`: fresh arrays."""
+        if self._arrays is not None:
+            out = np.empty((3, 4))
+            compiled.core.sample(*self._arrays, now - self.t0, ON_GRID, out)
+            return out[0], out[1], out[2]
+        return self.sample_python(now)
+
+    def sample_python(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The reference of sample."""
         rel, t = now - self.t0, self._times
         if rel <= t[0]:
             return self.q[0].copy(), np.zeros(4), np.zeros(4)

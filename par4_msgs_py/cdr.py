@@ -14,7 +14,7 @@ rules as `convert.joint_arrays` / `convert.unpack`, which share `in_joint_order`
 from __future__ import annotations
 
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -245,9 +245,22 @@ class JointStateReader:
     `_Raw.matches`) is read at fixed offsets; any other (names in another order, a frame_id) is
     parsed."""
 
-    def __init__(self) -> None:
+    def __init__(self, gather: Callable[[bytes, tuple[int, ...], np.ndarray], bool] | None = None) -> None:
         t = RawJointState()
         self._at, self._matches = t.at, t.matches
+        # gather(raw, offsets, out): the 4 doubles at each offset into out (3 x 4), and whether all
+        # are finite (par4_control._control_core.gather); None: numpy does it.
+        self._gather = gather
+
+    def checked(self, raw: bytes) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, bool]:
+        """As calling it, and whether all 12 values are finite (a missing field reads as NaN)."""
+        stamp = cdr_stamp(raw)
+        if self._gather is not None and self._matches(raw):
+            out = np.empty((3, len(_NAMES)))
+            finite = self._gather(raw, self._at, out)
+            return stamp, out[0], out[1], out[2], finite
+        stamp, q, qd, effort = self(raw)
+        return stamp, q, qd, effort, bool(np.isfinite(q).all() and np.isfinite(qd).all() and np.isfinite(effort).all())
 
     def __call__(self, raw: bytes) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
         stamp = cdr_stamp(raw)

@@ -34,7 +34,7 @@ import numpy as np
 from par4_control.config import ConfigError
 from par4_control.dynamics import N_ACT, ClosedChainModel
 
-try:  # optional: built by make setup (tools/build_plant_core.sh)
+try:  # optional: built by make setup (tools/build_native.sh)
     from . import _plant_core
     _CORE_ERROR = ""
 except ImportError as _exc:  # not built (a colcon build), or built for another Python / pin

@@ -2,7 +2,8 @@
 
 One module-scoped set of runs (a shortened circle) serves every assertion: SPD-TDE tracks far better
 than PD; the ROS run equals the in-process simulator to 1e-9; a second identical run gives the same
-bag contents; nothing published is missing from the bag.
+bag contents, and so does one whose controller ticks in Python (compute_backend: python, the
+reference of the compiled tick); nothing published is missing from the bag.
 """
 
 from __future__ import annotations
@@ -31,10 +32,14 @@ N = {k: t.name for k, t in TOPICS.items()}
 def runs(tmp_path_factory):
     base = tmp_path_factory.mktemp("graph")
     out = {}
-    for name, ctrl in (("pd", "pd"), ("spd_tde", "spd_tde"), ("spd_tde_again", "spd_tde")):
+    python_tick = base / "python_tick.yaml"
+    python_tick.write_text("controller:\n  ros__parameters:\n    compute_backend: python\n")
+    for name, ctrl in (("pd", "pd"), ("spd_tde", "spd_tde"), ("spd_tde_again", "spd_tde"),
+                       ("spd_tde_python", "spd_tde")):
         bag = base / name
         cfg = GraphConfig(controller=ctrl, mode="lockstep", bag=str(bag), duration=DURATION,
-                          metadata={"case": "case1_nominal", "controller": ctrl})
+                          metadata={"case": "case1_nominal", "controller": ctrl},
+                          overlays=(str(python_tick),) if name.endswith("python") else ())
         code = run_graph(cfg, base / f"{name}_logs", timeout=300)
         assert code == 0, (base / f"{name}_logs").as_posix()
         out[name] = (bag, base / f"{name}_logs")
@@ -93,6 +98,18 @@ def test_identical_lockstep_runs_give_identical_bag_contents(runs):
         assert len(common) > (0 if "reference" in topic else 100), topic
         differ = [(k, ra[k][0], rb[k][0]) for k in sorted(common) if ra[k] != rb[k]]
         assert not differ, (topic, differ[:5])
+
+
+def test_the_python_tick_gives_the_compiled_ticks_bag(runs):
+    """compute_backend python (the reference) and the configured one (auto: compiled where built):
+    the same bytes on every deterministic topic."""
+    logs = {k: (runs[k][1] / "controller.log").read_text() for k in ("spd_tde", "spd_tde_python")}
+    assert "compute backend: python (the reference, as configured)" in logs["spd_tde_python"]
+    assert "compute backend: compiled" in logs["spd_tde"] or "compute backend: python, since" in logs["spd_tde"]
+    a, b = _payloads(runs["spd_tde"][0]), _payloads(runs["spd_tde_python"][0])
+    for topic in DETERMINISTIC:
+        n = min(len(a[topic]), len(b[topic]))
+        assert n > 0 and a[topic][:n] == b[topic][:n], topic
 
 
 def test_nothing_published_is_missing_from_the_bag(runs):

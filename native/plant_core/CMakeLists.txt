@@ -1,15 +1,7 @@
-# par4_sim._plant_core: built by tools/build_plant_core.sh (make setup) against the pin wheel's own
-# Pinocchio, Eigen and Boost (the venv's cmeel.prefix); optional at run time (par4_sim.model).
-cmake_minimum_required(VERSION 3.20)
-project(par4_plant_core CXX)
-
+# par4_sim._plant_core (native/CMakeLists.txt): against the pin wheel's own Pinocchio, Eigen and
+# Boost (the venv's cmeel.prefix); optional at run time (par4_sim.model).
 set(CMAKE_CXX_STANDARD 17)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
-if(NOT CMAKE_BUILD_TYPE)
-  set(CMAKE_BUILD_TYPE Release)
-endif()
-
-find_package(Python3 REQUIRED COMPONENTS Interpreter Development.Module NumPy)
 # numpy's own random distributions (libnpyrandom.a, shipped in the wheel for extensions): the drive
 # model's sensor noise comes from the same numpy Generator in both paths (SimBackend._sense).
 execute_process(

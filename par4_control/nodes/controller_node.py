@@ -43,6 +43,7 @@ from rclpy.node import Node
 from rclpy.time import Time
 from std_srvs.srv import Trigger
 
+from par4_control import compiled
 from par4_control.config import ConfigError, drive_resolution
 from par4_control.controllers import GAIN_SET, Controller, Gains
 from par4_control.dynamics import workspace_mass_matrices
@@ -94,7 +95,9 @@ class ControllerNode(Node):
         if not verdict.ok:
             raise ConfigError(f"configured gains refused: {verdict}")
         self.ctrl = Controller(self.gains, blend_ticks=self._blend_ticks(params),
-                               applied_tolerance=drive_resolution())
+                               applied_tolerance=drive_resolution(), backend=str(params["compute_backend"]))
+        self.compiled = self.ctrl.backend == "compiled"  # the law, the reference and the state reading
+        self.out = np.empty((7, 4))  # the compiled law's output, refilled each tick
         self.lockstep = bool(self.get_parameter("use_sim_time").value)
         self.sample_time = float(params["sample_time"])
         self.wait_for = int(params["wait_for_subscribers"])
@@ -109,7 +112,7 @@ class ControllerNode(Node):
         self.diag_pub = publisher(self, "diagnostics")
         # Taken raw and read straight into arrays (cdr.JointStateReader): no message object.
         self.state_sub = subscription(self, "joint_states", self.trace.watch(self.on_state), raw=True, qos=LATEST)
-        self.read_state = JointStateReader()
+        self.read_state = JointStateReader(compiled.core.gather if self.compiled else None)
         subscription(self, "drive_enabled", self.on_drive_enabled)
         self.add_on_set_parameters_callback(self.on_set_parameters)
 
@@ -173,7 +176,7 @@ class ControllerNode(Node):
             f"{self.gains.controller_type} at {1 / self.sample_time:.0f} Hz "
             f"({'lockstep on sim time' if self.lockstep else 'real time, ' + self.scheduling}); "
             f"gain check: {verdict.tde_norm:.3f} "
-            f"(eq. 25), spectral radius {verdict.spectral_radius:.4f}"
+            f"(eq. 25), spectral radius {verdict.spectral_radius:.4f}; {self.ctrl.backend_info}"
         )
 
     @staticmethod
@@ -191,6 +194,7 @@ class ControllerNode(Node):
         except ValueError as exc:
             self.get_logger().error(f"reference refused: {exc}")
             return
+        ref.use_compiled(self.compiled)
         self.reference = ref
         self.get_logger().info(
             f"reference: {len(ref.t)} samples from t = {ref.start:.3f} s (path from {ref.t0:.3f} s) to {ref.end:.3f} s")
@@ -229,10 +233,10 @@ class ControllerNode(Node):
                     self.tick(stamp)
             return
         try:
-            stamp_ns, q, qd, effort = self.read_state(raw)
-            if not (np.isfinite(q).all() and np.isfinite(qd).all()):  # methods: np.all's wrapper costs 3x
-                raise LayoutError("non-finite position or velocity")
-            if not np.isfinite(effort).all():
+            stamp_ns, q, qd, effort, finite = self.read_state.checked(raw)
+            if not finite:
+                if not (np.isfinite(q).all() and np.isfinite(qd).all()):  # methods: np.all's wrapper costs 3x
+                    raise LayoutError("non-finite position or velocity")
                 raise LayoutError("non-finite or missing effort (the drives' applied torque)")
         except LayoutError as exc:
             self.counts["bad_state"] += 1
@@ -386,7 +390,7 @@ class ControllerNode(Node):
         if self.drive_enabled is not False:  # what last held the platform, per joint (0 = not known)
             known = self.holding_tau if self.holding_tau is not None else np.zeros(4)
             self.holding_tau = np.where(effort != 0.0, effort, known)
-        out = self.ctrl.update(q_d, qd_d, qdd_d, q, qd, effort)
+        out = self.ctrl.update(q_d, qd_d, qdd_d, q, qd, effort, self.out)
         self.publish(now, out.tau, (q_d, q, out))
         spent = time.perf_counter() - wall
         self.compute_us.append(spent * 1e6)
@@ -480,6 +484,8 @@ class ControllerNode(Node):
             verdict = validate(candidate, self.masses, self.damping)
             if not verdict.ok:
                 return self._refuse(str(verdict))
+            if self.compiled and candidate.why_not_compiled():  # the schema's ranges keep this from happening
+                return self._refuse(f"the compiled tick cannot take it: {candidate.why_not_compiled()}")
             with self._staged_lock:  # taken whole at the next tick
                 self._staged = (candidate, self._blend_ticks(updated))
             self.last_verdict = (f"accepted {sorted(names & LIVE)}: eq. 25 {verdict.tde_norm:.3f}, "

@@ -1,0 +1,150 @@
+"""The compiled tick (par4_control._control_core) against the pure-Python reference: the law
+(Controller.update through every law, gain change, blend, hold, seed and the TDE's substitutions),
+the reference's sampling and the joint state's reading give the same bytes; and the
+compute_backend choice that picks it, with its fallbacks. The whole graph with each backend gives
+the same bag (test_graph)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from par4_control import compiled
+from par4_control.config import ConfigError
+from par4_control.controllers import Controller, Gains
+from par4_control.reference import JointReference
+from par4_msgs_py.cdr import JointStateReader, LayoutError, RawJointState
+
+GAINS = Gains.configured()
+COMPILED, WHY = compiled.available()
+needs_core = pytest.mark.skipif(not COMPILED, reason=WHY)
+
+
+class _Stamp:
+    sec, nanosec = 3, 250_000_000
+
+
+def test_backend_choice(monkeypatch: pytest.MonkeyPatch) -> None:
+    assert compiled.resolve("python")[0] == "python"
+    assert Controller(GAINS, backend="python").backend == "python"
+    with pytest.raises(ConfigError, match="compute_backend must be one of"):
+        Controller(GAINS, backend="fast")
+    assert compiled.resolve("auto")[0] == ("compiled" if COMPILED else "python")
+    # A law the core does not hold: auto runs it in Python and says why; compiled refuses it.
+    deep = GAINS.with_changes(delay_steps=70)
+    ctrl = Controller(deep)
+    assert ctrl.backend == "python" and "delay_steps 70" in ctrl.backend_info
+    if COMPILED:
+        with pytest.raises(ConfigError, match="delay_steps 70"):
+            Controller(deep, backend="compiled")
+    # Not built (a colcon build): auto falls back and says why; compiled is refused.
+    monkeypatch.setattr(compiled, "core", None)
+    backend, info = compiled.resolve("auto")
+    assert backend == "python" and "not importable" in info
+    with pytest.raises(ConfigError, match="not importable"):
+        Controller(GAINS, backend="compiled")
+    ctrl = Controller(GAINS)
+    assert ctrl.backend == "python"
+    assert np.isfinite(ctrl.update(np.ones(4), np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(4)).tau).all()
+    ref = JointReference(0.0, np.array([0.0, 1.0]), np.zeros((2, 4)), np.zeros((2, 4)), np.zeros((2, 4)))
+    assert ref._arrays is None and ref.sample(0.5)[0].shape == (4,)
+    # A stale build (without a function this code calls) is not used either.
+    monkeypatch.setattr(compiled, "core", type("Stale", (), {"Core": object}))
+    backend, info = compiled.resolve("auto")
+    assert backend == "python" and "older than its sources (no sample, gather)" in info
+
+
+def _ticks(backend: str, seed: int, steps: int = 4000) -> bytes:
+    """A hostile tick sequence: every law, live gain changes mid-blend (delay, filter, coupling),
+    holds, seeds, no reported effort, an effort that is (to the tolerance) the last command, zero
+    and signed-zero errors, saturation. Every output, as bytes."""
+    rng = np.random.default_rng(seed)
+    ctrl = Controller(GAINS, blend_ticks=7, applied_tolerance=0.01, backend=backend)
+    assert ctrl.backend == backend
+    out, last = [], np.zeros(4)
+    for _ in range(steps):
+        r = rng.random()
+        if r < 0.01:
+            ctrl.hold()
+        elif r < 0.015:
+            ctrl.seed(rng.normal(size=4))
+        elif r < 0.025:
+            ctrl.set_gains(GAINS.with_changes(
+                controller_type=str(rng.choice(["pd", "spd", "spd_tde"])), delay_steps=int(rng.integers(1, 11)),
+                accel_filter_hz=float(rng.choice([0.0, 30.0])), beta=rng.random(4) * 0.3))
+            ctrl.blend_ticks = int(rng.integers(0, 9))
+        q_d, qd_d, qdd_d, q, qd = (rng.normal(size=4) * s for s in (0.1, 0.5, 3.0, 0.1, 0.5))
+        r = rng.random()
+        if r < 0.05:
+            q_d = q.copy()  # zero error
+        elif r < 0.07:
+            q_d, q, qd_d, qd = np.full(4, -0.0), np.zeros(4), np.full(4, -0.0), np.zeros(4)  # e = -0.0
+        elif r < 0.1:
+            q_d = q + rng.normal(size=4) * 50  # far off: saturates
+        r = rng.random()
+        applied = None if r < 0.2 else last + rng.normal(size=4) * 0.005 if r < 0.6 else rng.normal(size=4) * 20
+        res = ctrl.update(q_d, qd_d, qdd_d, q, qd, applied)
+        last = res.tau.copy()
+        out.append(np.concatenate([res.tau, res.e, res.e_s, res.E, res.E_dot, res.N_hat, res.u]))
+    return np.array(out).tobytes()
+
+
+@needs_core
+@pytest.mark.parametrize("seed", range(4))
+def test_law_is_bit_identical(seed: int) -> None:
+    assert _ticks("compiled", seed) == _ticks("python", seed)
+
+
+@needs_core
+def test_out_buffer_is_the_outputs_and_a_bad_one_is_refused() -> None:
+    ctrl, ref = Controller(GAINS, backend="compiled"), Controller(GAINS, backend="python")
+    buf = np.empty((7, 4))
+    args = (np.full(4, 0.1), np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(4))
+    res, want = ctrl.update(*args, buf), ref.update(*args)
+    assert np.shares_memory(res.tau, buf) and res.tau.tobytes() == want.tau.tobytes()
+    assert res.u.tobytes() == want.u.tobytes()
+    with pytest.raises(ValueError, match="out"):
+        ctrl.update(*args, np.empty((6, 4)))
+    with pytest.raises(ValueError, match="q_d"):
+        ctrl.update(np.zeros(3), *args[1:])
+    # A law the core cannot hold is refused whole, the running one kept.
+    with pytest.raises(ConfigError, match="delay_steps 70"):
+        ctrl.set_gains(GAINS.with_changes(delay_steps=70))
+    assert ctrl.gains is GAINS
+
+
+@needs_core
+def test_reference_sample_is_bit_identical() -> None:
+    rng = np.random.default_rng(5)
+    t = np.cumsum(rng.random(500) * 0.01 + 1e-4) - 0.5  # uneven, with a lead-in
+    ref = JointReference(2.25, t, *(rng.normal(size=(500, 4)) for _ in range(3)))
+    assert ref._arrays is not None
+    times = np.concatenate([rng.uniform(ref.start - 1, ref.end + 1, 5000), 2.25 + t, 2.25 + t + 1e-9,
+                            2.25 + t - 1e-9, [ref.start, ref.end, -np.inf, np.inf]])
+    for now in times:
+        assert np.array(ref.sample(now)).tobytes() == np.array(ref.sample_python(now)).tobytes(), now
+    with pytest.raises(ValueError, match="NaN"):
+        ref.sample(np.nan)
+    ref.use_compiled(False)
+    assert ref._arrays is None and np.array(ref.sample(3.0)).tobytes() == np.array(ref.sample_python(3.0)).tobytes()
+
+
+@needs_core
+def test_joint_state_reading_is_the_same_and_says_what_is_not_finite() -> None:
+    fast, slow = JointStateReader(compiled.core.gather), JointStateReader()
+    pack = RawJointState()
+    q, qd, eff = np.array([0.1, -0.0, 2.5, 1e-300]), np.array([1.0, 2.0, -3.0, 4.0]), np.array([0.0, -1.5, 9.0, 7.0])
+    raw = pack(_Stamp, q, qd, eff)
+    a, b = fast.checked(raw), slow.checked(raw)
+    assert a[0] == b[0] == 3_250_000_000 and a[4] is True and b[4] is True
+    assert np.array(a[1:4]).tobytes() == np.array(b[1:4]).tobytes() == np.array([q, qd, eff]).tobytes()
+    for field in range(3):
+        for bad in (np.nan, np.inf):
+            vals = [q.copy(), qd.copy(), eff.copy()]
+            vals[field][2] = bad
+            assert fast.checked(pack(_Stamp, *vals))[4] is False and slow.checked(pack(_Stamp, *vals))[4] is False
+    # Any other layout is parsed, as before; a cut payload is refused.
+    with pytest.raises(LayoutError):
+        fast.checked(raw[:40])
+    with pytest.raises(ValueError, match="past the end"):
+        compiled.core.gather(raw, (len(raw) - 8,), np.empty((1, 4)))
