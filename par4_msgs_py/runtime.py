@@ -87,6 +87,66 @@ def _events_ready(nodes: Sequence[Node]) -> bool:
                or isinstance(sub.callback, _InfoCallback) for n in nodes for sub in n.subscriptions)
 
 
+def _sim_time_sources(nodes: Sequence[Node]) -> list:
+    """(node, its TimeSource) for each node on sim time whose TimeSource looks as
+    share_sim_clock and PolledSimClock expect (its own /clock reader still there)."""
+    sources = [(n, getattr(n, "_time_source", None)) for n in nodes]
+    return [(n, ts) for n, ts in sources
+            if ts is not None and ts.ros_time_is_active and getattr(ts, "_clock_sub", None) is not None
+            and isinstance(getattr(ts, "_associated_clocks", None), set)]
+
+
+def _set_sim_time(sources: list, raw: bytes) -> None:
+    """Every source's clock to the stamp in a /clock message's bytes, as TimeSource.clock_callback
+    sets it; a stamp that is not a time is ignored."""
+    try:
+        t = Time(nanoseconds=cdr_stamp(raw), clock_type=ClockType.ROS_TIME)
+    except LayoutError:
+        return
+    for _, ts in sources:
+        ts._last_time_set = t  # what TimeSource.attach_clock gives a clock attached later
+        for clock in ts._associated_clocks:
+            clock.set_ros_time_override(t)
+
+
+class PolledSimClock:
+    """The clock of a node on sim time that needs the time only when it looks (a timer at its own
+    wall rate): `poll()` takes the newest /clock sample and sets the node's clock from it.
+
+    The trajectory generator watched a lockstep run's /clock only to see the end of its plan, but
+    its reader ran one executor event per period, 1,400 a second at 7x real time: 0.7 CPU s of
+    every 40 s run (bench/bench_run_cpu.py). Here the reader (best effort, depth 1, remapped as any
+    node's /clock is) lives on a helper node no executor spins, so a sample costs no Python and
+    no wake-up, and the node's own TimeSource reader is removed. Returns None from `attach` where
+    the node is not on sim time (its clock is the system's)."""
+
+    def __init__(self, node: Node, sources: list) -> None:
+        self._sources = sources
+        self._helper = Node(f"_{node.get_name()}_clock", namespace=node.get_namespace(), context=node.context,
+                            start_parameter_services=False, parameter_overrides=[])
+        t = TOPICS["clock"]
+        self._sub = self._helper.create_subscription(msg_class(t), t.relative, lambda _raw: None,
+                                                     qos_profile(CLOCK_READER), raw=True)
+        node.destroy_subscription(sources[0][1]._clock_sub)
+        sources[0][1]._clock_sub = None
+
+    @classmethod
+    def attach(cls, node: Node) -> PolledSimClock | None:
+        sources = _sim_time_sources([node])
+        return cls(node, sources) if sources else None
+
+    def poll(self) -> None:
+        newest = None
+        with self._sub.handle:
+            while (taken := self._sub.handle.take_message(self._sub.msg_type, True)) is not None:
+                newest = taken[0]
+        if newest is not None:
+            _set_sim_time(self._sources, newest)
+
+    def destroy(self) -> None:
+        self._helper.destroy_node()
+
+
 def share_sim_clock(nodes: Sequence[Node]) -> Subscription | None:
     """One reader of /clock for every node of this process on sim time, taken raw.
 
@@ -102,22 +162,12 @@ def share_sim_clock(nodes: Sequence[Node]) -> Subscription | None:
     ValueError out of the executor, which ends the process. Returns the subscription (None: no
     node on sim time, or an rclpy whose TimeSource does not look as this expects, which then
     keeps its own readers)."""
-    sources = [(n, getattr(n, "_time_source", None)) for n in nodes]
-    sources = [(n, ts) for n, ts in sources
-               if ts is not None and ts.ros_time_is_active and getattr(ts, "_clock_sub", None) is not None
-               and isinstance(getattr(ts, "_associated_clocks", None), set)]
+    sources = _sim_time_sources(nodes)  # a node with a PolledSimClock has no reader left: not here
     if not sources:
         return None
 
     def on_clock(raw: bytes) -> None:
-        try:
-            t = Time(nanoseconds=cdr_stamp(raw), clock_type=ClockType.ROS_TIME)
-        except LayoutError:
-            return
-        for _, ts in sources:
-            ts._last_time_set = t  # what TimeSource.attach_clock gives a clock attached later
-            for clock in ts._associated_clocks:
-                clock.set_ros_time_override(t)
+        _set_sim_time(sources, raw)
 
     t = TOPICS["clock"]
     sub = sources[0][0].create_subscription(msg_class(t), t.relative, on_clock, qos_profile(CLOCK_READER), raw=True)

@@ -342,3 +342,57 @@ def test_nodes_on_sim_time_share_one_raw_clock_reader_that_survives_garbage():
             n.destroy_node()
     finally:
         rclpy.try_shutdown()
+
+
+def test_a_polled_sim_clock_reads_the_newest_clock_only_when_asked():
+    """PolledSimClock: a node on sim time reads /clock on demand from a reader no executor spins
+    (the trajectory generator's, which only looks at 100 Hz of wall time): its own per-period reader
+    is gone, a poll sets its clock to the newest stamp, garbage between is ignored, and without a
+    poll its clock stays where it was however many clocks arrive."""
+    import time
+
+    import rclpy
+    from builtin_interfaces.msg import Time
+    from rclpy.parameter import Parameter
+    from rosgraph_msgs.msg import Clock
+
+    from par4_msgs_py.cdr import raw_clock
+    from par4_msgs_py.wiring import TOPICS
+
+    rclpy.init()
+    try:
+        node = Node("polled_probe", parameter_overrides=[Parameter("use_sim_time", value=True)])
+        wall = Node("polled_wall_probe")
+        probe = Node("polled_clock_publisher")
+        assert runtime.PolledSimClock.attach(wall) is None  # on wall time: nothing to poll
+        clock = runtime.PolledSimClock.attach(node)
+        assert clock is not None
+        assert not any(s.topic_name == "/clock" for s in node.subscriptions)
+        assert runtime.share_sim_clock([node]) is None  # its reader is the polled one now
+        pub = probe.create_publisher(Clock, TOPICS["clock"].relative, 10)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and pub.get_subscription_count() < 1:
+            time.sleep(0.05)
+        for k in range(1, 6):
+            pub.publish(raw_clock(Time(sec=k, nanosec=0)))
+        pub.publish(b"\x00\x01\x00\x00\x01")  # cut bytes after the newest time: ignored
+        time.sleep(0.2)
+        assert node.get_clock().now().nanoseconds == 0  # nothing read without a poll
+        seen = 0
+        while time.monotonic() < deadline and seen < 5_000_000_000:
+            clock.poll()
+            seen = node.get_clock().now().nanoseconds
+            pub.publish(raw_clock(Time(sec=5, nanosec=0)))
+            time.sleep(0.02)
+        assert seen == 5_000_000_000
+        for k in range(6, 9):
+            pub.publish(raw_clock(Time(sec=k, nanosec=0)))
+        time.sleep(0.2)
+        assert node.get_clock().now().nanoseconds == 5_000_000_000
+        clock.poll()
+        assert node.get_clock().now().nanoseconds == 8_000_000_000  # the newest, in one poll
+        clock.destroy()
+        for n in (node, wall, probe):
+            n.destroy_node()
+    finally:
+        rclpy.try_shutdown()

@@ -23,7 +23,7 @@ from par4_control.nodes.parameters import declare_from_config
 from par4_control.trajectory import check_rates, path_from_params, plan
 from par4_msgs_py.cdr import set_stamp
 from par4_msgs_py.convert import trajectory_cdr
-from par4_msgs_py.runtime import publisher, run_node, subscription
+from par4_msgs_py.runtime import PolledSimClock, publisher, run_node, subscription
 from par4_msgs_py.wiring import BASE_FRAME, JOINT_NAMES, POSE_NAMES, SERVICES
 
 IK_RETRY = 10.0  # s of wall time without an IK answer before the request is sent again
@@ -67,6 +67,9 @@ class TrajectoryGenerator(Node):
         # 6-7x real time until the launcher has stopped it, recorded and paid for; at 20 Hz the
         # mean wait was 25 ms, 0.17 s simulated).
         self.timer = self.create_timer(0.01, self.step, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        # On sim time the clock is read when this node looks (each step, and the plan's stamp), not
+        # once per period: runtime.PolledSimClock.
+        self.sim_clock = PolledSimClock.attach(self)
         self.get_logger().info(f"path {self.params['path']}: waiting for the platform pose and the IK service")
 
     def on_pose(self, msg) -> None:
@@ -74,7 +77,12 @@ class TrajectoryGenerator(Node):
         theta = 2.0 * np.arctan2(o.z, o.w)  # pure yaw quaternion
         self.pose = np.array([p.x, p.y, p.z, theta])
 
+    def poll_clock(self) -> None:
+        if self.sim_clock is not None:
+            self.sim_clock.poll()
+
     def step(self) -> None:
+        self.poll_clock()
         if self.end_time is not None:
             now = self.get_clock().now().nanoseconds * 1e-9
             if now >= self.end_time and self.get_parameter("exit_when_done").value:
@@ -146,6 +154,7 @@ class TrajectoryGenerator(Node):
         # have before the plan begins. The stamp is the path's start: the lead-in's points lie
         # before it (negative time_from_start).
         lead = float(self.params["start_delay"]) + self.plan.lead_in
+        self.poll_clock()
         start = Time(nanoseconds=self.get_clock().now().nanoseconds + int(round(lead * 1e9)),
                      clock_type=self.get_clock().clock_type)
         stamp = start.to_msg()
