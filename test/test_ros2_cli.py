@@ -6,6 +6,7 @@ on and off, and `ros2 topic pub` as a second commander is refused with torque of
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -28,9 +29,12 @@ def ros2(ros_env):
         pytest.skip(f"{ROS2} missing (ros2cli not installed)")
 
     def run(*args: str, spin=None) -> str:
-        """`spin(cond)` (a probe's spin_until) keeps a test's commander answering meanwhile."""
+        """`spin(cond)` (a probe's spin_until) keeps a test's commander answering meanwhile. The
+        CLI runs at nice 10: its start-up (a second of imports) once starved this test's
+        plain-Python commander past the bridge's most lenient watchdog (20 periods) in a full
+        suite. The bridge under test keeps its own scheduling; only the test's two clients share."""
         proc = subprocess.Popen([str(ROS2), *args], env=ros_env, stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT, text=True)
+                                stderr=subprocess.STDOUT, text=True, preexec_fn=lambda: os.nice(10))
         if spin is not None:
             spin(lambda: proc.poll() is not None)
         try:
