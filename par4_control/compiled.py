@@ -24,25 +24,38 @@ _API = ("Core", "sample", "gather")
 
 def available() -> tuple[bool, str]:
     """(whether the compiled tick can be used, what it is or why not)."""
-    if core is None:
-        return False, f"par4_control._control_core not importable ({_ERROR}); run `make setup`"
-    missing = [name for name in _API if not hasattr(core, name)]
+    why = why_unusable(core, "par4_control._control_core", _API, _ERROR)
+    return (False, why) if why else (True, "par4_control._control_core (C)")
+
+
+def why_unusable(module, name: str, api: tuple[str, ...], import_error: str) -> str:
+    """Why a compiled module cannot be used ("" if it can): not imported, or built before a
+    function of `api` that the Python calls was added (a stale build beside newer sources, e.g.
+    copied, or after a colcon build that does not rebuild it). Shared with par4_sim.model."""
+    if module is None:
+        return f"{name} not importable ({import_error}); run `make setup`"
+    missing = [f for f in api if not hasattr(module, f)]
     if missing:
-        return False, (f"par4_control._control_core is older than its sources (no {', '.join(missing)}); "
-                       "run `make setup`")
-    return True, "par4_control._control_core (C)"
+        return f"{name} is older than its sources (no {', '.join(missing)}); run `make setup`"
+    return ""
 
 
 def resolve(requested: str) -> tuple[str, str]:
-    """("python" | "compiled", a line saying which and why); ConfigError for an unknown value or
-    for "compiled" when it is not there."""
+    """("python" | "compiled", a line saying which and why) for a compute_backend value."""
+    return choose("compute_backend", requested, *available())
+
+
+def choose(parameter: str, requested: str, ok: bool, what: str) -> tuple[str, str]:
+    """("python" | "compiled", a line saying which and why) for a backend parameter's value, given
+    whether the compiled module can be used (`what` it is, or why not); ConfigError for an unknown
+    value or for "compiled" when it is not there. Shared with the plant's dynamics_backend."""
     if requested not in BACKENDS:
-        raise ConfigError(f"compute_backend must be one of {', '.join(BACKENDS)}, got {requested!r}")
-    ok, what = available()
+        raise ConfigError(f"{parameter} must be one of {', '.join(BACKENDS)}, got {requested!r}")
     if requested == "compiled" and not ok:
-        raise ConfigError(f"compute_backend compiled: {what}")
+        raise ConfigError(f"{parameter} compiled: {what}")
+    name = parameter.replace("_", " ")
     if requested == "python":
-        return "python", "compute backend: python (the reference, as configured)"
+        return "python", f"{name}: python (the reference, as configured)"
     if ok:
-        return "compiled", f"compute backend: compiled, {what}"
-    return "python", f"compute backend: python, since {what}"
+        return "compiled", f"{name}: compiled, {what}"
+    return "python", f"{name}: python, since {what}"

@@ -31,7 +31,7 @@ import math
 
 import numpy as np
 
-from par4_control.config import ConfigError
+from par4_control.compiled import choose, why_unusable
 from par4_control.dynamics import N_ACT, ClosedChainModel
 
 try:  # optional: built by make setup (tools/build_native.sh)
@@ -41,7 +41,6 @@ except ImportError as _exc:  # not built (a colcon build), or built for another 
     _plant_core = None
     _CORE_ERROR = str(_exc)
 
-BACKENDS = ("auto", "python", "compiled")
 # What this code calls in the module: one built before a function was added (a stale build next to
 # newer sources, e.g. copied, or after a colcon build that does not rebuild it) is not used.
 _CORE_API = ("Core", "sense", "condition")
@@ -50,28 +49,14 @@ _log = logging.getLogger("par4_sim.model")
 
 def compiled_backend() -> tuple[bool, str]:
     """(whether par4_sim._plant_core can be used, what it is or why not)."""
-    if _plant_core is None:
-        return False, f"par4_sim._plant_core not importable ({_CORE_ERROR}); run `make setup`"
-    missing = [name for name in _CORE_API if not hasattr(_plant_core, name)]
-    if missing:
-        return False, (f"par4_sim._plant_core is older than its sources (no {', '.join(missing)}); "
-                       "run `make setup`")
-    return True, f"par4_sim._plant_core (C++, Pinocchio {_plant_core.PINOCCHIO_VERSION})"
+    why = why_unusable(_plant_core, "par4_sim._plant_core", _CORE_API, _CORE_ERROR)
+    return (False, why) if why else (True, f"par4_sim._plant_core (C++, Pinocchio {_plant_core.PINOCCHIO_VERSION})")
 
 
 def resolve_backend(requested: str) -> tuple[str, str]:
     """("python" | "compiled", a line saying which and why) for a dynamics_backend value;
     ConfigError for an unknown value or for "compiled" when it is not there."""
-    if requested not in BACKENDS:
-        raise ConfigError(f"dynamics_backend must be one of {', '.join(BACKENDS)}, got {requested!r}")
-    ok, what = compiled_backend()
-    if requested == "compiled" and not ok:
-        raise ConfigError(f"dynamics_backend compiled: {what}")
-    if requested == "python":
-        return "python", "dynamics backend: python (the reference integrator, as configured)"
-    if ok:
-        return "compiled", f"dynamics backend: compiled, {what}"
-    return "python", f"dynamics backend: python, since {what}"
+    return choose("dynamics_backend", requested, *compiled_backend())
 
 
 class SimulationError(RuntimeError):
