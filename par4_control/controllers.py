@@ -99,8 +99,9 @@ class Gains:
         return np.eye(N) + np.diag(self.beta) @ T_SYNC
 
     def compiled_law(self) -> tuple | None:
-        """The law as the compiled core takes it, with what Python derives from the gains computed
-        here as the reference computes it; None where the core does not hold it (why_not_compiled)."""
+        """The law as the compiled core takes it; None where the core does not hold it
+        (why_not_compiled). What the reference derives from the gains (I + beta T, the filter's
+        coefficient, T^2) is computed here, in Python, as the reference computes it."""
         if self.why_not_compiled():
             return None
         vec = lambda v: np.ascontiguousarray(v, dtype=np.float64)  # noqa: E731

@@ -254,9 +254,8 @@ class JointStateReader:
 
     def checked(self, raw: bytes) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, bool]:
         """As calling it, and whether all 12 values are finite (a missing field reads as NaN)."""
-        stamp = cdr_stamp(raw)
         if self._gather is not None and self._matches(raw):
-            out = np.empty((3, len(_NAMES)))
+            stamp, out = cdr_stamp(raw), np.empty((3, len(_NAMES)))
             finite = self._gather(raw, self._at, out)
             return stamp, out[0], out[1], out[2], finite
         stamp, q, qd, effort = self(raw)
