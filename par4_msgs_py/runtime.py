@@ -114,10 +114,11 @@ class PolledSimClock:
     wall rate): `poll()` takes the newest /clock sample and sets the node's clock from it.
 
     The trajectory generator watched a lockstep run's /clock only to see the end of its plan, but
-    its reader ran one executor event per period, 1,400 a second at 7x real time: 0.7 CPU s of
-    every 40 s run (bench/bench_run_cpu.py). Here the reader (best effort, depth 1, remapped as any
-    node's /clock is) lives on a helper node no executor spins, so a sample costs no Python and
-    no wake-up, and the node's own TimeSource reader is removed. Returns None from `attach` where
+    its reader ran one executor event per period, 1,400 a second at 7x real time: 0.68 CPU s from
+    the plan to the end of a 40 s run (its /proc CPU time, sampled; README, Benchmarks). Here the
+    reader (best effort, depth 1, remapped as any node's /clock is) lives on a helper node no
+    executor spins, so a sample costs no Python and no wake-up, and the node's own TimeSource
+    reader is removed. Returns None from `attach` where
     the node is not on sim time (its clock is the system's)."""
 
     def __init__(self, node: Node, sources: list) -> None:
