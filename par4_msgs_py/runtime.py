@@ -6,15 +6,19 @@ parameter files and their schema); this module imports nothing of par4's above p
 
 from __future__ import annotations
 
+import atexit
 import faulthandler
 import gc
 import os
 import signal
 import sys
+import threading
 import time
+import weakref
 from collections.abc import Callable, Iterator, Mapping, MutableMapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
+from typing import NoReturn
 
 import rclpy
 from rclpy.clock_type import ClockType
@@ -24,6 +28,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 from rclpy.time import Time
+from rclpy.utilities import get_default_context
 
 from .cdr import LayoutError, cdr_stamp
 from .convert import msg_class, qos_profile
@@ -290,6 +295,79 @@ def stop_on_signals() -> Iterator[list[int]]:
                 signal.signal(sig, handler)
 
 
+# The contexts run_node / run_nodes initialised in this process, for end_process (weakly: one a
+# test let go of is finalised as before).
+_INITIALISED: list[weakref.ref] = []
+
+
+def _init(args: list[str] | None) -> None:
+    middleware_defaults()
+    rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
+    _INITIALISED.append(weakref.ref(get_default_context()))
+
+
+def _native_threads() -> list[str] | None:
+    """The names of this process's threads (None without /proc)."""
+    try:
+        tasks = os.listdir("/proc/self/task")
+    except OSError:
+        return None
+    names = []
+    for tid in tasks:
+        try:
+            with open(f"/proc/self/task/{tid}/comm") as fh:
+                names.append(fh.read().strip())
+        except OSError:
+            pass  # a thread that has just ended
+    return names
+
+
+FAST_DDS = "rmw_fastrtps_cpp"  # whose thread names _participant_threads knows (Fast DDS 2.14, Jazzy)
+
+
+def _participant_threads(names: Sequence[str]) -> list[str]:
+    """Fast DDS's threads of a participant (events, receivers, flow controllers: "dds.ev.0",
+    "dds.udp.7412", ...), which end as it is deleted; the shared-memory watchdog ("dds.shm.wdog")
+    is the factory's own."""
+    return [n for n in names if n.startswith("dds.") and n != "dds.shm.wdog"]
+
+
+def end_process(code: int) -> NoReturn:
+    """End a node's process with `code` once its main() has returned (its `__main__`: the nodes
+    destroyed, the context shut down), without the interpreter's teardown, in which Fast DDS's
+    participant factory sleeps 100 ms: a node's process went 164 ms after its SIGINT, and now 15
+    (bench/bench_exit.py). A lockstep run stops its processes one after the other, and its loop
+    runs on until the trajectory generator's process has ended: it paid that three times.
+
+    The participant is deleted first, as the teardown would: the rcl context run_node made is
+    finalised once its last holder is gone (the destroyed nodes are collected, then the context
+    destroyed), so the other nodes see this one leave at once and its shared-memory files go.
+    Only once no participant thread is left does the process end here, after Python's exit
+    handlers (logging, coverage) and with its streams flushed. Otherwise (a node left
+    undestroyed, a non-daemon thread still running, no /proc, another middleware than Fast DDS)
+    it takes the ordinary exit."""
+    if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
+        raise SystemExit(code)
+    gc.collect()  # the destroyed nodes, in reference cycles, may still be what holds the context
+    contexts = [c for c in (ref() for ref in _INITIALISED) if c is not None]
+    _INITIALISED.clear()
+    for context in contexts:  # try_shutdown dropped it as rclpy's default: its last holder is here
+        try:
+            context.destroy()
+        except Exception:  # noqa: BLE001 - left to the ordinary exit's teardown below
+            pass
+    after = _native_threads()
+    if after is None or _participant_threads(after) or rclpy.get_rmw_implementation_identifier() != FAST_DDS:
+        raise SystemExit(code)  # a participant may still be there: the teardown deletes it
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (AttributeError, OSError, ValueError):
+            pass
+    os._exit(code)
+
+
 def run_node(factory: Callable[[], Node], args: list[str] | None = None,
              refused: Mapping[type[Exception], int] | None = None) -> int:
     """Jazzy demo shape: init, spin, Ctrl-C / external shutdown, destroy, try_shutdown.
@@ -304,8 +382,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
     ends the process with its status; the node is still destroyed first (a recorder closes its
     bag in destroy_node).
     """
-    middleware_defaults()
-    rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
+    _init(args)
     name = os.path.basename((args or sys.argv or ["par4"])[0]) or "par4"
     with stop_on_signals() as stop:
         return _spin(factory, stop, {ConfigError: 2, **(refused or {})}, name)
@@ -317,8 +394,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     participant (so Fast DDS delivers between them in-process), one executor spinning them all, as
     run_node does for one. On the way out every actuator node commands torque off (safe_stop)
     before any node is destroyed. A node with its own loop (`run`) cannot be composed."""
-    middleware_defaults()
-    rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
+    _init(args)
     name = os.path.basename((args or sys.argv or ["par4"])[0]) or "par4"
     with stop_on_signals() as stop:
         return _spin(factories, stop, {ConfigError: 2, **(refused or {})}, name)

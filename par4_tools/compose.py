@@ -17,7 +17,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-from par4_msgs_py.runtime import run_nodes
+from par4_msgs_py.runtime import end_process, run_nodes
 from par4_msgs_py.wiring import NODE_CLASSES
 
 
@@ -50,4 +50,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    end_process(main())

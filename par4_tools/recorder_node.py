@@ -65,7 +65,7 @@ from rclpy.utilities import remove_ros_args
 from rosbags.serde import SerdeError
 
 from par4_msgs_py.convert import msg_class, qos_profile
-from par4_msgs_py.runtime import run_node
+from par4_msgs_py.runtime import end_process, run_node
 from par4_msgs_py.wiring import DIAGNOSTIC_NAMES, RECORDED, SHARED, TOPICS, diagnostic_name
 
 from .bag import DEFAULT_CHUNK_BYTES, BagError, BagWriter, deserialize, git_revision, typestore
@@ -385,4 +385,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    end_process(main())

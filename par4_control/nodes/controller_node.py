@@ -53,7 +53,7 @@ from par4_control.reference import JointReference, Reentry
 from par4_msgs_py.aux_thread import AuxThread
 from par4_msgs_py.cdr import JointStateReader, LayoutError, RawPacker, cdr_stamp
 from par4_msgs_py.convert import trajectory_from_cdr
-from par4_msgs_py.runtime import flush_publishers, publisher, realtime_scheduling, run_node, subscription
+from par4_msgs_py.runtime import end_process, flush_publishers, publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
 from par4_msgs_py.throttle import LogThrottle
 from par4_msgs_py.trace import CMD_OUT, STATE_IN, TICK, Trace
@@ -562,4 +562,4 @@ def main(args: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    end_process(main())

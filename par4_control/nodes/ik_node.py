@@ -20,7 +20,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from par4_control.kinematics import Robot, solve_ik
 from par4_control.nodes.parameters import declare_from_config
-from par4_msgs_py.runtime import run_node
+from par4_msgs_py.runtime import end_process, run_node
 from par4_msgs_py.wiring import BASE_FRAME, JOINT_NAMES, POSE_NAMES, SERVICES
 
 
@@ -144,4 +144,4 @@ def main(args: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    end_process(main())

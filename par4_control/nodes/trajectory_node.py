@@ -23,7 +23,7 @@ from par4_control.nodes.parameters import declare_from_config
 from par4_control.trajectory import check_rates, path_from_params, plan
 from par4_msgs_py.cdr import set_stamp
 from par4_msgs_py.convert import trajectory_cdr
-from par4_msgs_py.runtime import PolledSimClock, publisher, run_node, subscription
+from par4_msgs_py.runtime import PolledSimClock, end_process, publisher, run_node, subscription
 from par4_msgs_py.wiring import BASE_FRAME, JOINT_NAMES, POSE_NAMES, SERVICES
 
 IK_RETRY = 10.0  # s of wall time without an IK answer before the request is sent again
@@ -176,6 +176,12 @@ class TrajectoryGenerator(Node):
             self.hand_over()
         rclpy.try_shutdown()
 
+    def destroy_node(self) -> None:
+        if self.sim_clock is not None:  # its helper node holds the context (and the participant) too
+            self.sim_clock.destroy()
+            self.sim_clock = None
+        super().destroy_node()
+
     def hand_over(self, limit: float = READERS_WAIT) -> None:
         """Before leaving, let every reader the graph expects (the controller, a recorder) have the
         latched plan: once this node is gone, so is its transient-local copy, and a reader that
@@ -195,4 +201,4 @@ def main(args: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    end_process(main())

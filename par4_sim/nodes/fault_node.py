@@ -16,7 +16,7 @@ from rclpy.time import Time
 
 from par4_control.nodes.parameters import declare_from_config
 from par4_msgs_py.convert import pack
-from par4_msgs_py.runtime import publisher, run_node, subscription
+from par4_msgs_py.runtime import end_process, publisher, run_node, subscription
 from par4_msgs_py.wiring import FAULT_LAYOUT
 from par4_sim import scenario as scen
 from par4_sim.faults import FaultState
@@ -91,4 +91,4 @@ def main(args: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    end_process(main())

@@ -58,7 +58,7 @@ from par4_control.nodes.parameters import declare_from_config
 from par4_msgs_py import wiring
 from par4_msgs_py.cdr import ArrayReader, LayoutError, RawJointState, RawPose, raw_clock
 from par4_msgs_py.convert import unpack
-from par4_msgs_py.runtime import flush_publishers, publisher, realtime_scheduling, run_node, subscription
+from par4_msgs_py.runtime import end_process, flush_publishers, publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
 from par4_msgs_py.throttle import LogThrottle
 from par4_msgs_py.trace import CMD_IN, DISABLE, STATE_OUT, TICK, Trace
@@ -537,4 +537,4 @@ def main(args: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    end_process(main())
