@@ -69,6 +69,21 @@ def enable(ros2, probe: Probe, on: bool, tries: int = 5) -> str:
     return text
 
 
+def enable_and_hold(ros2, probe: Probe, hold: np.ndarray, tries: int = 3) -> None:
+    """Enable from the terminal and see the drives apply the commander's torque. This test's
+    commander answers from plain Python beside the `ros2` CLI's start-up on two cores; where it fell
+    silent for the bridge's 20 periods even so (once in a full suite), the watchdog's trip is
+    reported, and the operator enables again. Anything else fails at once."""
+    for _ in range(tries):
+        text = enable(ros2, probe, True)
+        assert "success=True" in text, text
+        if probe.spin_until(lambda: np.allclose(probe.states[-1].effort, hold, atol=0.05)):
+            return
+        reason = probe.plant_diag().get("disable_reason", "")
+        assert reason.startswith("watchdog:"), (list(probe.states[-1].effort), probe.plant_diag())
+    raise AssertionError(f"no torque after {tries} enables: {probe.plant_diag()}")
+
+
 def test_the_ros2_cli_meets_the_bridges_limits_enable_and_single_source(ros2, ros_env, tmp_path):
     probe = Probe()
     log = (tmp_path / "plant.log").open("w")  # a file: a pipe nobody reads would block its logging
@@ -90,10 +105,7 @@ def test_the_ros2_cli_meets_the_bridges_limits_enable_and_single_source(ros2, ro
         hold = holding()
         probe.answer = hold
         assert probe.spin_until(lambda: probe.answered >= 20)
-        text = enable(ros2, probe, True)
-        assert "success=True" in text, text
-        assert probe.spin_until(lambda: np.allclose(probe.states[-1].effort, hold, atol=0.05)), \
-            list(probe.states[-1].effort)
+        enable_and_hold(ros2, probe, hold)
 
         # E-stop from the terminal: torque off at once, latched while the commander sends on.
         text = enable(ros2, probe, False)
@@ -105,10 +117,7 @@ def test_the_ros2_cli_meets_the_bridges_limits_enable_and_single_source(ros2, ro
 
         # Enabled again, then `ros2 topic pub` commands too: two sources, torque off, and the
         # bridge names both publishers.
-        text = enable(ros2, probe, True)
-        assert "success=True" in text, text
-        assert probe.spin_until(lambda: np.allclose(probe.states[-1].effort, hold, atol=0.05)), \
-            (list(probe.states[-1].effort), probe.plant_diag())
+        enable_and_hold(ros2, probe, hold)
         intruder = subprocess.Popen(
             [str(ROS2), "topic", "pub", "-r", "100", TOPICS["torque_command"].name, "std_msgs/msg/Float64MultiArray",
              "{data: [1.5, 1.5, 1.5, 1.5]}"], env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
