@@ -98,8 +98,9 @@ def test_every_node_module_ends_its_process_through_end_process():
 def test_a_node_on_sim_time_leaves_no_shared_memory_behind(ros_env):
     """The trajectory generator on sim time (its polled /clock reader on a helper node) over Fast
     DDS's shared memory, as in a lockstep run: once it has ended, the segment its participant
-    mapped is gone. Skipping the teardown without deleting every participant first (the helper
-    node's included) left one file of 0.5 MB in /dev/shm per run."""
+    mapped is gone, whichever exit it took. (A process that skipped the teardown with its
+    participant alive left one such file of 0.5 MB per run: the helper node, never destroyed, held
+    it in the lockstep graph.)"""
     env = dict(ros_env, **{runtime.SHARED_MEMORY: "1"})
     proc = start_node("par4_control.nodes.trajectory_node", env, "use_sim_time:=true")
     try:
