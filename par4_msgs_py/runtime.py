@@ -365,7 +365,7 @@ def end_process(code: int) -> NoReturn:
             stream.flush()
         except (AttributeError, OSError, ValueError):
             pass
-    os._exit(code)
+    os._exit(code if isinstance(code, int) else 0 if code is None else 1)  # as SystemExit(code) would
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None,
