@@ -80,6 +80,11 @@ CLOCK_TOPIC = TOPICS["clock"].name  # the default cell's; a recorder uses the na
 RECORDER_DEPTH = 1000
 TAKE_BATCH = 200  # samples taken per subscription per pass (see Recorder.sweep)
 CLOCK_HISTORY = 4096  # /clock samples kept to look up a sample's sim time (20 s of ticks)
+# How long (wall time) a lockstep sample waits for a /clock sent after it. A reliable reader gets
+# /clock in order, so a lost datagram holds every later one until its writer's next heartbeat
+# (100 ms, par4_msgs_py's Fast DDS profiles) and the repair: one poll period (20 ms) was too
+# short, and under load a command was logged a tick early (test_cells, once in a CI run).
+HOLD_LIMIT = 1.0
 # What the bag's log time, publish time and sequence mean: custom_data, read by `par4 report`.
 TIME_SEMANTICS = {
     "realtime": {
@@ -124,7 +129,8 @@ class Recorder(Node):
         self._clock_sent: list[int] = []  # send times of recent /clock samples (sorted)
         self._clock_sim: list[int] = []  # their sim times
         self._clock_floor = 0  # sim time before the oldest remembered /clock
-        self._held: list[tuple[str, bytes, dict, int]] = []  # lockstep samples awaiting a later /clock
+        # Lockstep samples awaiting a later /clock: (topic, data, info, send time, when held).
+        self._held: list[tuple[str, bytes, dict, int, float]] = []
         self.oldest_taken_ns: int | None = None  # received time of the first sample of the last sweep (drain)
         # Topics go into the bag under the names this node resolves (its namespace and remaps: a
         # namespaced cell's /cell2/par4/joint_states, /cell2/clock); par4.namespace tells readers
@@ -208,13 +214,12 @@ class Recorder(Node):
                 break
         batch.sort(key=lambda t: _received(t[2]))  # stable: take order among equal timestamps
         self.oldest_taken_ns = _received(batch[0][2]) if batch else None
-        held_before = len(self._held)
         for name, data, info in batch:
             self._record(name, data, info)
-        # What a later /clock did not release within one sweep (a poll period) goes out with the
-        # /clock in hand: a /clock on its way arrives within that; with none coming (the run's
-        # last tick, samples before the first /clock) nothing waits longer.
-        self._release(count=held_before)
+        # What no later /clock released within HOLD_LIMIT goes out with the /clock in hand: a
+        # /clock on its way, repaired included, arrives within that; with none coming (a stalled
+        # plant) nothing waits longer, and the bag's close writes the run's last tick.
+        self._release(held_before=time.monotonic() - HOLD_LIMIT)
         return len(batch)
 
     def _of_this_cell(self, topic: str, data: bytes) -> bool:
@@ -244,7 +249,7 @@ class Recorder(Node):
                 # No /clock sent after this sample is in hand yet, so the one sent just before it
                 # may still be on its way (reception order is not send order across transports
                 # and hosts): hold the sample until a later /clock arrives (or the bag closes).
-                self._held.append((topic, data, info, sent))
+                self._held.append((topic, data, info, sent, time.monotonic()))
                 self.total += 1  # taken: counted now, written with the /clock that releases it
                 return
             if log is None:
@@ -256,17 +261,18 @@ class Recorder(Node):
         log = received or self.get_clock().now().nanoseconds  # 0: this rmw gives no receive time
         self._write(topic, data, info, log, int(info.get("source_timestamp") or 0) or log)
 
-    def _release(self, before: int | None = None, count: int | None = None) -> None:
-        """Write the held samples sent before `before` (or the oldest `count`; all when neither is
-        given), at the sim time of the latest /clock sent before each: with one /clock writer,
-        delivered in order, every such /clock is in hand once a later one is."""
+    def _release(self, before: int | None = None, held_before: float | None = None) -> None:
+        """Write the held samples sent before `before` (or held since before `held_before`, a
+        time.monotonic(); all when neither is given), at the sim time of the latest /clock sent
+        before each: with one /clock writer, delivered in order, every such /clock is in hand once
+        a later one is."""
         keep = []
-        for i, (topic, data, info, sent) in enumerate(self._held):
-            if (before is None or sent < before) and (count is None or i < count):
+        for topic, data, info, sent, held_at in self._held:
+            if (before is None or sent < before) and (held_before is None or held_at < held_before):
                 log = self._sim_at(sent)
                 self._write(topic, data, info, log, log, counted=True)
             else:
-                keep.append((topic, data, info, sent))
+                keep.append((topic, data, info, sent, held_at))
         self._held = keep
 
     def _write(self, topic: str, data: bytes, info: dict, log: int, publish: int, counted: bool = False) -> None:

@@ -587,8 +587,51 @@ def test_a_command_received_before_the_clock_it_follows_gets_that_clocks_tick(ct
                        (TC, command, message_info(250, 260, 1)),  # answers tick 6 s: sent after clock 6 s
                        (CLOCK_TOPIC, clock_cdr(6), message_info(200, 270, 2))])  # ... which arrives after it
     rec.sweep(pending=[(CLOCK_TOPIC, clock_cdr(7), message_info(300, 301, 3))])
-    rec.sweep(pending=[(TC, command, message_info(350, 360, 2))])  # no later clock: out at the next sweep
+    rec.sweep(pending=[(TC, command, message_info(350, 360, 2))])  # no later clock: out at the close
     rec.close()
     logged = {(m.topic, m.sequence): m.log_time_ns for m in bag.iter_raw(path)}
     assert logged[(TC, 1)] == 6 * 10**9 and logged[(TC, 2)] == 7 * 10**9
     assert [logged[(CLOCK_TOPIC, i)] for i in (1, 2, 3)] == [5 * 10**9, 6 * 10**9, 7 * 10**9]
+
+
+def test_a_command_waits_for_a_clock_repaired_late(ctx_recorder, tmp_path):
+    """A lost /clock datagram is repaired after its writer's next heartbeat (100 ms), and the
+    reliable reader delivers no later /clock before it: the command for tick 6 s, sent after clock
+    6 s, waits through sweeps (poll periods) for clock 6 s and the one after, and is logged at 6 s,
+    not at the 5 s in hand when it came (test_cells once logged one a tick early so)."""
+    from par4_tools.recorder_node import CLOCK_TOPIC
+
+    _, make = ctx_recorder
+    path = tmp_path / "repaired"
+    rec = make(path, sim=True)
+    rec.sweep(pending=[(CLOCK_TOPIC, clock_cdr(5), message_info(100, 101, 1))])
+    rec.sweep(pending=[(TC, command_cdr(), message_info(250, 260, 1))])  # clock 6 s (sent at 200) was lost
+    rec.sweep()  # poll periods go by: the repair is on its way
+    rec.sweep()
+    rec.sweep(pending=[(CLOCK_TOPIC, clock_cdr(6), message_info(200, 400, 2)),  # repaired
+                       (CLOCK_TOPIC, clock_cdr(7), message_info(300, 401, 3))])
+    rec.close()
+    logged = {(m.topic, m.sequence): m.log_time_ns for m in bag.iter_raw(path)}
+    assert logged[(TC, 1)] == 6 * 10**9
+
+
+def test_a_sample_no_clock_releases_waits_the_hold_limit_at_most(ctx_recorder, tmp_path, monkeypatch):
+    """With no /clock coming (a stalled plant), a held sample is written with the clock in hand
+    once it has waited HOLD_LIMIT, not kept to the bag's close."""
+    from par4_tools import recorder_node
+    from par4_tools.recorder_node import CLOCK_TOPIC
+
+    monkeypatch.setattr(recorder_node, "HOLD_LIMIT", 3600.0)
+    _, make = ctx_recorder
+    path = tmp_path / "stalled"
+    rec = make(path, sim=True)
+    rec.sweep(pending=[(CLOCK_TOPIC, clock_cdr(5), message_info(100, 101, 1)),
+                       (TC, command_cdr(), message_info(150, 160, 1))])
+    rec.sweep()
+    assert rec._held  # sent after the last clock in hand: waits for a later one, within the limit
+    monkeypatch.setattr(recorder_node, "HOLD_LIMIT", 0.0)  # ... which has now passed
+    rec.sweep()
+    assert not rec._held
+    rec.close()
+    logged = {(m.topic, m.sequence): m.log_time_ns for m in bag.iter_raw(path)}
+    assert logged[(TC, 1)] == 5 * 10**9
