@@ -100,6 +100,7 @@ class PlantNode(Node):
         self.wait_for_faults = bool(params["wait_for_faults"])
         self.q_min = np.asarray(params["limits.q_min"], dtype=float)
         self.q_max = np.asarray(params["limits.q_max"], dtype=float)
+        self._q_min_l, self._q_max_l = self.q_min.tolist(), self.q_max.tolist()  # check_soft_limits' floats
         backend = None
         if params["backend"] != "sim":  # e.g. can: the cell's boards on a CAN bus; every rule below stays here
             module, _, cls = wiring.DRIVE_BACKENDS[params["backend"]].partition(":")
@@ -144,8 +145,9 @@ class PlantNode(Node):
         self.plant.set_brake(not self.enabled)
         self.enabled_pub.publish(Bool(data=self.enabled))
         self.outside = self._outside(self.plant.state().q)
-        self.extreme = self.plant.state().q
-        self.last_qd = np.zeros(len(JOINT_NAMES))
+        self._outside_l: list[bool] = self.outside.tolist()  # the same, as check_soft_limits keeps it
+        self.set_extreme(self.plant.state().q)
+        self.last_qd: list[float] = [0.0] * len(JOINT_NAMES)
         # Rolling windows for /diagnostics (2000 ticks = 10 s): short enough that computing their
         # percentiles once a second does not itself delay a tick.
         self.step_us: deque[float] = deque(maxlen=STATS_WINDOW)
@@ -223,7 +225,7 @@ class PlantNode(Node):
             response.success, response.message = False, f"not enabled: {why}"
             return response
         self.enabled, self.disable_reason, self.ever_enabled = True, "", True
-        self.extreme = self.plant.state().q  # beyond a soft limit, how far out it was re-enabled
+        self.set_extreme(self.plant.state().q)  # beyond a soft limit, how far out it was re-enabled
         self.plant.set_brake(False)
         self.handover_at = None
         self.enabled_pub.publish(Bool(data=True))
@@ -375,21 +377,32 @@ class PlantNode(Node):
     def last_q(self) -> np.ndarray:
         return self.plant.state().q
 
+    def set_extreme(self, q: np.ndarray) -> None:
+        """Where the joints are as the drives are enabled: a joint enabled beyond a soft limit may
+        move back in, or out by SOFT_LIMIT_TOLERANCE more, before check_soft_limits stops it."""
+        self.extreme = q
+        self._further = [(min(e, lo) - SOFT_LIMIT_TOLERANCE, max(e, hi) + SOFT_LIMIT_TOLERANCE)
+                         for e, lo, hi in zip(q.tolist(), self.q_min.tolist(), self.q_max.tolist(), strict=True)]
+
     def check_soft_limits(self, q: np.ndarray, qd: np.ndarray) -> None:
         """A limit crossed, or about to be: where the speed, extrapolated one period on, carries a
         joint across within the next period, stop now (the brakes act at once; the next look would
-        be a period late)."""
-        outside = self._outside(q)
-        ahead = q + (2.0 * qd - self.last_qd) * self.period
-        self.last_qd = qd
-        crossed = (outside | self._outside(ahead)) & ~self.outside
-        further = outside & ((q > np.maximum(self.extreme, self.q_max) + SOFT_LIMIT_TOLERANCE)
-                             | (q < np.minimum(self.extreme, self.q_min) - SOFT_LIMIT_TOLERANCE))
-        crossed |= further
-        self.outside = outside
-        if crossed.any() and self.enabled:
+        be a period late). Four joints in floats, the same comparisons and arithmetic as on arrays
+        (a dozen small array operations cost 25 us of the bridge's period)."""
+        h, outside, crossed = self.period, [], []
+        for x, v, last, lo, hi, (far_lo, far_hi), was in zip(
+                q.tolist(), qd.tolist(), self.last_qd, self._q_min_l, self._q_max_l, self._further,
+                self._outside_l, strict=True):
+            out = x < lo or x > hi
+            ahead = x + (2.0 * v - last) * h
+            outside.append(out)
+            crossed.append(((out or ahead < lo or ahead > hi) and not was) or (out and (x > far_hi or x < far_lo)))
+        self.last_qd = qd.tolist()
+        if outside != self._outside_l:
+            self._outside_l, self.outside = outside, np.array(outside)
+        if any(crossed) and self.enabled:
             self.counts["soft_limit_trips"] += 1
-            names = [JOINT_NAMES[i] for i in np.flatnonzero(crossed)]
+            names = [n for n, c in zip(JOINT_NAMES, crossed, strict=True) if c]
             self.disable(f"soft limit crossed by {', '.join(names)} at q = {np.round(q, 3).tolist()} rad")
 
     def publish_tick(self) -> None:
