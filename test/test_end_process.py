@@ -102,13 +102,16 @@ def test_a_node_on_sim_time_leaves_no_shared_memory_behind(ros_env):
     participant alive left one such file of 0.5 MB per run: the helper node, never destroyed, held
     it in the lockstep graph.)"""
     env = dict(ros_env, **{runtime.SHARED_MEMORY: "1"})
+    # A participant maps its peers' segments too (this process's, if a test before left one): the
+    # node's own is one that was not there before it started.
+    before = {p.name for p in Path("/dev/shm").iterdir()}
     proc = start_node("par4_control.nodes.trajectory_node", env, "use_sim_time:=true")
     try:
         segments: set[str] = set()
         deadline = time.monotonic() + 60
         while not segments and time.monotonic() < deadline and proc.poll() is None:
             maps = Path(f"/proc/{proc.pid}/maps").read_text(errors="replace")
-            segments = {m.group(1) for line in maps.splitlines() if (m := SEGMENT.search(line.strip()))}
+            segments = {m.group(1) for line in maps.splitlines() if (m := SEGMENT.search(line.strip()))} - before
             time.sleep(0.1)
         assert segments, "the node mapped no shared-memory segment of its own"
     finally:
