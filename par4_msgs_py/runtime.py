@@ -303,6 +303,7 @@ _INITIALISED: list[weakref.ref] = []
 def _init(args: list[str] | None) -> None:
     middleware_defaults()
     rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
+    _INITIALISED[:] = [ref for ref in _INITIALISED if ref() is not None]  # a test process inits many
     _INITIALISED.append(weakref.ref(get_default_context()))
 
 
