@@ -369,13 +369,31 @@ def end_process(code: int) -> NoReturn:
     os._exit(code if isinstance(code, int) else 0 if code is None else 1)  # as SystemExit(code) would
 
 
+# The end requests of the run_node / run_nodes spins running in this process, innermost last.
+_ENDING: list[list[str]] = []
+
+
+def end_spin(reason: str) -> bool:
+    """Have the running run_node / run_nodes spin end after the current callback, as a SIGINT
+    would: every actuator node commands torque off (safe_stop), every node is destroyed, then the
+    context is shut down. A node that ends its process (the trajectory generator, its path done)
+    calls this rather than rclpy.try_shutdown, which would take the context from the nodes it
+    shares a process with (par4 compose) before their torque off could go out. False outside such
+    a spin: the caller then shuts the context down itself."""
+    if not _ENDING:
+        return False
+    _ENDING[-1].append(reason)
+    return True
+
+
 def run_node(factory: Callable[[], Node], args: list[str] | None = None,
              refused: Mapping[type[Exception], int] | None = None) -> int:
     """Jazzy demo shape: init, spin, Ctrl-C / external shutdown, destroy, try_shutdown.
 
     SIGINT and SIGTERM end the spin between callbacks, never inside one, so a node's last tick
     is published whole (rclpy's own handler would shut the context down mid-callback). The node
-    may set `exit_code` (int) and call `rclpy.try_shutdown()` to stop with that status.
+    may set `exit_code` (int) and call `end_spin` (or `rclpy.try_shutdown()`) to stop with that
+    status.
 
     A node with its own loop (a recorder polling its readers, a player pacing a bag) defines
     `run(executor, stopped)`, which replaces the spin and must return once `stopped()` is true.
@@ -408,6 +426,8 @@ def _spin(factories: Sequence[Callable[[], Node]] | Callable[[], Node], stop: li
     nodes: list[Node] = []
     code = 0
     why = "shutdown"
+    ending: list[str] = []  # end_spin's requests
+    _ENDING.append(ending)
     try:
         for factory in factories:
             nodes.append(factory())
@@ -423,12 +443,12 @@ def _spin(factories: Sequence[Callable[[], Node]] | Callable[[], Node], stop: li
         if len(nodes) > 1 and any(getattr(n, "run", None) is not None for n in nodes):
             raise ConfigError("a node with its own loop (recorder, player) cannot share a process")
         if own_loop is not None:
-            own_loop(executor, lambda: bool(stop) or not rclpy.ok())
+            own_loop(executor, lambda: bool(stop or ending) or not rclpy.ok())
         else:
             # The context is asked at most every 10 ms, not after every callback: rclpy.ok() takes a
             # lock and two calls into rcl, 3 % of a composed lockstep loop's CPU.
             ok, asked = nodes[0].context.ok, -1.0
-            while not stop:
+            while not (stop or ending):
                 now = time.monotonic()
                 if now - asked >= 0.01:
                     if not ok():
@@ -437,6 +457,8 @@ def _spin(factories: Sequence[Callable[[], Node]] | Callable[[], Node], stop: li
                 executor.spin_once(timeout_sec=0.1)
         if stop:
             why = f"signal {signal.Signals(stop[0]).name}"
+        elif ending:
+            why = ending[0]
     except (KeyboardInterrupt, ExternalShutdownException):
         why = "interrupted"
     except Exception as exc:
@@ -451,6 +473,7 @@ def _spin(factories: Sequence[Callable[[], Node]] | Callable[[], Node], stop: li
         why = f"exception {exc!r}"
         raise
     finally:
+        _ENDING.remove(ending)
         for node in nodes:  # actuator nodes first: torque off before anything else goes
             if hasattr(node, "safe_stop"):
                 node.safe_stop(why)

@@ -42,14 +42,15 @@ EXECUTABLES: dict[str, str] = {
     # launch --drives can` starts it beside the plant's can backend.
     "cell_emulator": "par4_can.emulator:main",
 }
-# The node classes that may share a process (`par4 compose`, `par4 launch --compose`): the ones
-# that neither end the process themselves (the trajectory generator does when its path is done)
-# nor run their own loop (the recorder).
+# The node classes that may share a process (`par4 compose`, `par4 launch --compose`): all but the
+# recorder, which runs its own loop. The trajectory generator ends its process when its path is
+# done, and the nodes composed with it stop with it, torque off first (runtime.end_spin).
 NODE_CLASSES: dict[str, str] = {
     "plant": "par4_sim.nodes.plant_node:PlantNode",
     "fault_injector": "par4_sim.nodes.fault_node:FaultInjector",
     "ik_service": "par4_control.nodes.ik_node:IkService",
     "controller": "par4_control.nodes.controller_node:ControllerNode",
+    "trajectory_generator": "par4_control.nodes.trajectory_node:TrajectoryGenerator",
 }
 # Drive backends of the plant node beyond the built-in simulator, as "module:class" (resolved at
 # start, like EXECUTABLES): the node, in par4_sim, must not import the layer above it (par4_can).

@@ -3,8 +3,9 @@ composition, for Python nodes): one context and participant, so Fast DDS hands t
 over in-process, and one executor spinning them all. Each node keeps its own name, parameters
 (its section of the params files) and behaviour; the process ends on SIGINT/SIGTERM, commanding
 torque off first (every actuator node's safe_stop). The nodes that may be composed are
-par4_msgs_py.wiring.NODE_CLASSES (not the trajectory generator, which ends its process when its
-path is done, nor the recorder, which runs its own loop).
+par4_msgs_py.wiring.NODE_CLASSES (not the recorder, which runs its own loop). The trajectory
+generator ends its process when its path is done: the nodes composed with it then stop as on a
+SIGINT, torque off first, and the process exits with the generator's status.
 
     par4 compose plant,controller --ros-args --params-file config/par4.yaml -p clock_mode:=lockstep
 

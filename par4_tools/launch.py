@@ -51,6 +51,10 @@ class Proc:
     spec: NodeSpec
     popen: subprocess.Popen
     log: Path
+    members: tuple[str, ...] = ()  # the nodes of a composed process (par4 compose); () = spec's alone
+
+    def holds(self, executable: str) -> bool:
+        return executable in (self.members or (self.spec.executable,))
 
 
 def _die_with_parent() -> None:
@@ -82,7 +86,7 @@ def start_composed(specs: list[NodeSpec], log_dir: Path, env: dict[str, str]) ->
     popen = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True,
                              preexec_fn=_die_with_parent)
     fh.close()
-    return Proc(NodeSpec(label, namespace=specs[0].namespace), popen, log)
+    return Proc(NodeSpec(label, namespace=specs[0].namespace), popen, log, tuple(s.executable for s in specs))
 
 
 def stop(proc: Proc) -> int:
@@ -167,7 +171,9 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None,
             elif spec is together[0]:  # the composed process starts where its first node would
                 procs.append(start_composed(together, log_dir, env) if len(together) > 1
                              else start(spec, log_dir, env))
-        generator = next((p for p in procs if p.spec.executable == "trajectory_generator"), None)
+        # The process whose end is the run's: the trajectory generator's, alone or composed (its
+        # path done, it stops the nodes it shares a process with: runtime.end_spin).
+        generator = next((p for p in procs if p.holds("trajectory_generator")), None)
         deadline = time.monotonic() + timeout
         while True:
             failed = False
@@ -190,7 +196,8 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None,
             rc = generator.popen.poll() if generator is not None else None
             if rc is not None:
                 if rc != 0:
-                    print(f"[par4 launch] trajectory_generator failed ({rc}):\n{tail(generator.log)}", file=sys.stderr)
+                    print(f"[par4 launch] {generator.spec.executable} failed ({rc}):\n{tail(generator.log)}",
+                          file=sys.stderr)
                     code = 1
                 break
             if time.monotonic() > deadline:
@@ -218,7 +225,7 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None,
             group = [p for p in procs if _stop_rank(p, cfg.mode == "realtime") == rank]
             for p, rc in zip(group, stop_together(group), strict=True):
                 if (code in (0, RECORDING_INCOMPLETE) and not _sigint_ok(rc) and p is not lost
-                        and p.spec.executable != "trajectory_generator"):
+                        and p is not generator):
                     print(f"[par4 launch] {p.spec.executable} stopped with {rc}:\n{tail(p.log)}", file=sys.stderr)
                     code = 1
         if main_thread:

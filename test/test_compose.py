@@ -4,29 +4,35 @@ one-process-per-node graph does, test_cells), and stopping the process commands 
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
-from par4_control.config import sample_time
+from par4_control.config import DEFAULT_PARAMS_FILE, sample_time
 from par4_msgs_py.wiring import NODE_CLASSES
 from par4_sim import offline
 from par4_tools.compose import parse
+from par4_tools.graph import GraphConfig
+from par4_tools.launch import run_graph
 from par4_tools.report import read_run
 
 REPO = Path(__file__).resolve().parent.parent
 COMPOSED = ("plant", "fault_injector", "ik_service", "controller")
+WHOLE = (*COMPOSED, "trajectory_generator")  # every node of the control graph
 
 
-@pytest.mark.parametrize("bad", ["trajectory_generator,plant", "recorder", "plant,plant", "", "plant,nope"])
+@pytest.mark.parametrize("bad", ["recorder", "recorder,plant", "plant,plant", "", "plant,nope"])
 def test_only_nodes_that_can_share_a_process_are_composed(bad):
     with pytest.raises(ValueError):
         parse(bad)
     assert parse("controller, plant") == ["controller", "plant"]
-    assert set(NODE_CLASSES) == set(COMPOSED)
+    assert parse("trajectory_generator,plant") == ["trajectory_generator", "plant"]
+    assert set(NODE_CLASSES) == set(WHOLE)
 
 
 def test_a_composed_lockstep_graph_gives_the_simulators_run_and_stops_with_torque_off(tmp_path, ros_env):
@@ -46,3 +52,40 @@ def test_a_composed_lockstep_graph_gives_the_simulators_run_and_stops_with_torqu
         assert np.allclose(getattr(ros, field)[:n], getattr(sim, field)[:n], atol=1e-9, rtol=0), field
     text = (logs / ("+".join(COMPOSED) + ".log")).read_text()
     assert "[plant]: torque off, brakes on: node stopping (signal SIGINT)" in text
+
+
+def test_the_whole_graph_composed_ends_with_its_path_and_stops_with_torque_off(tmp_path, ros_env):
+    """With the trajectory generator composed, its path done ends the process: the bridge beside
+    it commands torque off first (on a live context), the launcher takes that end for the run's
+    and stops the recorder, and the bag is the simulator's run, as with the generator alone."""
+    duration = 1.0
+    bag_dir, logs = tmp_path / "bag", tmp_path / "logs"
+    cmd = [sys.executable, "-m", "par4_tools.cli", "launch", "--mode", "lockstep", "--duration", str(duration),
+           "--compose", ",".join(WHOLE), "--bag", str(bag_dir), "--log-dir", str(logs), "--timeout", "300"]
+    done = subprocess.run(cmd, env=ros_env, cwd=REPO, capture_output=True, text=True, timeout=400)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert sorted(p.name for p in logs.glob("*.log")) == sorted(["+".join(WHOLE) + ".log", "recorder.log"])
+    ros = read_run(bag_dir)
+    sim = offline.run("spd_tde", None, duration=duration)
+    n = min(len(sim.t), len(ros.t))
+    assert n >= int(duration / sample_time())
+    for field in ("t", "q", "q_d", "tau"):
+        assert np.allclose(getattr(ros, field)[:n], getattr(sim, field)[:n], atol=1e-9, rtol=0), field
+    text = (logs / ("+".join(WHOLE) + ".log")).read_text()
+    assert "[trajectory_generator]: trajectory complete" in text
+    assert "[plant]: torque off, brakes on: node stopping (trajectory complete)" in text
+    assert "Traceback" not in text and "context is invalid" not in text
+
+
+def test_a_refused_plan_ends_the_composed_process_before_anything_moves(tmp_path):
+    doc = yaml.safe_load(DEFAULT_PARAMS_FILE.read_text())
+    doc["trajectory_generator"]["ros__parameters"]["circle"]["radius"] = 0.6  # far outside the workspace
+    params = tmp_path / "par4.yaml"
+    params.write_text(yaml.safe_dump(doc))
+    logs = tmp_path / "logs"
+    code = run_graph(GraphConfig(params_file=str(params), duration=2.0, compose=WHOLE), logs, timeout=120)
+    assert code == 1
+    text = (logs / ("+".join(WHOLE) + ".log")).read_text()
+    assert "plan refused, nothing will move" in text and "unreachable" in text
+    assert int(re.search(r"after (\d+) ticks", text).group(1)) == 0
+    assert "node stopping (plan refused)" in text

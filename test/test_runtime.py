@@ -44,6 +44,45 @@ def test_an_exception_in_a_callback_stops_the_actuator_first():
     assert len(Failing.stops) == 1 and "exception" in Failing.stops[0] and "a bug" in Failing.stops[0]
 
 
+class Bridge(Node):
+    """An actuator node whose torque off is a publication: it needs the context alive."""
+
+    stops: list[str] = []
+
+    def __init__(self) -> None:
+        super().__init__("bridge")
+        from std_msgs.msg import Bool
+
+        self.Bool, self.pub = Bool, self.create_publisher(Bool, "drive_enabled", 1)
+
+    def safe_stop(self, why: str) -> None:
+        self.pub.publish(self.Bool(data=False))  # RCLError once the context is shut down
+        Bridge.stops.append(why)
+
+
+class Finishing(Node):
+    """A node that ends its process from a callback, as the trajectory generator does."""
+
+    def __init__(self) -> None:
+        super().__init__("finishing")
+        self.exit_code = 0
+        self.create_timer(0.01, self.finish)
+
+    def finish(self) -> None:
+        self.exit_code = 4
+        assert runtime.end_spin("path done")
+
+
+def test_a_node_that_ends_a_composed_process_lets_the_others_stop_torque_off_first():
+    """end_spin ends run_nodes as a SIGINT would: the bridge composed with the node publishes its
+    torque off on a live context (rclpy.try_shutdown from the callback took it away first), and
+    the process exits with the ending node's status. Outside a spin end_spin says so."""
+    Bridge.stops.clear()
+    assert runtime.run_nodes([Bridge, Finishing], ["composed"]) == 4
+    assert Bridge.stops == ["path done"]
+    assert runtime.end_spin("nobody spins") is False
+
+
 class Refusing(Exception):
     pass
 

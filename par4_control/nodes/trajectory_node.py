@@ -23,7 +23,7 @@ from par4_control.nodes.parameters import declare_from_config
 from par4_control.trajectory import check_rates, path_from_params, plan
 from par4_msgs_py.cdr import set_stamp
 from par4_msgs_py.convert import trajectory_cdr
-from par4_msgs_py.runtime import PolledSimClock, end_process, publisher, run_node, subscription
+from par4_msgs_py.runtime import PolledSimClock, end_process, end_spin, publisher, run_node, subscription
 from par4_msgs_py.wiring import BASE_FRAME, JOINT_NAMES, POSE_NAMES, SERVICES
 
 IK_RETRY = 10.0  # s of wall time without an IK answer before the request is sent again
@@ -170,11 +170,14 @@ class TrajectoryGenerator(Node):
         self.finish(2)
 
     def finish(self, code: int) -> None:
+        """End this node's process with `code`: composed (par4 compose), the other nodes of the
+        process stop with it, torque off first (runtime.end_spin)."""
         self.exit_code = code
         self.timer.cancel()
         if code == 0:
             self.hand_over()
-        rclpy.try_shutdown()
+        if not end_spin("trajectory complete" if code == 0 else "plan refused"):
+            rclpy.try_shutdown()
 
     def destroy_node(self) -> None:
         if self.sim_clock is not None:  # its helper node holds the context (and the participant) too
