@@ -13,8 +13,10 @@ rules as `convert.joint_arrays` / `convert.unpack`, which share `in_joint_order`
 
 from __future__ import annotations
 
+import math
 import struct
 from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -107,6 +109,19 @@ class _Raw:
 
 
 TIME = struct.Struct("<iI")  # builtin_interfaces Time and Duration: sec (int32), nanosec (uint32)
+
+
+class Stamp(NamedTuple):
+    """A builtin_interfaces/Time's two fields, for the raw messages' stamps: what a Time message
+    gives them, without building one (its constructor costs several times this, every period)."""
+
+    sec: int
+    nanosec: int
+
+    @classmethod
+    def of_ns(cls, ns: int) -> Stamp:
+        """As rclpy's Time(nanoseconds=ns).to_msg() splits it."""
+        return cls(ns // 1_000_000_000, ns % 1_000_000_000)
 
 
 class RawJointState(_Raw):
@@ -304,11 +319,17 @@ class ArrayReader:
     def __init__(self, layout: Layout) -> None:
         t = RawPacker(layout)
         self.layout, (self._at,), self._matches = layout, t.at, t.matches
+        self._doubles = struct.Struct(f"<{layout.size}d")
 
     def __call__(self, raw: bytes, require_finite: bool = True) -> np.ndarray:
         layout = self.layout
         if self._matches(raw):
-            data = np.frombuffer(raw, dtype="<f8", count=layout.size, offset=self._at).astype(np.float64)
+            # A handful of floats: struct and math cost a fifth of numpy's frombuffer and isfinite
+            # (the bridge reads one command a period); the same float64 bits either way.
+            values = self._doubles.unpack_from(raw, self._at)
+            if require_finite and not all(map(math.isfinite, values)):
+                raise LayoutError("non-finite value in array")
+            return np.array(values).reshape(layout.shape)
         else:
             try:
                 c = _Cursor(raw)

@@ -74,6 +74,12 @@ class SourceGuard:
         if seq is None:
             return not self.in_conflict(now)
         prev = self._last
+        if (prev is not None and seq == prev.last_seq + 1 and len(self.streams) == 1 and self.streams[0] is prev
+                and now - prev.last_time <= self.grace and now >= self.conflict_until):
+            # The one stream's next number, in time, no hold in force: what the general case below
+            # concludes (no evidence, nothing ambiguous, admitted), without its lists, every period.
+            prev.last_seq, prev.last_time = seq, now
+            return True
         gap = prev is not None and now - prev.last_time > self.grace
         self.streams = [s for s in self.streams if now - s.last_time <= self.hold or s is prev]
         active = [s for s in self.streams if now - s.last_time <= self.grace]

@@ -129,3 +129,65 @@ def test_a_silent_second_publisher_takes_nothing_from_the_stream_that_sends_gaps
         assert all(g.admit(k + j, t + j * T, graph) for j in range(100))
         t += 100 * T
     assert graph.asked == 0 and g.conflicts == 0
+
+
+class _GeneralGuard(SourceGuard):
+    """admit as it was before its one-stream fast path: the reference the fast path must equal."""
+
+    def admit(self, seq, now, publishers=None):
+        from par4_msgs_py.sources import _Stream
+
+        if publishers is not None and self.expiring(now) and self._asked_for != self.conflict_until:
+            self._asked_for = self.conflict_until
+            if publishers() > 1:
+                self.rearm(now)
+        if seq is None:
+            return not self.in_conflict(now)
+        prev = self._last
+        gap = prev is not None and now - prev.last_time > self.grace
+        self.streams = [s for s in self.streams if now - s.last_time <= self.hold or s is prev]
+        active = [s for s in self.streams if now - s.last_time <= self.grace]
+        below = [s for s in self.streams if s.last_seq < seq]
+        stream = max(below, key=lambda s: (s.last_seq == seq - 1, s.last_time, s.last_seq)) if below else None
+        if stream is None:
+            evidence, ambiguous = bool(active), prev is not None
+            stream = _Stream(seq, now)
+            self.streams.append(stream)
+        else:
+            evidence = stream is not prev and prev in active and stream in active
+            ambiguous = gap and not stream.explains(seq, now)
+        if not evidence and ambiguous and publishers is not None and not self.in_conflict(now):
+            evidence = publishers() > 1
+        stream.last_seq, stream.last_time = seq, now
+        self._last = stream
+        if evidence:
+            self.conflicts += 1
+            self.conflict_until = now + self.hold
+        if self.in_conflict(now):
+            self.refused += 1
+            return False
+        return True
+
+
+def test_the_one_stream_fast_path_decides_as_the_general_case():
+    """Random traffic (one sender with skips and stalls, restarts, intruders, a graph that lists
+    one or two publishers): every verdict and the guard's counts equal the general algorithm's."""
+    import random
+
+    rng = random.Random(7)
+    for trial in range(300):
+        fast, ref = SourceGuard(grace=0.1, hold=0.5), _GeneralGuard(grace=0.1, hold=0.5)
+        listed = rng.choice([1, 2])
+        seqs, t = [rng.randrange(1, 1000)], 0.0
+        for _ in range(rng.randrange(50, 400)):
+            r = rng.random()
+            t += rng.choice([T, T, T, 0.0005, 0.3]) if r > 0.02 else 1.0
+            if r < 0.03:
+                seqs.append(rng.randrange(1, 1000))  # a restart or an intruder's counter
+            k = rng.randrange(len(seqs))
+            seqs[k] += 1 if rng.random() < 0.9 else rng.randrange(2, 20)
+            seq = seqs[k] if rng.random() > 0.01 else None
+            pubs = (lambda n=listed: n) if trial % 2 else None
+            assert fast.admit(seq, t, pubs) == ref.admit(seq, t, pubs), (trial, seq, t)
+            assert (fast.conflicts, fast.refused, fast.conflict_until, fast.active_senders(t)) == \
+                (ref.conflicts, ref.refused, ref.conflict_until, ref.active_senders(t))

@@ -56,7 +56,7 @@ from std_srvs.srv import SetBool, Trigger
 from par4_control.config import ConfigError
 from par4_control.nodes.parameters import declare_from_config
 from par4_msgs_py import wiring
-from par4_msgs_py.cdr import ArrayReader, LayoutError, RawJointState, RawPose, raw_clock
+from par4_msgs_py.cdr import ArrayReader, LayoutError, RawJointState, RawPose, Stamp, raw_clock
 from par4_msgs_py.convert import unpack
 from par4_msgs_py.runtime import end_process, flush_publishers, publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
@@ -73,7 +73,7 @@ from par4_msgs_py.wiring import (
 )
 from par4_sim.faults import FaultState
 from par4_sim.model import SimulationError
-from par4_sim.plant import Plant
+from par4_sim.plant import Plant, PlantState
 from par4_sim.watchdog import Watchdog
 
 STATS_WINDOW = 2000
@@ -128,6 +128,9 @@ class PlantNode(Node):
         self.schedule: dict[float, FaultState] = {}
         self.faults_seen = False
         self.applied_fault_stamp: float | None = None
+        # The state advance() ended its period with, for publish_tick (one snapshot a period);
+        # dropped by whatever changes the drives in between (a disable, new faults).
+        self.period_state: PlantState | None = None
         self.last_cmd: np.ndarray | None = None
         self.cmd_at = 0.0  # perf_counter s of the last valid command
         self.handover_at: float | None = None  # when the first state of a release's handover went out
@@ -180,9 +183,8 @@ class PlantNode(Node):
             return self.plant.t
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def stamp(self) -> TimeMsg:
-        ns = int(round(self.now() * 1e9))  # what rclpy's Time(nanoseconds=ns).to_msg() gives, without it
-        return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    def stamp(self) -> Stamp:
+        return Stamp.of_ns(int(round(self.now() * 1e9)))  # as rclpy's Time(nanoseconds=ns).to_msg()
 
     # ---- safety state ---------------------------------------------------------------------------
     def disable(self, reason: str) -> None:
@@ -190,6 +192,7 @@ class PlantNode(Node):
         was = self.enabled
         self.enabled = False
         self.disable_reason = reason
+        self.period_state = None  # braked from now: the next state is read again
         self.plant.backend.torque_off()
         self.plant.set_brake(True)
         if was:
@@ -318,6 +321,7 @@ class PlantNode(Node):
             stamp = max(due)
             if stamp != self.applied_fault_stamp:
                 self.plant.set_faults(self.schedule[stamp])
+                self.period_state = None  # a payload changes a held drive's effort
                 self.applied_fault_stamp = stamp
                 self.get_logger().info(f"faults in force from t = {stamp:.3f} s: {self.schedule[stamp]}")
 
@@ -359,6 +363,7 @@ class PlantNode(Node):
             self.disable(f"simulation fault: {exc}")
             s = self.plant.step(None)
         self.step_us.append((time.perf_counter() - t0) * 1e6)
+        self.period_state = s  # for publish_tick, unless a check below disables the drives
         self.check_link()
         self.counts["ticks"] += 1
         if s.saturated.any():  # the drive clipped the command at its range over this period
@@ -412,7 +417,7 @@ class PlantNode(Node):
         # CDR bytes filled in place (cdr.RawJointState ...): rclpy converts no message.
         if self.mode == "lockstep":
             self.clock_pub.publish(raw_clock(stamp))
-        s = self.plant.state()
+        s, self.period_state = self.period_state or self.plant.state(), None
         self.js_pub.publish(self.raw_js(stamp, s.q, s.qd, s.effort))
         if self.handover_at is None and self.plant.backend.handover_reported:
             self.handover_at = time.perf_counter()  # the first state that carries the holding torque
@@ -541,7 +546,8 @@ class PlantNode(Node):
         }
         st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         msg = DiagnosticArray(status=[st])
-        msg.header.stamp = self.stamp()
+        stamp = self.stamp()
+        msg.header.stamp = TimeMsg(sec=stamp.sec, nanosec=stamp.nanosec)
         self.diag_pub.publish(msg)
 
 
