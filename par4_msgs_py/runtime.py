@@ -101,7 +101,7 @@ def _sim_time_sources(nodes: Sequence[Node]) -> list:
             and isinstance(getattr(ts, "_associated_clocks", None), set)]
 
 
-def _set_sim_time(sources: list, raw: bytes) -> None:
+def set_sim_time(sources: list, raw: bytes) -> None:
     """Every source's clock to the stamp in a /clock message's bytes, as TimeSource.clock_callback
     sets it; a stamp that is not a time is ignored."""
     try:
@@ -133,8 +133,7 @@ class PolledSimClock:
         t = TOPICS["clock"]
         self._sub = self._helper.create_subscription(msg_class(t), t.relative, lambda _raw: None,
                                                      qos_profile(CLOCK_READER), raw=True)
-        node.destroy_subscription(sources[0][1]._clock_sub)
-        sources[0][1]._clock_sub = None
+        _drop_clock_readers(sources)
 
     @classmethod
     def attach(cls, node: Node) -> PolledSimClock | None:
@@ -147,10 +146,27 @@ class PolledSimClock:
             while (taken := self._sub.handle.take_message(self._sub.msg_type, True)) is not None:
                 newest = taken[0]
         if newest is not None:
-            _set_sim_time(self._sources, newest)
+            set_sim_time(self._sources, newest)
 
     def destroy(self) -> None:
         self._helper.destroy_node()
+
+
+def _drop_clock_readers(sources: list) -> None:
+    """Remove these TimeSources' own /clock subscriptions (their clocks are set otherwise)."""
+    for node, ts in sources:
+        node.destroy_subscription(ts._clock_sub)
+        ts._clock_sub = None
+
+
+def clock_from_own_samples(node: Node) -> list:
+    """For a node on sim time that reads /clock anyway (the recorder records every sample): its
+    TimeSource's reader, a second one in the process, is removed, and the node sets its clock from
+    the samples it takes (set_sim_time with the returned sources). Each reader of /clock is a
+    delivery the lockstep plant pays for every period. [] where the node is not on sim time."""
+    sources = _sim_time_sources([node])
+    _drop_clock_readers(sources)
+    return sources
 
 
 def share_sim_clock(nodes: Sequence[Node]) -> Subscription | None:
@@ -173,13 +189,11 @@ def share_sim_clock(nodes: Sequence[Node]) -> Subscription | None:
         return None
 
     def on_clock(raw: bytes) -> None:
-        _set_sim_time(sources, raw)
+        set_sim_time(sources, raw)
 
     t = TOPICS["clock"]
     sub = sources[0][0].create_subscription(msg_class(t), t.relative, on_clock, qos_profile(CLOCK_READER), raw=True)
-    for node, ts in sources:
-        node.destroy_subscription(ts._clock_sub)
-        ts._clock_sub = None
+    _drop_clock_readers(sources)
     return sub
 
 

@@ -65,7 +65,7 @@ from rclpy.utilities import remove_ros_args
 from rosbags.serde import SerdeError
 
 from par4_msgs_py.convert import msg_class, qos_profile
-from par4_msgs_py.runtime import end_process, run_node
+from par4_msgs_py.runtime import clock_from_own_samples, end_process, run_node, set_sim_time
 from par4_msgs_py.wiring import DIAGNOSTIC_NAMES, RECORDED, SHARED, TOPICS, diagnostic_name
 
 from .bag import DEFAULT_CHUNK_BYTES, BagError, BagWriter, deserialize, git_revision, typestore
@@ -125,6 +125,9 @@ class Recorder(Node):
         custom.setdefault("git_revision", git_revision())
         self.poll_period = float(self.declare_parameter("poll_period", 0.02).value)
         self.sim = bool(self.get_parameter("use_sim_time").value)
+        # On sim time the node's clock follows the /clock samples it records, not a reader of its
+        # own: a second one was a second delivery of every tick from the loop (runtime).
+        self._clock_sources = clock_from_own_samples(self) if self.sim else []
         self._store = typestore()
         self._clock_sent: list[int] = []  # send times of recent /clock samples (sorted)
         self._clock_sim: list[int] = []  # their sim times
@@ -214,8 +217,13 @@ class Recorder(Node):
                 break
         batch.sort(key=lambda t: _received(t[2]))  # stable: take order among equal timestamps
         self.oldest_taken_ns = _received(batch[0][2]) if batch else None
+        newest_clock = None
         for name, data, info in batch:
             self._record(name, data, info)
+            if name == self.clock_topic:
+                newest_clock = data
+        if newest_clock is not None and self._clock_sources:
+            set_sim_time(self._clock_sources, newest_clock)
         # What no later /clock released within HOLD_LIMIT goes out with the /clock in hand: a
         # /clock on its way, repaired included, arrives within that; with none coming (a stalled
         # plant) nothing waits longer, and the bag's close writes the run's last tick.

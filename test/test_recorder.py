@@ -453,6 +453,24 @@ def test_sim_time_log_time_is_the_clock_received_before_each_sample(ctx_recorder
     assert bag.read_info(path).custom_data["par4.publish_time"] == "log_time"
 
 
+def test_on_sim_time_the_recorder_reads_clock_once_and_its_clock_follows_what_it_records(ctx_recorder, tmp_path):
+    """Its TimeSource's own /clock reader was a second delivery of every tick from the lockstep
+    plant: the recorder has one /clock subscription, the recording one, and its node clock is set
+    from the samples it takes."""
+    from rosgraph_msgs.msg import Clock
+
+    pub_node, make = ctx_recorder
+    rec = make(tmp_path / "sim", sim=True)
+    name = wiring.TOPICS["clock"].name
+    assert [s.topic_name for s in rec.subscriptions].count(name) == 1
+    clock = pub_node.create_publisher(Clock, name, qos_profile(wiring.CLOCK))
+    wait_known(rec, name)
+    clock.publish(Clock(clock=Time(sec=7, nanosec=250)))
+    sweep_until(rec, 1)
+    assert rec.get_clock().now().nanoseconds == 7 * 10**9 + 250
+    rec.close()
+
+
 def test_sim_time_of_a_stamped_message_is_its_own_stamp(ctx_recorder, tmp_path):
     """A joint state names its tick (header.stamp): logged there whatever /clock was sent around it."""
     from rosgraph_msgs.msg import Clock
