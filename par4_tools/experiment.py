@@ -33,13 +33,15 @@ MAX_DOMAIN_ID = 101
 # One run per core side by side: on the 2-core machine --jobs 2 took 90 s where one at a time took
 # 113 s (1.26x, bench/bench_experiment.py --duration 10 --jobs 1,2, README benchmarks).
 DEFAULT_JOBS = max(1, os.cpu_count() or 1)
-# The lockstep runs' layout: the plant, the controller, the fault injector and the IK service in one
-# process. The same bags (test_compose); over one 40 s run 12.1 CPU s in all against 13.8 with only
-# the plant and the controller composed, and 9.0 against 9.5 s wall (bench/bench_run_cpu.py, README
-# benchmarks): two fewer interpreters to start, and the fault injector's /clock delivered
-# in-process. Only for simulation: in real time the bridge keeps a process of its own, so a
-# stalled controller never stalls the watchdog that guards against it.
-LOCKSTEP_COMPOSE = ("plant", "controller", "fault_injector", "ik_service")
+# The lockstep runs' layout: the whole control graph in one process (the recorder runs alone). The
+# same bags (test_compose). Composing the fault injector and the IK service with the plant and the
+# controller took one 40 s run from 13.8 to 12.1 CPU s and 9.5 to 9.0 s wall (bench/bench_run_cpu.py,
+# README benchmarks): two fewer interpreters to start, and their /clock delivered in-process. The
+# trajectory generator's process then cost one more interpreter and a /clock sent to it every tick;
+# composed, its end ends the run (README benchmarks, "The trajectory generator composed"). Only for
+# simulation: in real time the bridge keeps a process of its own, so a stalled controller never
+# stalls the watchdog that guards against it.
+LOCKSTEP_COMPOSE = ("plant", "controller", "fault_injector", "ik_service", "trajectory_generator")
 _SAY = threading.Lock()
 
 

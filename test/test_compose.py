@@ -71,6 +71,7 @@ def test_the_whole_graph_composed_ends_with_its_path_and_stops_with_torque_off(t
     assert n >= int(duration / sample_time())
     for field in ("t", "q", "q_d", "tau"):
         assert np.allclose(getattr(ros, field)[:n], getattr(sim, field)[:n], atol=1e-9, rtol=0), field
+    assert ros.window is not None and ros.t[-1] >= ros.window[1] - 1e-9  # the path's last row is in
     text = (logs / ("+".join(WHOLE) + ".log")).read_text()
     assert "[trajectory_generator]: trajectory complete" in text
     assert "[plant]: torque off, brakes on: node stopping (trajectory complete)" in text

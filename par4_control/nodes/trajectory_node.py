@@ -28,6 +28,7 @@ from par4_msgs_py.wiring import BASE_FRAME, JOINT_NAMES, POSE_NAMES, SERVICES
 
 IK_RETRY = 10.0  # s of wall time without an IK answer before the request is sent again
 READERS_WAIT = 10.0  # s at most, at the end, for the plan's readers to have it
+END_PERIODS = 2  # periods of the clock past the path's end before this node is done (see on_ik)
 
 
 def duration(t: float) -> Duration:
@@ -46,8 +47,8 @@ def trajectory_msg(names, t: np.ndarray, pos: np.ndarray, vel: np.ndarray, acc: 
 
 
 class TrajectoryGenerator(Node):
-    def __init__(self) -> None:
-        super().__init__("trajectory_generator")
+    def __init__(self, **kwargs) -> None:
+        super().__init__("trajectory_generator", **kwargs)
         from par4_msgs.srv import SolveIK
 
         self.declare_parameter("exit_when_done", True)
@@ -85,7 +86,7 @@ class TrajectoryGenerator(Node):
         self.poll_clock()
         if self.end_time is not None:
             now = self.get_clock().now().nanoseconds * 1e-9
-            if now >= self.end_time and self.get_parameter("exit_when_done").value:
+            if self.path_done(now) and self.get_parameter("exit_when_done").value:
                 self.get_logger().info(f"trajectory complete at t = {now:.3f} s")
                 self.finish(0)
             return
@@ -119,6 +120,13 @@ class TrajectoryGenerator(Node):
         if self.pose_sub is not None:
             self.destroy_subscription(self.pose_sub)  # planned: 200 Hz of poses would only cost CPU
             self.pose_sub = None
+
+    def path_done(self, now: float) -> bool:
+        """Once the clock is END_PERIODS past the path's end: the plant has then had the path's
+        last command, and the controller has published its last state. Composed with the loop,
+        this node's end stops it at once (no launcher's SIGINT a process later), and at the end
+        itself a bag could lack the path's last row, and the report's figures with it."""
+        return self.end_time is not None and now >= self.end_time + END_PERIODS * float(self.params["sample_time"])
 
     def on_ik(self, future) -> None:
         if future.cancelled() or future is not self.future:
