@@ -72,10 +72,11 @@ class _Raw:
     (publish_raw): no message object is converted and serialised per publication. The bytes are
     rclpy's own for the same message, padding zeroed (test_raw_messages)."""
 
-    __slots__ = ("buf", "stamp_at", "at", "fixed")
+    __slots__ = ("buf", "stamp_at", "at", "fixed", "structs")
 
     def __init__(self, t: _CdrTemplate, stamp_at: int | None, at: Sequence[int], sizes: Sequence[int]) -> None:
         self.buf, self.stamp_at, self.at = t.buf, stamp_at, tuple(at)
+        self.structs = tuple(struct.Struct(f"<{n}d") for n in sizes)  # a block given as a tuple
         # Every byte but the stamp and the doubles, as (start, end, bytes): what says "this layout".
         variable = sorted([(a, a + 8 * n) for a, n in zip(at, sizes, strict=True)]
                           + ([(stamp_at, stamp_at + 8)] if stamp_at is not None else []))
@@ -102,7 +103,10 @@ class _Raw:
         buf = self.buf
         if self.stamp_at is not None:
             TIME.pack_into(buf, self.stamp_at, stamp.sec, stamp.nanosec)
-        for at, values in zip(self.at, blocks, strict=True):
+        for at, values, packer in zip(self.at, blocks, self.structs, strict=True):
+            if type(values) is tuple:  # a few floats (a pose): packed without an array in between
+                packer.pack_into(buf, at, *values)
+                continue
             data = np.ascontiguousarray(values, dtype=np.float64).tobytes()
             buf[at:at + len(data)] = data
         return bytes(buf)

@@ -66,6 +66,9 @@ def test_a_pose_and_a_clock_are_rclpys_bytes():
         p, o = msg.pose.position, msg.pose.orientation
         p.x, p.y, p.z, o.x, o.y, o.z, o.w = (float(x) for x in v)
         assert raw_pose(stamp, v) == canonical(serialize_message(msg), "geometry_msgs/msg/PoseStamped")
+        # As the bridge packs it: a tuple of floats (struct), stamped with a plain Stamp.
+        plain = cdr.Stamp(stamp.sec, stamp.nanosec)
+        assert raw_pose(plain, tuple(v.tolist())) == raw_pose(stamp, v)
         assert cdr.raw_clock(stamp) == canonical(serialize_message(Clock(clock=stamp)), "rosgraph_msgs/msg/Clock")
         assert deserialize_message(cdr.raw_clock(stamp), Clock).clock == stamp
 

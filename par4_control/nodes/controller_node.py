@@ -29,6 +29,7 @@ Safety of the loop:
 
 from __future__ import annotations
 
+import math
 import sys
 import threading
 import time
@@ -452,7 +453,8 @@ class ControllerNode(Node):
             self._refused_at = time.monotonic()
 
     def publish(self, now: float, tau: np.ndarray, detail) -> None:
-        tau = np.where(np.isfinite(tau), tau, 0.0)  # never a NaN to an actuator
+        if not all(map(math.isfinite, tau.tolist())):  # four floats: cheaper than numpy's ufuncs
+            tau = np.where(np.isfinite(tau), tau, 0.0)  # never a NaN to an actuator
         self.cmd_pub.publish(self.pack_cmd(tau))
         self.trace.event(CMD_OUT)
         rows = self.rows

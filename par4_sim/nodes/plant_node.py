@@ -41,6 +41,7 @@ Safety lives here, whatever the rest of the graph does:
 from __future__ import annotations
 
 import importlib
+import math
 import time
 from collections import deque
 
@@ -341,7 +342,7 @@ class PlantNode(Node):
         tau = self.command_for_period()
         fresh, self.fresh = self.fresh, False
         if tau is not None:
-            if self.outside.any():  # beyond a soft limit: nothing may push further out
+            if True in self._outside_l:  # beyond a soft limit: nothing may push further out
                 out = (self.outside & (self.last_q > self.q_max) & (tau > 0)) | \
                       (self.outside & (self.last_q < self.q_min) & (tau < 0))
                 if out.any():
@@ -366,7 +367,7 @@ class PlantNode(Node):
         self.period_state = s  # for publish_tick, unless a check below disables the drives
         self.check_link()
         self.counts["ticks"] += 1
-        if s.saturated.any():  # the drive clipped the command at its range over this period
+        if True in s.saturated.tolist():  # the drive clipped the command at its range over this period
             self.counts["saturated_ticks"] += 1
             self.saturated_s += s.saturated * self.period
         self.check_soft_limits(s.q, s.qd)
@@ -422,8 +423,8 @@ class PlantNode(Node):
         if self.handover_at is None and self.plant.backend.handover_reported:
             self.handover_at = time.perf_counter()  # the first state that carries the holding torque
         self.trace.event(STATE_OUT)
-        half_yaw = s.pose[3] / 2
-        self.pose_pub.publish(self.raw_pose(stamp, (*s.pose[:3], 0.0, 0.0, np.sin(half_yaw), np.cos(half_yaw))))
+        x, y, z, yaw = s.pose.tolist()
+        self.pose_pub.publish(self.raw_pose(stamp, (x, y, z, 0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))))
         self.awaiting = self.mode == "lockstep"
         self.sent_at = self.state_out_at = time.perf_counter()
 
