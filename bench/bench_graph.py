@@ -3,7 +3,8 @@
 mode period jitter, state -> command latency and deadline misses. Prints figures, asserts nothing.
 
     .venv/bin/python bench/bench_graph.py [--lockstep-seconds 10] [--realtime-seconds 50]
-        [--layouts "-;plant,controller;plant,controller,fault_injector,ik_service"]
+        [--layouts "-;plant,controller,fault_injector,ik_service;
+                    plant,controller,fault_injector,ik_service,trajectory_generator"]
         [--cpus="-1,-1;0,1;1,1"] [--backends "python;compiled"] [--no-lockstep]
         (--realtime-seconds 0: lockstep only)
 
@@ -154,7 +155,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lockstep-seconds", type=float, default=10.0)
     ap.add_argument("--realtime-seconds", type=float, default=50.0, help="0: no real-time runs")
-    ap.add_argument("--layouts", default="-;plant,controller;plant,controller,fault_injector,ik_service")
+    ap.add_argument("--layouts", default="-;plant,controller,fault_injector,ik_service;"
+                                         "plant,controller,fault_injector,ik_service,trajectory_generator")
     ap.add_argument("--cpus", default="-1,-1", help='real time: "plant,controller" CPU pairs, ";"-separated')
     ap.add_argument("--no-lockstep", action="store_true", help="the real-time runs only")
     ap.add_argument("--backends", default="", help='controller compute_backend per run, ";"-separated '

@@ -5,8 +5,8 @@ PYTHONPATH; each wrapper adds 1-2 us). Prints figures, asserts nothing.
 
     .venv/bin/python bench/bench_period.py [--duration 40] [--realtime-duration 15] [--sends 600]
 
-1. Lockstep, composed as `par4 experiment` runs it (plant, controller, fault injector and IK
-   service in one process), with a bag: CPU us per tick of each wrapped function.
+1. Lockstep, composed as `par4 experiment` runs it (the five control nodes in one process), with a
+   bag: CPU us per tick of each wrapped function.
 2. Real time, one process per node, no bag: each publication's CPU time, p50 / p99, per process
    and topic.
 3. The floor under a publication to another process: a bare loopback UDP `sendto` of 200 bytes to
@@ -29,7 +29,10 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
-COMPOSE = "plant,controller,fault_injector,ik_service"
+sys.path.insert(0, str(REPO))
+from par4_tools.experiment import LOCKSTEP_COMPOSE  # noqa: E402
+
+COMPOSE = ",".join(LOCKSTEP_COMPOSE)  # as par4 experiment composes a lockstep run
 
 # (module, class, attribute, label): what the lockstep table lists, outermost first.
 WRAPPED = [

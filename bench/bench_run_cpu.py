@@ -3,7 +3,8 @@
 real-time factor, per layout, side by side in one run. Prints figures, asserts nothing.
 
     .venv/bin/python bench/bench_run_cpu.py [--duration 40]
-        [--layouts "plant,controller;plant,controller,fault_injector,ik_service"]
+        [--layouts "plant,controller,fault_injector,ik_service;
+                    plant,controller,fault_injector,ik_service,trajectory_generator"]
 
 Each layout ("-" = one process per node) is one `par4 launch --mode lockstep --compose LAYOUT
 --bag DIR` (case 1, SPD-TDE). Every child process's utime + stime is read from /proc every
@@ -102,7 +103,8 @@ def run(layout: str, duration: float, out: Path) -> dict[str, float]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=40.0)
-    ap.add_argument("--layouts", default="plant,controller;plant,controller,fault_injector,ik_service")
+    ap.add_argument("--layouts", default="plant,controller,fault_injector,ik_service;"
+                                         "plant,controller,fault_injector,ik_service,trajectory_generator")
     args = ap.parse_args()
     layouts = [part.strip() for part in args.layouts.split(";")]
     results = []
