@@ -339,3 +339,42 @@ def test_a_zero_torque_tick_that_overruns_its_period_is_a_deadline_miss():
     node.tick(1.0)
     assert node.counts == {"stale_state": 1, "deadline_miss": 1}
     assert any(w.startswith("tick took") for w in warnings)
+
+
+def test_a_reference_beyond_the_joint_limits_is_held_at_them_and_the_holding_torque_kept():
+    """The tick's limit check and its record of what held each joint, on four floats: a q_d
+    beyond a limit reaches the law at the limit with zero rate and acceleration (counted), one
+    inside reaches it as it is; a joint whose effort reads 0 keeps the torque last known."""
+    import threading
+    import types
+    from collections import deque
+
+    from par4_control.nodes.controller_node import ControllerNode
+
+    seen = []
+    q_min, q_max = np.array([-1.0, -1.0, -1.0, -1.0]), np.array([1.0, 1.0, 1.0, 1.0])
+    node = ControllerNode.__new__(ControllerNode)
+    node.__dict__.update(
+        last_wall=None, periods=deque(), last_tick=-np.inf, _staged=None, _staged_lock=threading.Lock(),
+        params={"state_timeout": 1.0, "reference_timeout": 0.0, "auto_enable": False, "reentry_time": 0.5},
+        ref_offset=0.0, active_ticks=0, _enable_future=None, _retry_enable=False, drive_enabled=True,
+        _reenter=False, _ramp_at_start=False, reentry=None, q_min=q_min, q_max=q_max,
+        _limits=list(zip(q_min.tolist(), q_max.tolist(), strict=True)), holding_tau=None, out=None,
+        counts={"reference_clamped": 0, "deadline_miss": 0}, compute_us=deque(), compute_cpu_us=deque(),
+        lockstep=True, sample_time=0.005, log_due=lambda key: False,
+        ctrl=types.SimpleNamespace(update=lambda *a: seen.append(a) or types.SimpleNamespace(tau=np.zeros(4)),
+                                   hold=lambda: None))
+    node.publish = lambda now, tau, detail: None
+    ones = np.ones(4)
+    for t, q_d, effort in ((1.0, np.array([0.5, 0.2, -0.2, -2.0]), np.array([1.0, 2.0, 3.0, 4.0])),
+                           (2.0, np.array([0.5, 1.5, -0.2, 0.3]), np.array([1.0, 2.0, 3.0, 4.0])),
+                           (3.0, np.array([0.5, 0.9, -0.2, -0.9]), np.array([5.0, 0.0, 7.0, 0.0]))):
+        node.reference = types.SimpleNamespace(start=0.0, end=10.0, sample=lambda _t, q_d=q_d: (q_d, ones, ones))
+        node.state = (t, np.zeros(4), np.zeros(4), effort)
+        node.tick(t)
+    (q1, qd1, qdd1, *_), (q2, qd2, qdd2, *_), (q3, qd3, qdd3, *_) = seen
+    assert q1.tolist() == [0.5, 0.2, -0.2, -1.0] and qd1.tolist() == qdd1.tolist() == [1.0, 1.0, 1.0, 0.0]
+    assert q2.tolist() == [0.5, 1.0, -0.2, 0.3] and qd2.tolist() == qdd2.tolist() == [1.0, 0.0, 1.0, 1.0]
+    assert q3.tolist() == [0.5, 0.9, -0.2, -0.9] and qd3.tolist() == qdd3.tolist() == [1.0] * 4
+    assert node.counts["reference_clamped"] == 2
+    assert node.holding_tau.tolist() == [5.0, 2.0, 7.0, 4.0]

@@ -104,6 +104,7 @@ class ControllerNode(Node):
         self.wait_for = int(params["wait_for_subscribers"])
         self.q_min = np.asarray(params["limits.q_min"], dtype=float)
         self.q_max = np.asarray(params["limits.q_max"], dtype=float)
+        self._limits = list(zip(self.q_min.tolist(), self.q_max.tolist(), strict=True))  # per tick, in floats
 
         self.cmd_pub = publisher(self, "torque_command")
         self.state_pub = publisher(self, "controller_state")
@@ -382,15 +383,20 @@ class ControllerNode(Node):
                 self.reentry = None
         else:
             q_d, qd_d, qdd_d = reference.sample(now - self.ref_offset)
-        outside = (q_d < self.q_min) | (q_d > self.q_max)
-        if outside.any():  # a reference beyond the joint limits is held at them
+        if any(v < lo or v > hi for v, (lo, hi) in zip(q_d.tolist(), self._limits, strict=True)):
+            # A reference beyond the joint limits is held at them (four floats were compared
+            # above: numpy's comparisons and any() cost several times that, every tick).
+            outside = (q_d < self.q_min) | (q_d > self.q_max)
             self.counts["reference_clamped"] += 1
             q_d = np.clip(q_d, self.q_min, self.q_max)
             qd_d, qdd_d = np.where(outside, 0.0, qd_d), np.where(outside, 0.0, qdd_d)
         _, q, qd, effort = self.state
         if self.drive_enabled is not False:  # what last held the platform, per joint (0 = not known)
-            known = self.holding_tau if self.holding_tau is not None else np.zeros(4)
-            self.holding_tau = np.where(effort != 0.0, effort, known)
+            if 0.0 not in effort.tolist():
+                self.holding_tau = effort.copy()  # every joint's: what the where() below gives
+            else:
+                known = self.holding_tau if self.holding_tau is not None else np.zeros(4)
+                self.holding_tau = np.where(effort != 0.0, effort, known)
         out = self.ctrl.update(q_d, qd_d, qdd_d, q, qd, effort, self.out)
         self.publish(now, out.tau, (q_d, q, out))
         spent = time.perf_counter() - wall
