@@ -38,7 +38,7 @@ DEFAULT_JOBS = max(1, os.cpu_count() or 1)
 # controller took one 40 s run from 13.8 to 12.1 CPU s and 9.5 to 9.0 s wall (bench/bench_run_cpu.py,
 # README benchmarks): two fewer interpreters to start, and their /clock delivered in-process. The
 # trajectory generator's process then cost one more interpreter and a /clock sent to it every tick;
-# composed, its end ends the run (README benchmarks, "The trajectory generator composed"). Only for
+# composed, its end ends the run (README benchmarks, "The whole control graph in one process"). Only for
 # simulation: in real time the bridge keeps a process of its own, so a stalled controller never
 # stalls the watchdog that guards against it.
 LOCKSTEP_COMPOSE = ("plant", "controller", "fault_injector", "ik_service", "trajectory_generator")

@@ -126,7 +126,7 @@ class Recorder(Node):
         self.poll_period = float(self.declare_parameter("poll_period", 0.02).value)
         self.sim = bool(self.get_parameter("use_sim_time").value)
         # On sim time the node's clock follows the /clock samples it records, not a reader of its
-        # own: a second one was a second delivery of every tick from the loop (runtime).
+        # own: with a second reader every tick was received, queued and taken twice here.
         self._clock_sources = clock_from_own_samples(self) if self.sim else []
         self._store = typestore()
         self._clock_sent: list[int] = []  # send times of recent /clock samples (sorted)

@@ -2,8 +2,9 @@
 qdd_d at planning time, checks it against the drives and publishes the whole reference (latched).
 
 An unreachable or too fast path is refused before anything moves: nothing is published and the
-node exits with status 2. With `exit_when_done` the node exits 0 once its clock passes the end of
-the plan, which is how `par4 launch` knows a run is over.
+node exits with status 2. With `exit_when_done` the node exits 0 once its clock is two periods past
+the end of the plan, which is how `par4 launch` knows a run is over. Composed with other nodes
+(`par4 compose`), its end stops them too, torque off first (runtime.end_spin).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from par4_msgs_py.wiring import BASE_FRAME, JOINT_NAMES, POSE_NAMES, SERVICES
 
 IK_RETRY = 10.0  # s of wall time without an IK answer before the request is sent again
 READERS_WAIT = 10.0  # s at most, at the end, for the plan's readers to have it
-END_PERIODS = 2  # periods of the clock past the path's end before this node is done (see on_ik)
+END_PERIODS = 2  # periods of the clock past the path's end before this node is done (path_done)
 
 
 def duration(t: float) -> Duration:
