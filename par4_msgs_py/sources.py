@@ -30,6 +30,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 
 @dataclass
@@ -61,6 +62,7 @@ class SourceGuard:
     refused: int = 0  # messages refused (evidence or inside a hold)
     _last: _Stream | None = None
     _asked_for: float = float("nan")  # the hold whose expiry the graph was asked about
+    _FAST_PATH: ClassVar[bool] = True  # off: every message takes the general path (test_sources)
 
     def admit(self, seq: int | None, now: float, publishers: Callable[[], int] | None = None) -> bool:
         """Whether a message with publication sequence number `seq`, arriving at `now` (s, a
@@ -74,8 +76,8 @@ class SourceGuard:
         if seq is None:
             return not self.in_conflict(now)
         prev = self._last
-        if (prev is not None and seq == prev.last_seq + 1 and len(self.streams) == 1 and self.streams[0] is prev
-                and now - prev.last_time <= self.grace and now >= self.conflict_until):
+        if (self._FAST_PATH and prev is not None and seq == prev.last_seq + 1 and len(self.streams) == 1
+                and self.streams[0] is prev and now - prev.last_time <= self.grace and now >= self.conflict_until):
             # The one stream's next number, in time, no hold in force: what the general case below
             # concludes (no evidence, nothing ambiguous, admitted), without its lists, every period.
             prev.last_seq, prev.last_time = seq, now

@@ -35,22 +35,27 @@ def test_only_nodes_that_can_share_a_process_are_composed(bad):
     assert set(NODE_CLASSES) == set(WHOLE)
 
 
-def test_a_composed_lockstep_graph_gives_the_simulators_run_and_stops_with_torque_off(tmp_path, ros_env):
-    duration = 1.0
+def _composed_run(tmp_path, ros_env, nodes: tuple[str, ...], duration: float = 1.0):
+    """One lockstep `par4 launch --compose NODES --bag`, checked against the in-process simulator;
+    -> (the run read from its bag, the composed process's log, the log files' names)."""
     bag_dir, logs = tmp_path / "bag", tmp_path / "logs"
     cmd = [sys.executable, "-m", "par4_tools.cli", "launch", "--mode", "lockstep", "--duration", str(duration),
-           "--compose", ",".join(COMPOSED), "--bag", str(bag_dir), "--log-dir", str(logs), "--timeout", "300"]
+           "--compose", ",".join(nodes), "--bag", str(bag_dir), "--log-dir", str(logs), "--timeout", "300"]
     done = subprocess.run(cmd, env=ros_env, cwd=REPO, capture_output=True, text=True, timeout=400)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    assert sorted(p.name for p in logs.glob("*.log")) == sorted(
-        ["+".join(COMPOSED) + ".log", "recorder.log", "trajectory_generator.log"])  # 3 processes, not 6
     ros = read_run(bag_dir)
     sim = offline.run("spd_tde", None, duration=duration)
     n = min(len(sim.t), len(ros.t))
     assert n >= int(duration / sample_time())
     for field in ("t", "q", "q_d", "tau"):
         assert np.allclose(getattr(ros, field)[:n], getattr(sim, field)[:n], atol=1e-9, rtol=0), field
-    text = (logs / ("+".join(COMPOSED) + ".log")).read_text()
+    text = (logs / ("+".join(nodes) + ".log")).read_text()
+    return ros, text, sorted(p.name for p in logs.glob("*.log"))
+
+
+def test_a_composed_lockstep_graph_gives_the_simulators_run_and_stops_with_torque_off(tmp_path, ros_env):
+    _, text, log_files = _composed_run(tmp_path, ros_env, COMPOSED)
+    assert log_files == sorted(["+".join(COMPOSED) + ".log", "recorder.log", "trajectory_generator.log"])  # 3, not 6
     assert "[plant]: torque off, brakes on: node stopping (signal SIGINT)" in text
 
 
@@ -58,21 +63,9 @@ def test_the_whole_graph_composed_ends_with_its_path_and_stops_with_torque_off(t
     """With the trajectory generator composed, its path done ends the process: the bridge beside
     it commands torque off first (on a live context), the launcher takes that end for the run's
     and stops the recorder, and the bag is the simulator's run, as with the generator alone."""
-    duration = 1.0
-    bag_dir, logs = tmp_path / "bag", tmp_path / "logs"
-    cmd = [sys.executable, "-m", "par4_tools.cli", "launch", "--mode", "lockstep", "--duration", str(duration),
-           "--compose", ",".join(WHOLE), "--bag", str(bag_dir), "--log-dir", str(logs), "--timeout", "300"]
-    done = subprocess.run(cmd, env=ros_env, cwd=REPO, capture_output=True, text=True, timeout=400)
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    assert sorted(p.name for p in logs.glob("*.log")) == sorted(["+".join(WHOLE) + ".log", "recorder.log"])
-    ros = read_run(bag_dir)
-    sim = offline.run("spd_tde", None, duration=duration)
-    n = min(len(sim.t), len(ros.t))
-    assert n >= int(duration / sample_time())
-    for field in ("t", "q", "q_d", "tau"):
-        assert np.allclose(getattr(ros, field)[:n], getattr(sim, field)[:n], atol=1e-9, rtol=0), field
+    ros, text, log_files = _composed_run(tmp_path, ros_env, WHOLE)
+    assert log_files == sorted(["+".join(WHOLE) + ".log", "recorder.log"])
     assert ros.window is not None and ros.t[-1] >= ros.window[1] - 1e-9  # the path's last row is in
-    text = (logs / ("+".join(WHOLE) + ".log")).read_text()
     assert "[trajectory_generator]: trajectory complete" in text
     assert "[plant]: torque off, brakes on: node stopping (trajectory complete)" in text
     assert "Traceback" not in text and "context is invalid" not in text

@@ -132,41 +132,9 @@ def test_a_silent_second_publisher_takes_nothing_from_the_stream_that_sends_gaps
 
 
 class _GeneralGuard(SourceGuard):
-    """admit as it was before its one-stream fast path: the reference the fast path must equal."""
+    """Every message through the general algorithm: the reference the fast path must equal."""
 
-    def admit(self, seq, now, publishers=None):
-        from par4_msgs_py.sources import _Stream
-
-        if publishers is not None and self.expiring(now) and self._asked_for != self.conflict_until:
-            self._asked_for = self.conflict_until
-            if publishers() > 1:
-                self.rearm(now)
-        if seq is None:
-            return not self.in_conflict(now)
-        prev = self._last
-        gap = prev is not None and now - prev.last_time > self.grace
-        self.streams = [s for s in self.streams if now - s.last_time <= self.hold or s is prev]
-        active = [s for s in self.streams if now - s.last_time <= self.grace]
-        below = [s for s in self.streams if s.last_seq < seq]
-        stream = max(below, key=lambda s: (s.last_seq == seq - 1, s.last_time, s.last_seq)) if below else None
-        if stream is None:
-            evidence, ambiguous = bool(active), prev is not None
-            stream = _Stream(seq, now)
-            self.streams.append(stream)
-        else:
-            evidence = stream is not prev and prev in active and stream in active
-            ambiguous = gap and not stream.explains(seq, now)
-        if not evidence and ambiguous and publishers is not None and not self.in_conflict(now):
-            evidence = publishers() > 1
-        stream.last_seq, stream.last_time = seq, now
-        self._last = stream
-        if evidence:
-            self.conflicts += 1
-            self.conflict_until = now + self.hold
-        if self.in_conflict(now):
-            self.refused += 1
-            return False
-        return True
+    _FAST_PATH = False
 
 
 def test_the_one_stream_fast_path_decides_as_the_general_case():
