@@ -8,6 +8,7 @@ from __future__ import annotations
 import array
 import struct
 from collections.abc import Callable, Sequence
+from operator import attrgetter
 
 import numpy as np
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -91,6 +92,24 @@ def doubles(values: np.ndarray | Sequence[float]) -> array.array:
     out = array.array("d")
     out.frombytes(np.ascontiguousarray(values, dtype=float).tobytes())
     return out
+
+
+def point_field(points: Sequence, field: str, n: int, width: int = 4) -> np.ndarray | None:
+    """(n, width) array of a trajectory point field (positions, velocities, accelerations) over
+    `points`; None if no point has it; ValueError if only some do. The fields of a received
+    message are array.array('d'): their buffers are joined once, where an array of the list
+    converts value by value (5x the time for a plan's 8,000 points)."""
+    values = list(map(attrgetter(field), points))
+    lengths = set(map(len, values))
+    if lengths == {0}:
+        return None
+    if lengths != {width}:
+        raise ValueError(f"mismatched lengths: every point's {field} must have {width} values (or all none)")
+    try:
+        flat = np.frombuffer(b"".join(values), dtype=np.float64)
+    except TypeError:  # plain sequences (a message built in-process without field checks)
+        flat = np.array(values, dtype=float)
+    return flat.reshape(n, width)
 
 
 _NAMES = list(JOINT_NAMES)

@@ -11,7 +11,6 @@ Exceptions other than the ValueError of a bad request are caught too: a bug cost
 from __future__ import annotations
 
 import array
-from operator import attrgetter
 
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
@@ -20,6 +19,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from par4_control.kinematics import Robot, solve_ik
 from par4_control.nodes.parameters import declare_from_config
+from par4_msgs_py.convert import point_field
 from par4_msgs_py.runtime import end_process, run_node
 from par4_msgs_py.wiring import BASE_FRAME, JOINT_NAMES, POSE_NAMES, SERVICES
 
@@ -79,27 +79,12 @@ class IkService(Node):
             raise ValueError(f"too many poses: {n} > max_poses {self.max_poses}; split the request")
         if list(traj.joint_names) and list(traj.joint_names) != list(POSE_NAMES):
             raise ValueError(f"poses.joint_names must be {list(POSE_NAMES)}, got {list(traj.joint_names)}")
-        pose = _stack(traj.points, "positions", n)
+        pose = point_field(traj.points, "positions", n)
         if pose is None:
             raise ValueError("every point needs 4 positions (x, y, z, theta)")
-        vel = _stack(traj.points, "velocities", n)
-        acc = _stack(traj.points, "accelerations", n) if vel is not None else None
+        vel = point_field(traj.points, "velocities", n)
+        acc = point_field(traj.points, "accelerations", n) if vel is not None else None
         return pose, vel, acc
-
-
-def _stack(points, field: str, n: int) -> np.ndarray | None:
-    """(n, 4) array of a point field; None if no point has it; ValueError if only some do."""
-    values = list(map(attrgetter(field), points))
-    lengths = set(map(len, values))
-    if lengths == {0}:
-        return None
-    if lengths != {4}:
-        raise ValueError(f"mismatched lengths: every point's {field} must have 4 values (or all none)")
-    try:  # the fields are array.array('d'): one join of their buffers
-        flat = np.frombuffer(b"".join(values), dtype=np.float64)
-    except TypeError:  # plain sequences (a request built in-process without field checks)
-        flat = np.array(values, dtype=float)
-    return flat.reshape(n, 4)
 
 
 def to_trajectory(result, request: JointTrajectory) -> JointTrajectory:

@@ -9,11 +9,11 @@ the end of the plan, which is how `par4 launch` knows a run is over. Composed wi
 
 from __future__ import annotations
 
+import array
 import time
 
 import numpy as np
 import rclpy
-from builtin_interfaces.msg import Duration
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.time import Time
@@ -23,7 +23,7 @@ from par4_control.config import ConfigError
 from par4_control.nodes.parameters import declare_from_config
 from par4_control.trajectory import check_rates, path_from_params, plan
 from par4_msgs_py.cdr import set_stamp
-from par4_msgs_py.convert import trajectory_cdr
+from par4_msgs_py.convert import point_field, trajectory_cdr
 from par4_msgs_py.runtime import PolledSimClock, end_process, end_spin, publisher, run_node, subscription
 from par4_msgs_py.wiring import BASE_FRAME, JOINT_NAMES, POSE_NAMES, SERVICES
 
@@ -32,18 +32,20 @@ READERS_WAIT = 10.0  # s at most, at the end, for the plan's readers to have it
 END_PERIODS = 2  # periods of the clock past the path's end before this node is done (path_done)
 
 
-def duration(t: float) -> Duration:
-    ns = int(round(t * 1e9))
-    return Duration(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
 def trajectory_msg(names, t: np.ndarray, pos: np.ndarray, vel: np.ndarray, acc: np.ndarray) -> JointTrajectory:
+    """The points' fields as array.array('d') rows of the arrays' bytes, which the message takes
+    as they are (a list is checked value by value: a third more time for a plan's 8,000 points)."""
     msg = JointTrajectory(joint_names=list(names))
-    pos_l, vel_l, acc_l = pos.tolist(), vel.tolist(), acc.tolist()
-    msg.points = [
-        JointTrajectoryPoint(positions=p, velocities=v, accelerations=a, time_from_start=duration(tk))
-        for tk, p, v, a in zip(t.tolist(), pos_l, vel_l, acc_l, strict=True)
-    ]
+    width = 8 * len(names)
+    fields = [np.ascontiguousarray(a, dtype=np.float64).tobytes() for a in (pos, vel, acc)]
+    points = []
+    for k, ns in enumerate(np.round(np.asarray(t) * 1e9).astype(np.int64).tolist()):
+        at = slice(k * width, (k + 1) * width)
+        pt = JointTrajectoryPoint()
+        pt.positions, pt.velocities, pt.accelerations = (array.array("d", f[at]) for f in fields)
+        pt.time_from_start.sec, pt.time_from_start.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
+        points.append(pt)
+    msg.points = points
     return msg
 
 
@@ -145,10 +147,8 @@ class TrajectoryGenerator(Node):
                 f"pose {np.round(self.plan.pose[k], 4).tolist()}: {res.reason[k]}"
             )
             return
-        pts = res.joints.points
-        q = np.array([pt.positions for pt in pts])
-        qd = np.array([pt.velocities for pt in pts])
-        qdd = np.array([pt.accelerations for pt in pts])
+        pts, n = res.joints.points, len(res.joints.points)
+        q, qd, qdd = (point_field(pts, f, n, len(JOINT_NAMES)) for f in ("positions", "velocities", "accelerations"))
         why = check_rates(qd, qdd, float(self.params["max_joint_velocity"]),
                           float(self.params["max_joint_acceleration"]))
         if why:
