@@ -454,9 +454,9 @@ def test_sim_time_log_time_is_the_clock_received_before_each_sample(ctx_recorder
 
 
 def test_on_sim_time_the_recorder_reads_clock_once_and_its_clock_follows_what_it_records(ctx_recorder, tmp_path):
-    """Its TimeSource's own /clock reader was a second delivery of every tick from the lockstep
-    plant: the recorder has one /clock subscription, the recording one, and its node clock is set
-    from the samples it takes."""
+    """Its TimeSource's own /clock reader made every tick received, queued and taken twice in
+    the recorder's process: the recorder has one /clock subscription, the recording one, and its
+    node clock is set from the samples it takes."""
     from rosgraph_msgs.msg import Clock
 
     pub_node, make = ctx_recorder
