@@ -131,6 +131,17 @@ class TrajectoryGenerator(Node):
         itself a bag could lack the path's last row, and the report's figures with it."""
         return self.end_time is not None and now >= self.end_time + END_PERIODS * float(self.params["sample_time"])
 
+    def joint_plan(self, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The IK answer's q, qd, qdd, one (n, 4) row per planned sample; ValueError says what an
+        answer lacks (a point per pose, and every field on every point)."""
+        if len(points) != len(self.plan.t):
+            raise ValueError(f"{len(points)} points for {len(self.plan.t)} poses")
+        q, qd, qdd = (point_field(points, f, len(points), len(JOINT_NAMES))
+                      for f in ("positions", "velocities", "accelerations"))
+        if q is None or qd is None or qdd is None:
+            raise ValueError("every point needs positions, velocities and accelerations")
+        return q, qd, qdd
+
     def on_ik(self, future) -> None:
         if future.cancelled() or future is not self.future:
             return
@@ -147,8 +158,11 @@ class TrajectoryGenerator(Node):
                 f"pose {np.round(self.plan.pose[k], 4).tolist()}: {res.reason[k]}"
             )
             return
-        pts, n = res.joints.points, len(res.joints.points)
-        q, qd, qdd = (point_field(pts, f, n, len(JOINT_NAMES)) for f in ("positions", "velocities", "accelerations"))
+        try:
+            q, qd, qdd = self.joint_plan(res.joints.points)
+        except ValueError as exc:
+            self.refuse(f"IK service answered a malformed plan: {exc}")
+            return
         why = check_rates(qd, qdd, float(self.params["max_joint_velocity"]),
                           float(self.params["max_joint_acceleration"]))
         if why:
