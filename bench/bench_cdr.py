@@ -8,7 +8,8 @@ Prints figures, asserts nothing.
   round trip it replaces, for a joint state and a controller state; and a joint state in the
   plant's own template layout, kept as it is, against walked;
 - a joint state and a command as the loop nodes publish them: filled from a template
-  (par4_msgs_py.cdr) against built as a message object and serialised by rclpy;
+  (par4_msgs_py.cdr) against built as a message object and serialised by rclpy; the command as
+  the bridge reads it (cdr.ArrayReader: struct) against numpy's frombuffer and isfinite;
 - a suppressed throttled warning: rclpy's throttle_duration_sec against LogThrottle;
 - /clock for N nodes on sim time in one process (composition): rclpy's TimeSource per node
   against par4's one shared raw reader (runtime.share_sim_clock), per tick published and taken
@@ -67,6 +68,18 @@ def main() -> int:
     a = us(lambda: raw_cmd(q), n)
     b = us(lambda: serialize_message(convert.pack(COMMAND_LAYOUT, q)), n)
     print(f"command to publish: template {a:.1f} us, message object + rclpy serialisation {b:.1f} us ({b / a:.1f}x)")
+    cmd, read_cmd = raw_cmd(q), cdr.ArrayReader(COMMAND_LAYOUT)
+    at = raw_cmd.at[0]
+
+    def by_numpy() -> np.ndarray:  # the bridge's former read: frombuffer, then numpy's isfinite
+        data = np.frombuffer(cmd, dtype="<f8", count=COMMAND_LAYOUT.size, offset=at).astype(np.float64)
+        if not np.isfinite(data).all():
+            raise cdr.LayoutError("non-finite value in array")
+        return data.reshape(COMMAND_LAYOUT.shape)
+
+    a, b = us(lambda: read_cmd(cmd), n), us(by_numpy, n)
+    print(f"command read by the bridge: struct + math.isfinite {a:.1f} us, numpy frombuffer + isfinite {b:.1f} us "
+          f"({b / a:.1f}x)")
     import rclpy
 
     rclpy.init()

@@ -4,7 +4,9 @@ read the way it was (rclpy's deserialisation into Python objects, then arrays) a
 is (the raw CDR read straight into arrays: convert.trajectory_from_cdr), in one run, alternating;
 then the longest stretch of that reading between two of its pauses; and the writing side, what
 the trajectory generator publishes: message objects built and serialised by rclpy against
-convert.trajectory_cdr. Prints figures, asserts nothing.
+convert.trajectory_cdr; and the generator's ends of its IK round trip: the request built from
+lists against array rows, an answer's field read as an array of the list against a buffer join.
+Prints figures, asserts nothing.
 
     .venv/bin/python bench/bench_plan.py [--reps 5]
 """
@@ -86,6 +88,33 @@ def main() -> int:
     b, w = np.median(built) * 1e3, np.median(written) * 1e3
     print(f"plan to publish, median of {args.reps}: message objects + rclpy serialisation {b:.1f} ms, "
           f"trajectory_cdr {w:.1f} ms ({b / w:.1f}x)")
+    # The IK round trip's two ends in the generator: its request built, the answer's fields read.
+    from par4_msgs_py.convert import point_field
+
+    def request_by_lists() -> JointTrajectory:  # the former build: lists, checked value by value
+        out = JointTrajectory(joint_names=list(JOINT_NAMES))
+        out.points = [JointTrajectoryPoint(positions=p, velocities=p, accelerations=p,
+                                           time_from_start=Duration(sec=int(tk // 1), nanosec=int(round(tk % 1 * 1e9))))
+                      for tk, p in zip(t.tolist(), q.tolist(), strict=True)]
+        return out
+
+    answer = deserialize_message(raw, JointTrajectory).points
+    lists, rows, arrays, joined = [], [], [], []
+    for _ in range(args.reps):
+        t0 = time.perf_counter()
+        request_by_lists()
+        t1 = time.perf_counter()
+        trajectory_msg(JOINT_NAMES, t, q, q, q)
+        t2 = time.perf_counter()
+        np.array([p.positions for p in answer])
+        t3 = time.perf_counter()
+        point_field(answer, "positions", n)
+        t4 = time.perf_counter()
+        lists.append(t1 - t0), rows.append(t2 - t1), arrays.append(t3 - t2), joined.append(t4 - t3)
+    a, b, c, d = (np.median(x) * 1e3 for x in (lists, rows, arrays, joined))
+    print(f"IK request of {n} points built, median of {args.reps}: from lists {a:.1f} ms, from array rows "
+          f"(trajectory_msg) {b:.1f} ms ({a / b:.1f}x); one answer field read: array of the list {c:.1f} ms, "
+          f"buffer join (convert.point_field) {d:.1f} ms ({c / d:.1f}x)")
     return 0
 
 

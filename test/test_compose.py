@@ -4,21 +4,17 @@ one-process-per-node graph does, test_cells), and stopping the process commands 
 
 from __future__ import annotations
 
-import re
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 
-from par4_control.config import DEFAULT_PARAMS_FILE, sample_time
+from par4_control.config import sample_time
 from par4_msgs_py.wiring import NODE_CLASSES
 from par4_sim import offline
 from par4_tools.compose import parse
-from par4_tools.graph import GraphConfig
-from par4_tools.launch import run_graph
 from par4_tools.report import read_run
 
 REPO = Path(__file__).resolve().parent.parent
@@ -69,17 +65,3 @@ def test_the_whole_graph_composed_ends_with_its_path_and_stops_with_torque_off(t
     assert "[trajectory_generator]: trajectory complete" in text
     assert "[plant]: torque off, brakes on: node stopping (trajectory complete)" in text
     assert "Traceback" not in text and "context is invalid" not in text
-
-
-def test_a_refused_plan_ends_the_composed_process_before_anything_moves(tmp_path):
-    doc = yaml.safe_load(DEFAULT_PARAMS_FILE.read_text())
-    doc["trajectory_generator"]["ros__parameters"]["circle"]["radius"] = 0.6  # far outside the workspace
-    params = tmp_path / "par4.yaml"
-    params.write_text(yaml.safe_dump(doc))
-    logs = tmp_path / "logs"
-    code = run_graph(GraphConfig(params_file=str(params), duration=2.0, compose=WHOLE), logs, timeout=120)
-    assert code == 1
-    text = (logs / ("+".join(WHOLE) + ".log")).read_text()
-    assert "plan refused, nothing will move" in text and "unreachable" in text
-    assert int(re.search(r"after (\d+) ticks", text).group(1)) == 0
-    assert "node stopping (plan refused)" in text

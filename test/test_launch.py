@@ -7,24 +7,32 @@ import re
 import subprocess
 import sys
 
+import pytest
 import yaml
 
 from par4_control.config import DEFAULT_PARAMS_FILE
+from par4_tools.experiment import LOCKSTEP_COMPOSE
 from par4_tools.graph import GraphConfig
 from par4_tools.launch import run_graph
 
 
-def test_unreachable_path_is_refused_before_anything_moves(tmp_path):
+@pytest.mark.parametrize("compose", [(), LOCKSTEP_COMPOSE], ids=["one process per node", "all composed"])
+def test_unreachable_path_is_refused_before_anything_moves(tmp_path, compose):
+    """Composed, the refusal ends the process the generator shares with the loop (runtime.end_spin),
+    and the bridge beside it stops with the reason."""
     doc = yaml.safe_load(DEFAULT_PARAMS_FILE.read_text())
     doc["trajectory_generator"]["ros__parameters"]["circle"]["radius"] = 0.6  # far outside the workspace
     params = tmp_path / "par4.yaml"
     params.write_text(yaml.safe_dump(doc))
     logs = tmp_path / "logs"
-    code = run_graph(GraphConfig(params_file=str(params), duration=2.0), logs, timeout=120)
+    code = run_graph(GraphConfig(params_file=str(params), duration=2.0, compose=compose), logs, timeout=120)
     assert code == 1
-    gen = (logs / "trajectory_generator.log").read_text()
+    gen = next(logs.glob("*trajectory_generator*.log")).read_text()
     assert "plan refused, nothing will move" in gen and "unreachable" in gen
-    assert int(re.search(r"after (\d+) ticks", (logs / "plant.log").read_text()).group(1)) == 0
+    plant = next(logs.glob("plant*.log")).read_text()
+    assert int(re.search(r"after (\d+) ticks", plant).group(1)) == 0
+    if compose:
+        assert "node stopping (plan refused)" in plant
 
 
 def test_malformed_scenario_is_refused_at_start(tmp_path):
