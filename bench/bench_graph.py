@@ -5,8 +5,11 @@ mode period jitter, state -> command latency and deadline misses. Prints figures
     .venv/bin/python bench/bench_graph.py [--lockstep-seconds 10] [--realtime-seconds 50]
         [--layouts "-;plant,controller,fault_injector,ik_service;
                     plant,controller,fault_injector,ik_service,trajectory_generator"]
-        [--cpus="-1,-1;0,1;1,1"] [--backends "python;compiled"] [--no-lockstep]
+        [--cpus="-1,-1;0,1;1,1"] [--backends "python;compiled"] [--no-lockstep] [--no-bag]
         (--realtime-seconds 0: lockstep only)
+
+A lockstep run records a bag (issue 9's figure: "five nodes, bag recorded", as every experiment
+run is); `--no-bag` leaves the recorder out. The real-time runs record none.
 
 Each layout ("-" = one process per node; else the nodes `par4 launch --compose` puts in one
 process) runs the lockstep graph, then the real-time one, one after the other in this run; the
@@ -20,6 +23,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import shutil
 import sys
 import threading
 import time
@@ -107,7 +111,7 @@ class Probe:
 
 
 def run(mode: str, seconds: float, probe: Probe, log: Path, compose: tuple[str, ...] = (),
-        cpus: tuple[int, int] = (-1, -1), backend: str = "") -> None:
+        cpus: tuple[int, int] = (-1, -1), backend: str = "", bag: bool = False) -> None:
     from par4_tools.graph import GraphConfig
     from par4_tools.launch import run_graph
 
@@ -123,7 +127,13 @@ def run(mode: str, seconds: float, probe: Probe, log: Path, compose: tuple[str, 
         overlay = log / f"overlay{k}.yaml"
         overlay.write_text(text)
         overlays += (str(overlay),)
-    cfg = GraphConfig(controller="spd_tde", mode=mode, duration=seconds, compose=compose, overlays=overlays)
+    bag_dir = None
+    if bag:  # as every run of the experiment is: the recorder is part of the graph measured
+        bag_dir = log / "bag"
+        if bag_dir.exists():
+            shutil.rmtree(bag_dir)
+    cfg = GraphConfig(controller="spd_tde", mode=mode, duration=seconds, compose=compose, overlays=overlays,
+                      bag=None if bag_dir is None else str(bag_dir))
     code = run_graph(cfg, log, timeout=20 * seconds + 120)
     if code != 0:
         print(f"  {mode} run failed ({code}); logs in {log}")
@@ -159,6 +169,8 @@ def main() -> int:
                                          "plant,controller,fault_injector,ik_service,trajectory_generator")
     ap.add_argument("--cpus", default="-1,-1", help='real time: "plant,controller" CPU pairs, ";"-separated')
     ap.add_argument("--no-lockstep", action="store_true", help="the real-time runs only")
+    ap.add_argument("--no-bag", action="store_true", help="lockstep without the recorder (the issue's "
+                    "figure records a bag, as every experiment run does)")
     ap.add_argument("--backends", default="", help='controller compute_backend per run, ";"-separated '
                     '(e.g. "python;compiled"); default: the configured one')
     args = ap.parse_args()
@@ -173,6 +185,7 @@ def main() -> int:
         first = next(iter(paced.values()))
         print("controller compute paced p99 vs " + next(iter(paced)) + " (same run): "
               + ", ".join(f"{b}: {v / first:.2f}x" for b, v in list(paced.items())[1:]), flush=True)
+    bag_note = ", no bag" if args.no_bag else ", bag recorded"
     probe = Probe()
     factors: dict[str, float] = {}
     try:
@@ -182,7 +195,7 @@ def main() -> int:
             print(f"== layout: {name}", flush=True)
             log = REPO / "out" / "bench_graph" / f"lockstep_{tag}"
             if not args.no_lockstep:
-                run("lockstep", args.lockstep_seconds, probe, log, compose, backend=backend)
+                run("lockstep", args.lockstep_seconds, probe, log, compose, backend=backend, bag=not args.no_bag)
             # From the plant's own log: wall stamps of tick 0 and of its stop, and the sim time reached.
             text = plant_log(log) if not args.no_lockstep else ""
             start = re.search(r"\[INFO\] \[([\d.]+)\] \[plant\]: subscribers and fault state present", text)
@@ -190,8 +203,8 @@ def main() -> int:
             if start and end:
                 wall, sim = float(end.group(1)) - float(start.group(1)), float(end.group(2))
                 factors[name] = sim / wall
-                print(f"lockstep real-time factor of the whole graph: {sim / wall:.2f}x ({sim:.1f} s simulated in "
-                      f"{wall:.1f} s wall, plant tick 0 to stop; target >= 10x)", flush=True)
+                print(f"lockstep real-time factor of the whole graph{bag_note}: {sim / wall:.2f}x ({sim:.1f} s "
+                      f"simulated in {wall:.1f} s wall, plant tick 0 to stop; target >= 10x)", flush=True)
             for cpus in pairs if args.realtime_seconds > 0 else ():
                 probe.diag.clear()
                 pin = "" if cpus == (-1, -1) else f"_cpus_{cpus[0]}_{cpus[1]}"

@@ -34,12 +34,22 @@
       <useBuiltinTransports>false</useBuiltinTransports>
     </rtps>
   </participant>
+  <!-- The NACK suppression: a sample sent to a reliable reader in another process is "underway"
+       until this timer expires (Fast DDS's default 0: at once). Every sample sent with the timer
+       idle restarts it, which wakes Fast DDS's event thread: one wake-up per sample to the
+       recorder, five a period in lockstep. At 10 ms a wake-up covers every sample of those 10 ms;
+       a lost sample is asked for again at most 10 ms later. The composed lockstep loop spent
+       6-17 % less CPU (README, Benchmarks, "The lockstep figure with its bag"). -->
   <publisher profile_name="par4_writer" is_default_profile="true">
     <times>
       <heartbeatPeriod>
         <sec>0</sec>
         <nanosec>100000000</nanosec>
       </heartbeatPeriod>
+      <nackSupressionDuration>
+        <sec>0</sec>
+        <nanosec>10000000</nanosec>
+      </nackSupressionDuration>
     </times>
   </publisher>
 </profiles>

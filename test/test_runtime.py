@@ -301,6 +301,95 @@ def test_a_nodes_process_maps_no_shared_memory_port_and_talks_to_one_that_does(r
             echo.kill()
 
 
+_NACK_WRITER = """
+import glob, sys, time
+from par4_msgs_py import runtime
+runtime.middleware_defaults()  # as every par4 node: before the first participant
+import rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray
+
+def event_thread_wakes():
+    for task in glob.glob("/proc/self/task/*"):
+        if open(task + "/comm").read().startswith("dds.ev."):
+            status = open(task + "/status").read().split("voluntary_ctxt_switches:")[1]
+            return int(status.split()[0])
+    sys.exit("no Fast DDS event thread (dds.ev.*) in this process")
+
+rclpy.init()
+node = rclpy.create_node("nack_writer")
+pub = node.create_publisher(Float64MultiArray, "nack_probe",
+                            QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+deadline = time.monotonic() + 30
+while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+    time.sleep(0.05)
+time.sleep(0.5)
+msg = Float64MultiArray(data=[0.0] * 4)
+before = event_thread_wakes()
+for _ in range(int(sys.argv[1])):
+    pub.publish(msg)
+    time.sleep(0.001)
+print(pub.get_subscription_count(), event_thread_wakes() - before, flush=True)
+rclpy.shutdown()
+"""
+
+_NACK_READER = """
+from par4_msgs_py import runtime
+runtime.middleware_defaults()
+import rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray
+rclpy.init()
+node = rclpy.create_node("nack_reader")
+node.create_subscription(Float64MultiArray, "nack_probe", lambda m: None,
+                         QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+try:
+    rclpy.spin(node)
+except KeyboardInterrupt:
+    pass
+"""
+
+
+@pytest.mark.parametrize("shared_memory", ["1", ""], ids=["lockstep_shm", "realtime_udp"])
+def test_samples_to_a_reliable_reader_elsewhere_do_not_each_wake_the_event_thread(ros_env, shared_memory):
+    """The profiles' NACK suppression (fastdds_*.xml): with Fast DDS's default of 0 every sample to a
+    reliable reader in another process restarted the writer's timer and woke its event thread
+    (about one wake-up per sample: 16,000 a second in a lockstep run with a recorder). With 10 ms,
+    1,000 samples a millisecond apart wake it about a hundred times."""
+    env = {k: v for k, v in ros_env.items() if k not in (*runtime.PROFILE_VARIABLES, runtime.SHARED_MEMORY)}
+    env[runtime.RANGE] = "LOCALHOST"
+    if shared_memory:
+        env[runtime.SHARED_MEMORY] = shared_memory
+    reader = subprocess.Popen([sys.executable, "-c", _NACK_READER], env=env, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.STDOUT)
+    try:
+        samples = 1000
+        out = subprocess.run([sys.executable, "-c", _NACK_WRITER, str(samples)], env=env, capture_output=True,
+                             text=True, timeout=90)
+        assert out.returncode == 0, out.stderr[-2000:]
+        readers, wakes = (int(v) for v in out.stdout.split()[-2:])
+        assert readers == 1
+        assert wakes < samples / 3, f"{wakes} event-thread wake-ups for {samples} samples"
+    finally:
+        reader.send_signal(2)
+        try:
+            reader.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            reader.kill()
+
+
+def test_every_profile_suppresses_nacks_as_the_one_measured():
+    """The three profiles' writer settings are one: the default profile's (other discovery ranges)
+    cannot be exercised here without traffic beyond this host, so it is held to the localhost one."""
+    def writer(path: Path) -> str:
+        text = path.read_text()
+        return text[text.index('<publisher profile_name="par4_writer"'):text.index("</publisher>")]
+
+    blocks = {writer(p) for p in (runtime.FASTDDS_PROFILE, runtime.FASTDDS_LOCALHOST_PROFILE,
+                                  runtime.FASTDDS_SHM_PROFILE)}
+    assert len(blocks) == 1 and "<nackSupressionDuration>" in blocks.pop()
+
+
 def test_a_stop_group_is_signalled_together_before_any_is_waited_for():
     from types import SimpleNamespace
 
