@@ -158,6 +158,10 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None,
     # threads; its main thread stops them through `progress`, which raises KeyboardInterrupt).
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _raise_interrupt) if main_thread else None
+    # SIGINT too, explicitly: a launcher started as a script's background job (or under nohup)
+    # inherits SIGINT ignored, and Python then raises no KeyboardInterrupt; `kill -INT` (or a
+    # test's stop) would leave the run going. ros2 launch also takes SIGINT whatever it inherited.
+    previous_int = signal.signal(signal.SIGINT, _raise_interrupt) if main_thread else None
     procs: list[Proc] = []
     code = 0
     lost: Proc | None = None  # the recorder, once it has ended early
@@ -230,6 +234,7 @@ def run_graph(cfg: GraphConfig, log_dir: Path, timeout: float, progress=None,
                     code = 1
         if main_thread:
             signal.signal(signal.SIGTERM, previous)
+            signal.signal(signal.SIGINT, previous_int)
         if lost is not None and cfg.bag:
             _report_bag_state(Path(cfg.bag))
     return code

@@ -90,3 +90,30 @@ def test_the_stop_order_puts_torque_off_first_in_real_time_and_the_hand_over_fir
     # its sample): stopped after the loop, never together with it.
     for realtime in (True, False):
         assert rank(realtime, "cell_emulator") > max(rank(realtime, e) for e in loop)
+
+
+def test_a_launcher_started_with_sigint_ignored_still_stops_on_sigint(tmp_path, ros_env):
+    """A script's background job (or nohup) starts with SIGINT ignored, and Python then raises no
+    KeyboardInterrupt: `par4 launch` takes SIGINT itself, so `kill -INT` stops the run cleanly
+    (the plant host of a split run is stopped so). It failed so in a `make test` run in the
+    background: the plant host of test_two_hosts ran on until it was killed."""
+    import signal
+    import time
+
+    logs = tmp_path / "logs"
+    cmd = [sys.executable, "-m", "par4_tools.cli", "launch", "--mode", "realtime", "--duration", "30",
+           "--nodes", "plant", "--log-dir", str(logs), "--timeout", "300"]
+    proc = subprocess.Popen(cmd, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        log = logs / "plant.log"
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not (log.exists() and "[plant]: plant (realtime)" in log.read_text()):
+            time.sleep(0.1)
+        assert log.exists() and "[plant]: plant (realtime)" in log.read_text(), "the plant never started"
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, out[-3000:]
+    assert "node stopping (signal SIGINT)" in log.read_text()

@@ -60,8 +60,11 @@ def test_a_node_killed_by_sigterm_on_its_way_out_says_where_it_hung(ros_env):
 
 
 def test_without_a_signal_the_previous_handlers_come_back(ros_env):
-    proc = _run("with stop_on_signals():\n"
-                "    pass\n"
-                "assert signal.getsignal(signal.SIGINT) is signal.default_int_handler\n"
+    # The handler in force before, whatever it was: a test run as a background job inherits
+    # SIGINT ignored, not Python's default_int_handler.
+    proc = _run("before = signal.getsignal(signal.SIGINT)\n"
+                "with stop_on_signals():\n"
+                "    assert signal.getsignal(signal.SIGINT) is not before\n"
+                "assert signal.getsignal(signal.SIGINT) is before\n"
                 "print('restored')\n", ros_env)
     assert proc.returncode == 0 and "restored" in proc.stdout, proc.stderr
