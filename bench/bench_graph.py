@@ -52,10 +52,10 @@ def controller_compute(backend: str, n: int = 20000, paced: int = 2000) -> float
     q = 0.1 * np.sin(np.outer(t, np.ones(4)))
     ref = JointReference(0.0, t, q, q, q)
     ref.use_compiled(ctrl.backend == "compiled")
-    out = np.empty((7, 4))
     rng = np.random.default_rng(0)
     pack_cmd, pack_state = RawPacker(COMMAND_LAYOUT), RawPacker(CONTROLLER_STATE_LAYOUT)  # as the node packs
-    rows = np.zeros(CONTROLLER_STATE_LAYOUT.shape)
+    rows = pack_state.values()  # as the node: the law writes rows 3-9 in the message's bytes
+    out, in_place = rows[3:], ctrl.backend == "compiled"
 
     def ticks(count: int, sleep: float) -> np.ndarray:
         times = []
@@ -67,7 +67,10 @@ def controller_compute(backend: str, n: int = 20000, paced: int = 2000) -> float
             a, b, c = ref.sample((k % 8000) * 0.005)
             res = ctrl.update(a, b, c, q_m, qd_m, None, out)
             pack_cmd(res.tau)
-            pack_state(rows)
+            rows[1], rows[2] = a, q_m
+            if not in_place:  # the Python law's own arrays, copied as the node copies them
+                rows[3:] = (res.e, res.e_s, res.E, res.E_dot, res.N_hat, res.u, res.tau)
+            pack_state.payload()
             times.append(time.perf_counter() - t0)
         return np.array(times[100:]) * 1e6
 

@@ -18,8 +18,9 @@ except ImportError as _exc:  # not built (a colcon build), or built for another 
     _ERROR = str(_exc)
 
 BACKENDS = ("auto", "python", "compiled")
-# What the Python calls in the module: a build older than its sources is not used.
-_API = ("Core", "sample", "gather")
+# What the Python calls in the module: a build older than its sources is not used. OUTPUT_ORDER:
+# the rows Core.update writes, controllers.Output's fields (the controller state's rows 3-9).
+_API = ("Core", "sample", "gather", "OUTPUT_ORDER")
 
 
 def available() -> tuple[bool, str]:

@@ -132,15 +132,17 @@ GAIN_SET: tuple[str, ...] = tuple(f.name for f in fields(Gains) if f.name != "sa
 
 @dataclass
 class Output:
-    """One tick's result; every field is (4,) and finite (the controller guarantees it)."""
+    """One tick's result; every field is (4,) and finite (the controller guarantees it). In the
+    order of the controller state's rows after q_d and q (wiring.CONTROLLER_STATE_ROWS), so a
+    compiled tick writes them straight into the message's bytes (ControllerNode.publish)."""
 
-    tau: np.ndarray
     e: np.ndarray
     e_s: np.ndarray
     E: np.ndarray
     E_dot: np.ndarray
     N_hat: np.ndarray
     u: np.ndarray
+    tau: np.ndarray
 
 
 class Controller:
@@ -250,12 +252,12 @@ class Controller:
         zero = np.zeros(N)
         if g.controller_type in ("pd", "spd"):
             tau = g.kp * big_e + g.kd * big_e_dot
-            return Output(tau, e, e_s, big_e, big_e_dot, zero, zero)
+            return Output(e, e_s, big_e, big_e_dot, zero, zero, tau)
         u = qdd_d + g.kd_star * big_e_dot + g.kp_star * big_e
         lag = g.delay_steps
         tau_past = self._tau_hist[-lag] if len(self._tau_hist) >= lag else zero
         n_hat = tau_past - g.m_bar * self._measured_accel(g)
-        return Output(g.m_bar * u + n_hat, e, e_s, big_e, big_e_dot, n_hat, u)
+        return Output(e, e_s, big_e, big_e_dot, n_hat, u, g.m_bar * u + n_hat)
 
     def update(self, q_d: np.ndarray, qd_d: np.ndarray, qdd_d: np.ndarray, q: np.ndarray,
                qd: np.ndarray, applied: np.ndarray | None = None, out: np.ndarray | None = None) -> Output:

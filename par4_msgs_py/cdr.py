@@ -176,6 +176,16 @@ class RawPacker(_Raw):
         t.u32(0)  # data_offset
         super().__init__(t, None, [t.doubles(layout.size)], [layout.size])
 
+    def values(self) -> np.ndarray:
+        """The payload's values as a writable array of the layout's shape over this packer's own
+        bytes: filled in place, `payload()` is then the message `packer(values)` would give,
+        without the copies in between."""
+        return np.frombuffer(self.buf, dtype=np.float64, count=self.layout.size,
+                             offset=self.at[0]).reshape(self.layout.shape)
+
+    def payload(self) -> bytes:
+        return bytes(self.buf)
+
     def __call__(self, values: np.ndarray | Sequence[float]) -> bytes:
         arr = np.ascontiguousarray(values, dtype=np.float64)
         if arr.size != self.layout.size:

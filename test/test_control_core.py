@@ -6,14 +6,17 @@ the same bag (test_graph)."""
 
 from __future__ import annotations
 
+from dataclasses import fields
+
 import numpy as np
 import pytest
 
 from par4_control import compiled
 from par4_control.config import ConfigError
-from par4_control.controllers import Controller, Gains
+from par4_control.controllers import Controller, Gains, Output
 from par4_control.reference import JointReference
-from par4_msgs_py.cdr import JointStateReader, LayoutError, RawJointState
+from par4_msgs_py.cdr import JointStateReader, LayoutError, RawJointState, RawPacker
+from par4_msgs_py.wiring import CONTROLLER_STATE_LAYOUT, CONTROLLER_STATE_ROWS
 
 GAINS = Gains.configured()
 COMPILED, WHY = compiled.available()
@@ -51,7 +54,10 @@ def test_backend_choice(monkeypatch: pytest.MonkeyPatch) -> None:
     # A stale build (without a function this code calls) is not used either.
     monkeypatch.setattr(compiled, "core", type("Stale", (), {"Core": object}))
     backend, info = compiled.resolve("auto")
-    assert backend == "python" and "older than its sources (no sample, gather)" in info
+    assert backend == "python" and "older than its sources (no sample, gather, OUTPUT_ORDER)" in info
+    # One from before Output took the controller state's row order: it would swap the fields.
+    monkeypatch.setattr(compiled, "core", type("Stale", (), {"Core": object, "sample": None, "gather": None}))
+    assert "older than its sources (no OUTPUT_ORDER)" in compiled.resolve("auto")[1]
 
 
 def _ticks(backend: str, seed: int, steps: int = 4000) -> bytes:
@@ -111,6 +117,27 @@ def test_out_buffer_is_the_outputs_and_a_bad_one_is_refused() -> None:
     with pytest.raises(ConfigError, match="delay_steps 70"):
         ctrl.set_gains(GAINS.with_changes(delay_steps=70))
     assert ctrl.gains is GAINS
+
+
+@needs_core
+def test_the_law_writes_the_controller_states_rows_into_its_messages_bytes() -> None:
+    """Output's fields are the controller state's rows 3-9, in order, as the module says
+    (OUTPUT_ORDER): the node hands the compiled law those rows of its message's own bytes
+    (RawPacker.values, an unaligned view) and publishes them as they are."""
+    names = [f.name for f in fields(Output)]
+    assert compiled.core.OUTPUT_ORDER.split() == names == list(CONTROLLER_STATE_ROWS[3:])
+    packer = RawPacker(CONTROLLER_STATE_LAYOUT)
+    rows = packer.values()
+    ctrl, ref = Controller(GAINS, backend="compiled"), Controller(GAINS, backend="python")
+    rng = np.random.default_rng(7)
+    for _ in range(30):
+        args = tuple(rng.normal(size=4) * 0.1 for _ in range(6))
+        res, want = ctrl.update(*args, rows[3:]), ref.update(*args)
+        for name in names:
+            assert np.shares_memory(getattr(res, name), rows), name
+            assert getattr(res, name).tobytes() == getattr(want, name).tobytes(), name
+    expected = np.vstack([np.zeros((3, 4)), *(getattr(want, n) for n in names)])
+    assert packer.payload() == RawPacker(CONTROLLER_STATE_LAYOUT)(expected)
 
 
 @needs_core

@@ -57,6 +57,21 @@ def test_a_float64_array_is_the_packers_bytes(layout):
         raw(np.zeros(layout.size + 1))
 
 
+@pytest.mark.parametrize("layout", [COMMAND_LAYOUT, CONTROLLER_STATE_LAYOUT, FAULT_LAYOUT])
+def test_values_filled_in_place_give_the_packers_bytes(layout):
+    """RawPacker.values(): the controller fills its state's rows (the compiled law rows 3-9) in
+    the message's own bytes; payload() is then what packing those values gives."""
+    raw, reference = cdr.RawPacker(layout), cdr.RawPacker(layout)
+    rows = raw.values()
+    assert rows.shape == layout.shape and rows.flags.writeable and rows.flags.c_contiguous
+    for _ in range(20):
+        v = _values(layout.size).reshape(layout.shape)
+        rows[...] = v
+        assert raw.payload() == reference(v)
+    rows[0] = 0.0  # a view: one row written is one row of the payload changed, nothing else
+    assert raw.payload() == reference(np.concatenate([np.zeros((1, *layout.shape[1:])), v[1:]]).reshape(layout.shape))
+
+
 def test_a_pose_and_a_clock_are_rclpys_bytes():
     raw_pose = cdr.RawPose(BASE_FRAME)
     for _ in range(20):

@@ -74,11 +74,17 @@ static void matvec(const double a[N][N], const double* x, double* y) {
 // ---- arguments ------------------------------------------------------------------------------
 
 // Exactly `count` float64 from a C-contiguous buffer (bytes, bytearray, a numpy array).
+// float64 as numpy exports it: "d", "<d", or "=d" for an unaligned array (a view into a message's
+// bytes, cdr.RawPacker.values); the values are copied with memcpy, so alignment does not matter.
+static int is_double_format(const char* f) {
+  return strcmp(f, "d") == 0 || strcmp(f, "<d") == 0 || strcmp(f, "=d") == 0;
+}
+
 static int read_doubles(PyObject* obj, double* out, Py_ssize_t count, const char* what) {
   Py_buffer view;
   if (PyObject_GetBuffer(obj, &view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return -1;
   int ok = view.len == (Py_ssize_t)(sizeof(double) * count) && view.itemsize == sizeof(double) &&
-           (view.format == NULL || strcmp(view.format, "d") == 0 || strcmp(view.format, "<d") == 0);
+           (view.format == NULL || is_double_format(view.format));
   if (ok) memcpy(out, view.buf, sizeof(double) * count);
   PyBuffer_Release(&view);
   if (!ok) PyErr_Format(PyExc_ValueError, "%s: expected %zd float64 values", what, count);
@@ -88,7 +94,7 @@ static int read_doubles(PyObject* obj, double* out, Py_ssize_t count, const char
 static int writable_doubles(PyObject* obj, Py_buffer* view, Py_ssize_t count, const char* what) {
   if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE | PyBUF_FORMAT) < 0) return -1;
   if (view->len != (Py_ssize_t)(sizeof(double) * count) || view->itemsize != sizeof(double) ||
-      (view->format != NULL && strcmp(view->format, "d") != 0 && strcmp(view->format, "<d") != 0)) {
+      (view->format != NULL && !is_double_format(view->format))) {
     PyBuffer_Release(view);
     PyErr_Format(PyExc_ValueError, "%s: expected a writable buffer of %zd float64 values", what, count);
     return -1;
@@ -132,8 +138,8 @@ static int parse_law(PyObject* spec, Law* law) {
 
 // ---- the law --------------------------------------------------------------------------------
 
-typedef struct {  // controllers.Output's fields, in its order
-  double tau[N], e[N], e_s[N], E[N], E_dot[N], n_hat[N], u[N];
+typedef struct {  // controllers.Output's fields, in its order (the controller state's rows 3-9)
+  double e[N], e_s[N], E[N], E_dot[N], n_hat[N], u[N], tau[N];
 } Out;
 
 // Controller._measured_accel
@@ -458,6 +464,11 @@ PyMODINIT_FUNC PyInit__control_core(void) {
   if (PyType_Ready(&CoreType) < 0) return NULL;
   PyObject* m = PyModule_Create(&module);
   if (m == NULL) return NULL;
+  // Out's rows, for the Python to check (compiled._API: a build from before this order lacks it).
+  if (PyModule_AddStringConstant(m, "OUTPUT_ORDER", "e e_s E E_dot N_hat u tau") < 0) {
+    Py_DECREF(m);
+    return NULL;
+  }
   Py_INCREF(&CoreType);
   if (PyModule_AddObject(m, "Core", (PyObject*)&CoreType) < 0) {
     Py_DECREF(&CoreType);

@@ -98,7 +98,6 @@ class ControllerNode(Node):
         self.ctrl = Controller(self.gains, blend_ticks=self._blend_ticks(params),
                                applied_tolerance=drive_resolution(), backend=str(params["compute_backend"]))
         self.compiled = self.ctrl.backend == "compiled"  # the law, the reference and the state reading
-        self.out = np.empty((7, 4))  # the compiled law's output, refilled each tick
         self.lockstep = bool(self.get_parameter("use_sim_time").value)
         self.sample_time = float(params["sample_time"])
         self.wait_for = int(params["wait_for_subscribers"])
@@ -110,7 +109,10 @@ class ControllerNode(Node):
         self.state_pub = publisher(self, "controller_state")
         # Published as CDR bytes filled in place (cdr.RawPacker): rclpy converts no message.
         self.pack_cmd, self.pack_state = RawPacker(COMMAND_LAYOUT), RawPacker(CONTROLLER_STATE_LAYOUT)
-        self.rows = np.zeros(CONTROLLER_STATE_LAYOUT.shape)  # refilled each tick
+        # The controller state's rows over its message's own bytes, refilled each tick; the
+        # compiled law writes rows 3-9 (Output's fields, in their order) there itself.
+        self.rows = self.pack_state.values()
+        self.out = self.rows[3:]
         self.diag_pub = publisher(self, "diagnostics")
         # Taken raw and read straight into arrays (cdr.JointStateReader): no message object.
         self.state_sub = subscription(self, "joint_states", self.trace.watch(self.on_state), raw=True, qos=LATEST)
@@ -467,12 +469,16 @@ class ControllerNode(Node):
         rows[0] = (now, self.tick_index, CONTROLLER_CODES[self.ctrl.gains.controller_type], 0.0)
         if detail is not None:
             q_d, q, out = detail
-            for i, v in enumerate((q_d, q, out.e, out.e_s, out.E, out.E_dot, out.N_hat, out.u, tau), 1):
-                rows[i] = v
+            rows[1], rows[2] = q_d, q
+            if not self.compiled:  # the Python law's own arrays (the compiled law wrote rows 3-9 itself)
+                rows[3:9] = (out.e, out.e_s, out.E, out.E_dot, out.N_hat, out.u)
+                rows[9] = tau
+            elif tau is not out.tau:  # a non-finite torque was zeroed above
+                rows[9] = tau
         else:
             rows[1:-1] = 0.0
             rows[-1] = tau
-        self.state_pub.publish(self.pack_state(rows))
+        self.state_pub.publish(self.pack_state.payload())
         self.tick_index += 1
         self.counts["ticks"] += 1
         self._tick_done.set()
