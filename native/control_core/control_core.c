@@ -73,13 +73,13 @@ static void matvec(const double a[N][N], const double* x, double* y) {
 
 // ---- arguments ------------------------------------------------------------------------------
 
-// Exactly `count` float64 from a C-contiguous buffer (bytes, bytearray, a numpy array).
 // float64 as numpy exports it: "d", "<d", or "=d" for an unaligned array (a view into a message's
 // bytes, cdr.RawPacker.values); the values are copied with memcpy, so alignment does not matter.
 static int is_double_format(const char* f) {
   return strcmp(f, "d") == 0 || strcmp(f, "<d") == 0 || strcmp(f, "=d") == 0;
 }
 
+// Exactly `count` float64 from a C-contiguous buffer (bytes, bytearray, a numpy array).
 static int read_doubles(PyObject* obj, double* out, Py_ssize_t count, const char* what) {
   Py_buffer view;
   if (PyObject_GetBuffer(obj, &view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return -1;
