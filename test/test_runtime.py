@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from nodeproc import stop_node
 from rclpy.node import Node
 
 from par4_msgs_py import runtime
@@ -294,11 +295,7 @@ def test_a_nodes_process_maps_no_shared_memory_port_and_talks_to_one_that_does(r
         assert "fastrtps_port" in ours  # the probe is rmw's LOCALHOST: shared memory, as before
         assert "/dev/shm/fastrtps_port" not in maps and "/dev/shm/fastrtps_" not in maps, maps[-2000:]
     finally:
-        echo.send_signal(2)
-        try:
-            echo.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            echo.kill()
+        stop_node(echo)
 
 
 _NACK_WRITER = """
@@ -371,11 +368,7 @@ def test_samples_to_a_reliable_reader_elsewhere_do_not_each_wake_the_event_threa
         assert readers == 1
         assert wakes < samples / 3, f"{wakes} event-thread wake-ups for {samples} samples"
     finally:
-        reader.send_signal(2)
-        try:
-            reader.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            reader.kill()
+        stop_node(reader)
 
 
 def test_every_profile_suppresses_nacks_as_the_one_measured():
