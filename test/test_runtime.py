@@ -322,11 +322,11 @@ while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
     time.sleep(0.05)
 time.sleep(0.5)
 msg = Float64MultiArray(data=[0.0] * 4)
-before = event_thread_wakes()
+before, start = event_thread_wakes(), time.monotonic()
 for _ in range(int(sys.argv[1])):
     pub.publish(msg)
-    time.sleep(0.001)
-print(pub.get_subscription_count(), event_thread_wakes() - before, flush=True)
+    time.sleep(0.0002)  # apart, so that with no suppression each sample finds the timer idle
+print(pub.get_subscription_count(), event_thread_wakes() - before, f"{time.monotonic() - start:.2f}", flush=True)
 rclpy.shutdown()
 """
 
@@ -352,7 +352,7 @@ def test_samples_to_a_reliable_reader_elsewhere_do_not_each_wake_the_event_threa
     """The profiles' NACK suppression (fastdds_*.xml): with Fast DDS's default of 0 every sample to a
     reliable reader in another process restarted the writer's timer and woke its event thread
     (about one wake-up per sample: 16,000 a second in a lockstep run with a recorder). With 10 ms,
-    1,000 samples a millisecond apart wake it about a hundred times."""
+    1,000 samples 0.2 ms apart wake it a few hundred times at most."""
     env = {k: v for k, v in ros_env.items() if k not in (*runtime.PROFILE_VARIABLES, runtime.SHARED_MEMORY)}
     env[runtime.RANGE] = "LOCALHOST"
     if shared_memory:
@@ -364,9 +364,11 @@ def test_samples_to_a_reliable_reader_elsewhere_do_not_each_wake_the_event_threa
         out = subprocess.run([sys.executable, "-c", _NACK_WRITER, str(samples)], env=env, capture_output=True,
                              text=True, timeout=90)
         assert out.returncode == 0, out.stderr[-2000:]
-        readers, wakes = (int(v) for v in out.stdout.split()[-2:])
-        assert readers == 1
-        assert wakes < samples / 3, f"{wakes} event-thread wake-ups for {samples} samples"
+        readers, wakes, seconds = out.stdout.split()[-3:]
+        assert int(readers) == 1
+        # Measured beside a clean-clone CI run: 165 (shared memory) and 177 (UDP) in 0.45 s; the
+        # old profiles 3,529 and 3,770 in 0.55 s.
+        assert int(wakes) < samples / 2, f"{wakes} event-thread wake-ups for {samples} samples in {seconds} s"
     finally:
         stop_node(reader)
 
