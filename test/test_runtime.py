@@ -370,7 +370,7 @@ def test_samples_to_a_reliable_reader_elsewhere_do_not_each_wake_the_event_threa
         # old profiles 3,529 and 3,770 in 0.55 s.
         assert int(wakes) < samples / 2, f"{wakes} event-thread wake-ups for {samples} samples in {seconds} s"
     finally:
-        stop_node(reader)
+        stop_node(reader, 15)  # SIGTERM: a plain rclpy reader, which a run with SIGINT ignored would not stop
 
 
 def test_every_profile_suppresses_nacks_as_the_one_measured():
