@@ -367,8 +367,10 @@ def test_samples_to_a_reliable_reader_elsewhere_do_not_each_wake_the_event_threa
         readers, wakes, seconds = out.stdout.split()[-3:]
         assert int(readers) == 1
         # Measured beside a clean-clone CI run: 165 (shared memory) and 177 (UDP) in 0.45 s; the
-        # old profiles 3,529 and 3,770 in 0.55 s.
-        assert int(wakes) < samples / 2, f"{wakes} event-thread wake-ups for {samples} samples in {seconds} s"
+        # old profiles 3,529 and 3,770 in 0.55 s. The suppression promises at most a wake-up per
+        # 10 ms of sending, so a machine slow enough to stretch the samples gets that much more.
+        bound = samples / 2 + float(seconds) / 0.010
+        assert int(wakes) < bound, f"{wakes} event-thread wake-ups for {samples} samples in {seconds} s"
     finally:
         stop_node(reader, 15)  # SIGTERM: a plain rclpy reader, which a run with SIGINT ignored would not stop
 
