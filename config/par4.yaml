@@ -97,7 +97,7 @@ trajectory_generator:
     spin_up: 0.5
     max_joint_velocity: 3.0     # rad/s, drive limit: faster paths are refused
     max_joint_acceleration: 60.0  # rad/s²
-    wait_for_subscribers: 1     # readers of the plan (controller [+ recorder]) that have it before the node exits
+    wait_for_subscribers: 1     # reference readers matched before the plan goes out (par4 launch: controller, fault injector [+ recorder])
 
 controller:
   ros__parameters:

@@ -138,7 +138,7 @@ trajectory_generator:
   max_joint_acceleration: {type: double, unit: rad/s², range: "(0, inf)", read_only: true,
                            description: "drive limit: a path needing larger joint accelerations is refused"}
   wait_for_subscribers: {type: integer, unit: subscribers, range: "[0, 16]", read_only: true,
-                         description: "readers of the plan (controller [+ recorder]) that have it before the node exits"}
+                         description: "readers of the reference (controller, fault injector [+ recorder]) matched before the plan is published and its start fixed, and that have it before the node exits; the task reference waits for this minus 2 (the recorder)"}
 
 controller:
   # Live parameters are validated as a set (par4_control.gain_check) on top of these per-value specs.

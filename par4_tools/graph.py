@@ -190,7 +190,9 @@ def build(cfg: GraphConfig) -> list[NodeSpec]:
         "controller": {"use_sim_time": lockstep, "wait_for_subscribers": 1 + extra},
         # Real time: the path starts a second after the plan, once the controller has asked the
         # drive bridge to enable and the brakes are released (lockstep starts enabled at tick 0).
-        "trajectory_generator": {"use_sim_time": lockstep, "wait_for_subscribers": 1 + extra,
+        # The plan's readers: the controller and the fault injector [+ recorder] (the plan is
+        # published, and a real-time start fixed, only once they are matched).
+        "trajectory_generator": {"use_sim_time": lockstep, "wait_for_subscribers": 2 + extra,
                                  **({} if lockstep else {"start_delay": REALTIME_START_DELAY})},
     }
     if cfg.controller:

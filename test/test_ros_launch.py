@@ -109,6 +109,7 @@ def test_each_node_receives_what_the_launch_arguments_ask(rcl_context, tmp_path,
     assert got["plant"]["clock_mode"] == mode
     assert got["plant"]["wait_for_subscribers"] == [listeners, listeners]
     assert got["controller"]["wait_for_subscribers"] == listeners
+    assert got["trajectory_generator"]["wait_for_subscribers"] == listeners + 1  # and the fault injector
     assert got["controller"]["controller_type"] == (controller or load_node_params("controller")["controller_type"])
     assert got["fault_injector"]["scenario"] == (str(SCENARIO) if scenario else "")
     gen_defaults = load_node_params("trajectory_generator")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import rclpy
 
 from par4_control.config import sample_time
@@ -62,4 +64,63 @@ def test_a_malformed_ik_answer_is_named_not_raised():
         finally:
             node.destroy_node()
     finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_the_plan_waits_for_its_readers_and_starts_after_them():
+    """A real-time plan's start is a wall-clock time. Published as soon as the IK answered, a
+    controller that discovered it seconds later (a loaded machine, once) got it with the path
+    over. The plan goes out, and its start is fixed, only once `wait_for_subscribers` readers of
+    the reference are matched: here two are wanted, one reads from the start, the second comes
+    once the plan is built."""
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    from par4_control.config import load_node_params
+    from par4_control.nodes.ik_node import IkService
+    from par4_msgs_py.runtime import publisher, subscription
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, args=["--ros-args", "-p", "wait_for_subscribers:=2", "-p", "circle.duration:=1.0"])
+    nodes = []
+    try:
+        ik = IkService(context=ctx)
+        gen = TrajectoryGenerator(context=ctx)
+        probe = Node("probe", context=ctx)
+        nodes += [ik, gen, probe]
+        got: list[list] = [[], []]
+        subscription(probe, "reference", got[0].append)
+        pose_pub = publisher(probe, "platform_pose")
+        executor = SingleThreadedExecutor(context=ctx)
+        for n in nodes:
+            executor.add_node(n)
+
+        z = float(load_node_params("trajectory_generator")["circle.center"][2])
+        pose = PoseStamped()
+        pose.pose.position.z, pose.pose.orientation.w = z, 1.0
+
+        def spin_until(cond, seconds: float) -> bool:
+            deadline = time.monotonic() + seconds
+            while not cond() and time.monotonic() < deadline:
+                if gen.pose is None:
+                    pose_pub.publish(pose)
+                executor.spin_once(timeout_sec=0.02)
+            return cond()
+
+        assert spin_until(lambda: gen.ready is not None, 60), "no plan built"
+        spin_until(lambda: False, 1.0)  # a second more: the plan stays in
+        assert got[0] == [] and gen.end_time is None  # one reader of two: nothing out yet
+        second = Node("second", context=ctx)
+        nodes.append(second)
+        subscription(second, "reference", got[1].append)
+        executor.add_node(second)
+        joined = gen.get_clock().now().nanoseconds * 1e-9
+        assert spin_until(lambda: got[0] and got[1], 30), "the plan never reached its readers"
+        start = got[1][0].header.stamp.sec + got[1][0].header.stamp.nanosec * 1e-9
+        assert start > joined  # the path starts after its last reader came
+        assert gen.end_time is not None and gen.end_time > start
+    finally:
+        for n in nodes:
+            n.destroy_node()
         rclpy.try_shutdown(context=ctx)

@@ -25,8 +25,8 @@ from par4_msgs_py.wiring import BASE_FRAME, JOINT_NAMES, POSE_NAMES, SERVICES
 
 
 class IkService(Node):
-    def __init__(self) -> None:
-        super().__init__("ik_service")
+    def __init__(self, **kwargs) -> None:
+        super().__init__("ik_service", **kwargs)
         from par4_msgs.srv import SolveIK  # built by tools/build_interfaces.sh
 
         params = declare_from_config(self, "ik_service")

@@ -29,6 +29,7 @@ from par4_msgs_py.wiring import BASE_FRAME, JOINT_NAMES, POSE_NAMES, SERVICES
 
 IK_RETRY = 10.0  # s of wall time without an IK answer before the request is sent again
 READERS_WAIT = 10.0  # s at most, at the end, for the plan's readers to have it
+READERS_LOG = 5.0  # s between the log lines of a plan waiting for its readers
 END_PERIODS = 2  # periods of the clock past the path's end before this node is done (path_done)
 
 
@@ -66,6 +67,8 @@ class TrajectoryGenerator(Node):
         self.future = None
         self.asked = 0.0
         self.end_time: float | None = None
+        self.ready: list[bytearray] | None = None  # the plan's two messages, built and not yet published
+        self.ready_at, self.waiting_logged = 0.0, -READERS_LOG
         self.exit_code = 0
         # 100 Hz of wall time: the end of the plan is seen within 10 ms (a lockstep graph runs on at
         # 6-7x real time until the launcher has stopped it, recorded and paid for; at 20 Hz the
@@ -92,6 +95,9 @@ class TrajectoryGenerator(Node):
             if self.path_done(now) and self.get_parameter("exit_when_done").value:
                 self.get_logger().info(f"trajectory complete at t = {now:.3f} s")
                 self.finish(0)
+            return
+        if self.ready is not None:  # planned, waiting for the plan's readers
+            self.publish_plan()
             return
         if self.future is not None and not self.future.done() and time.monotonic() - self.asked > IK_RETRY:
             # A request sent right after discovery can go unanswered (the server had not yet matched
@@ -170,12 +176,38 @@ class TrajectoryGenerator(Node):
             return
         # Published as the CDR bytes the message objects would serialise to (convert.trajectory_cdr,
         # test_reference_cdr): 2 x 8,001 point objects cost 0.3 s of CPU to build and serialise.
-        plans = [bytearray(trajectory_cdr(0, 0, "", names, self.plan.t, pos, vel, acc))
-                 for names, pos, vel, acc in ((JOINT_NAMES, q, qd, qdd),
-                                              (POSE_NAMES, self.plan.pose, self.plan.vel, self.plan.acc))]
-        # The start is taken once the plans are built, so start_delay is the time the readers really
-        # have before the plan begins. The stamp is the path's start: the lead-in's points lie
-        # before it (negative time_from_start).
+        self.ready = [bytearray(trajectory_cdr(0, 0, "", names, self.plan.t, pos, vel, acc))
+                      for names, pos, vel, acc in ((JOINT_NAMES, q, qd, qdd),
+                                                   (POSE_NAMES, self.plan.pose, self.plan.vel, self.plan.acc))]
+        self.ready_at = time.monotonic()
+        self.publish_plan()
+
+    def readers_missing(self) -> str:
+        """Who of the plan's expected readers is not matched yet ("" = all are): the reference's
+        `wait_for_subscribers`, and the task reference's `wait_for_subscribers` - 2 (the recorder;
+        the controller and the fault injector read only the joint plan)."""
+        want = int(self.params["wait_for_subscribers"])
+        have = self.ref_pub.get_subscription_count(), self.task_pub.get_subscription_count()
+        if have[0] >= want and have[1] >= want - 2:
+            return ""
+        return f"{have[0]} of {want} readers of the reference, {have[1]} of {max(0, want - 2)} of the task reference"
+
+    def publish_plan(self) -> None:
+        """Publish the built plan once its readers are matched (retried each step). In real time
+        its start is a wall-clock time: a controller that discovered the plan after it had started
+        (2.8 s late once, on a loaded machine) came in with the path over, and the run had moved
+        nothing. So the start is fixed only now."""
+        missing = self.readers_missing()
+        if missing:
+            waited = time.monotonic() - self.ready_at
+            if waited >= self.waiting_logged + READERS_LOG:
+                self.waiting_logged = waited
+                self.get_logger().info(f"plan ready; waiting for its readers: {missing}")
+            return
+        plans, self.ready = self.ready, None
+        # The start is taken once the plans are built and their readers are there, so start_delay
+        # is the time the readers really have before the plan begins. The stamp is the path's
+        # start: the lead-in's points lie before it (negative time_from_start).
         lead = float(self.params["start_delay"]) + self.plan.lead_in
         self.poll_clock()
         start = Time(nanoseconds=self.get_clock().now().nanoseconds + int(round(lead * 1e9)),
@@ -212,10 +244,8 @@ class TrajectoryGenerator(Node):
         """Before leaving, let every reader the graph expects (the controller, a recorder) have the
         latched plan: once this node is gone, so is its transient-local copy, and a reader that
         discovered it late (a loaded machine: seconds) would never get it. Bounded: never hangs."""
-        want = int(self.params["wait_for_subscribers"])
         deadline = time.monotonic() + limit
-        while time.monotonic() < deadline and (self.ref_pub.get_subscription_count() < want
-                                                or self.task_pub.get_subscription_count() < want - 1):
+        while time.monotonic() < deadline and self.readers_missing():
             time.sleep(0.05)
         for pub in (self.ref_pub, self.task_pub):
             if not pub.wait_for_all_acked(rclpy.duration.Duration(seconds=max(0.1, deadline - time.monotonic()))):
