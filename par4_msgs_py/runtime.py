@@ -127,20 +127,39 @@ class PolledSimClock:
     the node is not on sim time (its clock is the system's)."""
 
     def __init__(self, node: Node, sources: list) -> None:
+        self.node = node
         self._sources = sources
-        self._helper = Node(f"_{node.get_name()}_clock", namespace=node.get_namespace(), context=node.context,
-                            start_parameter_services=False, parameter_overrides=[])
+        self._helper: Node | None = Node(f"_{node.get_name()}_clock", namespace=node.get_namespace(),
+                                         context=node.context, start_parameter_services=False,
+                                         parameter_overrides=[])
         t = TOPICS["clock"]
         self._sub = self._helper.create_subscription(msg_class(t), t.relative, lambda _raw: None,
                                                      qos_profile(CLOCK_READER), raw=True)
+        self._feed: ClockFeed | None = None
+        self._seen: bytes | None = None  # the feed's newest sample at the last poll
         _drop_clock_readers(sources)
+        _POLLED.add(self)
 
     @classmethod
     def attach(cls, node: Node) -> PolledSimClock | None:
         sources = _sim_time_sources([node])
         return cls(node, sources) if sources else None
 
+    def follow(self, feed: ClockFeed) -> None:
+        """Read the process's feed (share_sim_clock) instead of a reader of its own: Fast DDS put
+        every /clock sample into the helper's reader too, 8 us a lockstep period."""
+        self._feed = feed
+        if self._helper is not None:
+            self._helper.destroy_node()
+            self._helper = None
+
     def poll(self) -> None:
+        if self._feed is not None:
+            newest = self._feed.newest
+            if newest is not None and newest is not self._seen:
+                self._seen = newest
+                set_sim_time(self._sources, newest)
+            return
         newest = None
         with self._sub.handle:
             while (taken := self._sub.handle.take_message(self._sub.msg_type, True)) is not None:
@@ -149,7 +168,28 @@ class PolledSimClock:
             set_sim_time(self._sources, newest)
 
     def destroy(self) -> None:
-        self._helper.destroy_node()
+        _POLLED.discard(self)
+        if self._helper is not None:
+            self._helper.destroy_node()
+            self._helper = None
+
+
+_POLLED: weakref.WeakSet[PolledSimClock] = weakref.WeakSet()
+
+
+class ClockFeed:
+    """What sets the clocks of a process's nodes on sim time (share_sim_clock): called with each
+    /clock sample's bytes, it sets the nodes' clocks and keeps the sample for the polled ones."""
+
+    __slots__ = ("sources", "newest")
+
+    def __init__(self, sources: list) -> None:
+        self.sources = sources
+        self.newest: bytes | None = None
+
+    def __call__(self, raw: bytes) -> None:
+        self.newest = raw
+        set_sim_time(self.sources, raw)
 
 
 def _drop_clock_readers(sources: list) -> None:
@@ -169,7 +209,7 @@ def clock_from_own_samples(node: Node) -> list:
     return sources
 
 
-def share_sim_clock(nodes: Sequence[Node]) -> Subscription | None:
+def share_sim_clock(nodes: Sequence[Node]) -> Subscription | Node | None:
     """One reader of /clock for every node of this process on sim time, taken raw.
 
     rclpy gives each node on sim time a TimeSource with a /clock subscription of its own, which
@@ -181,20 +221,34 @@ def share_sim_clock(nodes: Sequence[Node]) -> Subscription | None:
     subscriptions are removed. The TimeSources stay: `use_sim_time` still switches each node's
     clock, and a TimeSource turned on later subscribes again by itself. A stamp that is not a
     time (cut bytes, a negative time) is ignored; from a negative one rclpy's own callback raises
-    ValueError out of the executor, which ends the process. Returns the subscription (None: no
-    node on sim time, or an rclpy whose TimeSource does not look as this expects, which then
-    keeps its own readers)."""
+    ValueError out of the executor, which ends the process. A node of the process that publishes
+    that /clock itself (`clock_topic`, `clock_listeners`: the plant in lockstep) hands each sample
+    to the clocks as it publishes it, and no reader is made; a PolledSimClock of these nodes reads
+    the same samples. Returns the subscription or that node (None: no node on sim time, or an
+    rclpy whose TimeSource does not look as this expects, which then keeps its own readers)."""
     sources = _sim_time_sources(nodes)  # a node with a PolledSimClock has no reader left: not here
     if not sources:
         return None
-
-    def on_clock(raw: bytes) -> None:
-        set_sim_time(sources, raw)
-
+    feed = ClockFeed(sources)
     t = TOPICS["clock"]
-    sub = sources[0][0].create_subscription(msg_class(t), t.relative, on_clock, qos_profile(CLOCK_READER), raw=True)
+    topic = sources[0][0].resolve_topic_name(t.relative)
+    # The process's own clock source (the plant in lockstep, composed with the loop): its samples
+    # go to the feed as it publishes them, and no reader takes them back through Fast DDS and the
+    # executor (23 us a period). A /clock from anywhere else is then not followed: in lockstep the
+    # plant is the graph's one clock.
+    local = next((n for n in nodes if getattr(n, "clock_listeners", None) is not None
+                  and getattr(n, "clock_topic", None) == topic), None)
+    if local is not None:
+        local.clock_listeners.append(feed)
+        found: Subscription | Node = local
+    else:
+        found = sources[0][0].create_subscription(msg_class(t), t.relative, feed, qos_profile(CLOCK_READER),
+                                                  raw=True)
     _drop_clock_readers(sources)
-    return sub
+    for polled in list(_POLLED):  # a polled clock of these nodes reads the feed too
+        if polled.node in nodes and polled.node.resolve_topic_name(t.relative) == topic:
+            polled.follow(feed)
+    return found
 
 
 FASTDDS_PROFILE = Path(__file__).with_name("fastdds_profile.xml")

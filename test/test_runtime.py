@@ -469,6 +469,69 @@ def test_nodes_on_sim_time_share_one_raw_clock_reader_that_survives_garbage():
         rclpy.try_shutdown()
 
 
+def test_nodes_composed_with_their_clock_source_follow_it_without_a_reader():
+    """Composed with the plant in lockstep, the nodes on sim time (polled or not) follow its /clock
+    as it is published: no /clock reader is left in the process (Fast DDS put every sample into
+    two of them, and the executor ran one callback a period), and a /clock from another publisher
+    is not followed (in lockstep the plant is the one clock)."""
+    import time
+
+    import rclpy
+    from builtin_interfaces.msg import Time
+    from rclpy.parameter import Parameter
+    from rosgraph_msgs.msg import Clock
+
+    from par4_msgs_py.cdr import raw_clock
+    from par4_msgs_py.wiring import TOPICS
+
+    rclpy.init()
+    try:
+        sim = [Node(f"fed_probe{i}", parameter_overrides=[Parameter("use_sim_time", value=True)]) for i in range(2)]
+        polled_node = Node("fed_polled", parameter_overrides=[Parameter("use_sim_time", value=True)])
+        polled = runtime.PolledSimClock.attach(polled_node)
+        source = Node("fed_source")
+        pub = source.create_publisher(Clock, TOPICS["clock"].relative, 10)
+        source.clock_topic, source.clock_listeners = pub.topic_name, []
+        nodes = [source, *sim, polled_node]
+        assert runtime.share_sim_clock(nodes) is source
+        assert not any(s.topic_name == "/clock" for n in nodes for s in n.subscriptions)
+        assert polled._helper is None  # its own reader is gone too
+        assert len(source.clock_listeners) == 1
+
+        def publish(sec: int) -> None:  # as the plant's publish_tick does
+            raw = raw_clock(Time(sec=sec, nanosec=0))
+            pub.publish(raw)
+            for listener in source.clock_listeners:
+                listener(raw)
+
+        publish(7)
+        assert all(n.get_clock().now().nanoseconds == 7_000_000_000 for n in sim)
+        assert polled_node.get_clock().now().nanoseconds == 0  # polled: only when it looks
+        polled.poll()
+        assert polled_node.get_clock().now().nanoseconds == 7_000_000_000
+        # Another /clock publisher: nothing in the process reads it.
+        other = Node("fed_other_clock")
+        foreign = other.create_publisher(Clock, TOPICS["clock"].relative, 10)
+        executor = runtime.make_executor(nodes)
+        for n in (*nodes, other):
+            executor.add_node(n)
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            foreign.publish(raw_clock(Time(sec=99, nanosec=0)))
+            executor.spin_once(timeout_sec=0.02)
+        polled.poll()
+        assert all(n.get_clock().now().nanoseconds == 7_000_000_000 for n in (*sim, polled_node))
+        publish(8)
+        polled.poll()
+        assert all(n.get_clock().now().nanoseconds == 8_000_000_000 for n in (*sim, polled_node))
+        executor.shutdown()
+        polled.destroy()
+        for n in (*nodes, other):
+            n.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+
+
 def test_a_polled_sim_clock_reads_the_newest_clock_only_when_asked():
     """PolledSimClock: a node on sim time reads /clock on demand from a reader no executor spins
     (the trajectory generator's, which only looks at 100 Hz of wall time): its own per-period reader

@@ -44,6 +44,7 @@ import importlib
 import math
 import time
 from collections import deque
+from collections.abc import Callable
 
 import numpy as np
 from builtin_interfaces.msg import Time as TimeMsg
@@ -112,6 +113,10 @@ class PlantNode(Node):
         # Only lockstep owns /clock; in real time the wall clock is the clock, and an advertised
         # /clock that never ticks would stall any node started with use_sim_time.
         self.clock_pub = publisher(self, "clock") if self.mode == "lockstep" else None
+        # The clocks of nodes composed with the plant follow its /clock as it is published
+        # (runtime.share_sim_clock adds their feed here), not through a reader of their own.
+        self.clock_topic = self.clock_pub.topic_name if self.clock_pub is not None else None
+        self.clock_listeners: list[Callable[[bytes], None]] | None = [] if self.clock_pub is not None else None
         self.js_pub = publisher(self, "joint_states")
         self.pose_pub = publisher(self, "platform_pose")
         self.raw_js, self.raw_pose = RawJointState(), RawPose(wiring.BASE_FRAME)
@@ -417,7 +422,10 @@ class PlantNode(Node):
         stamp = self.stamp()
         # CDR bytes filled in place (cdr.RawJointState ...): rclpy converts no message.
         if self.mode == "lockstep":
-            self.clock_pub.publish(raw_clock(stamp))
+            clock = raw_clock(stamp)
+            self.clock_pub.publish(clock)
+            for listener in self.clock_listeners:
+                listener(clock)
         s, self.period_state = self.period_state or self.plant.state(), None
         self.js_pub.publish(self.raw_js(stamp, s.q, s.qd, s.effort))
         if self.handover_at is None and self.plant.backend.handover_reported:
