@@ -16,7 +16,8 @@ time.process_time() read is a system call on some VMs (1.1-1.7 us on this one), 
 measured at the start, is taken off each period's CPU time. Prints, best of --repeat runs, per
 backend: us per internal step and per control period, the real-time factor (wall clock / CPU time:
 other load on the machine slows the former), the share of the period spent in Integrator.advance
-(from a shorter run of its own that also times the integrator inside each period), and the
+(compiled: in the drive chain's compiled period, integrator included; from a shorter run of its own
+that also times it inside each period), and the
 closure error at the end; then the floor and the ratios (plant / floor, python / compiled), and whether the two
 backends gave the same states bit for bit. Plain figures, no assertions.
 """
@@ -39,6 +40,9 @@ from par4_sim.model import compiled_backend  # noqa: E402
 from par4_sim.plant import Plant  # noqa: E402
 
 KP, KD = 650.0, 6.0  # N·m/rad, N·m·s/rad: the PD of config controller.kp / kd, rounded
+
+
+INNER = {"python": "Integrator.advance", "compiled": "drive chain + integrator, compiled,"}
 
 
 def reference(params: dict, n: int, circle: bool) -> np.ndarray:
@@ -79,16 +83,19 @@ class Run:
         if stops:  # onto the stops first (100 periods, 0.5 s), then time resting on them
             for _ in range(100):
                 s = plant.step(np.full(4, 95.0))
-        it = plant.backend.integrator
-        inner, advance = [0.0], it.advance
+        it, drives = plant.backend.integrator, plant.backend
+        # The integrator's share of the period; on the compiled path the drive chain's period with
+        # it (SimBackend._advance_compiled: one call into the core).
+        owner, name = (drives, "_advance_compiled") if drives._drive is not None else (it, "advance")
+        inner, advance = [0.0], getattr(owner, name)
 
-        def timed(*args: object) -> None:  # the integrator's share of the period
+        def timed(*args: object) -> None:
             t = time.perf_counter()
             advance(*args)
             inner[0] += time.perf_counter() - t
 
         if share:
-            it.advance = timed
+            setattr(owner, name, timed)
         core = it._core
         calls = core.dynamics_calls if core is not None else 0
         self.calls = 0
@@ -150,7 +157,7 @@ def main() -> None:
         shared = shares[b] = Run(b, min(args.seconds, 5.0), args.circle, args.stops, share=True, clock=clock)
         print(f"  {b:8s} us per internal step : {r.wall / n / steps * 1e6:8.1f} / {r.cpu / n / steps * 1e6:8.1f}")
         print(f"  {b:8s} us per control period: {r.wall / n * 1e6:8.1f} / {r.cpu / n * 1e6:8.1f}"
-              f"   (Integrator.advance {100 * shared.inner / shared.wall:.0f} % of the wall time)")
+              f"   ({INNER[b]} {100 * shared.inner / shared.wall:.0f} % of the wall time)")
         print(f"  {b:8s} real-time factor     : {period * n / r.wall:8.1f} / {period * n / r.cpu:8.1f}")
         print(f"  {b:8s} closure error at end : {r.closure:.2e} m")
     if not ok:
@@ -159,7 +166,7 @@ def main() -> None:
     fl, n = cc.floor, cc.n
     print(f"  floor    us per control period: {'':8s}   {fl / n * 1e6:8.1f}   "
           f"({cc.calls / n:.2f} constraintDynamics calls per period, {fl / cc.calls * 1e6:.1f} us each)")
-    print(f"  ratios (CPU time): compiled plant / floor {cc.cpu / fl:.2f}, compiled Integrator.advance / "
+    print(f"  ratios (CPU time): compiled plant / floor {cc.cpu / fl:.2f}, compiled drive period / "
           f"floor {shares['compiled'].inner / shares['compiled'].floor:.2f} (its own run, wall / CPU), "
           f"python / compiled {py.cpu / cc.cpu:.1f}")
     same = np.array_equal(py.states, cc.states)

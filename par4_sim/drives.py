@@ -315,9 +315,15 @@ class SimBackend(DriveBackend):
         self._encoder_step, self._h = drive.encoder_step, self.sample_time / self.internal_steps  # for _sense
         # dynamics_backend: auto | python | compiled (par4_sim.model); integrator.backend is the one in force
         self.integrator = Integrator(model, self.sample_time / self.internal_steps, dynamics_backend)
-        # With the compiled integrator the drive chain's arithmetic runs compiled too (the same
-        # module, the same bits: test_plant_core); the Python below stays the reference.
+        # With the compiled integrator the drive chain runs compiled too, its per-period state held
+        # by the integrator's core (drive_*: the same bits, test_plant_core); the Python below
+        # stays the reference.
         self._native = _model._plant_core if self.integrator.backend == "compiled" else None
+        self._drive = self.integrator._core if self._native is not None else None
+        if self._drive is not None:
+            self._drive.drive_setup(drive.command_timeout_periods, self.internal_steps, self._h, drive.encoder_step,
+                                    *drive._dac, MAX_DELAY_STEPS + drive.transport_delay_steps)
+            self._fault_terms()
         self._brake = False
         self.reset()
 
@@ -345,6 +351,8 @@ class SimBackend(DriveBackend):
         self._t, self._tick = 0.0, 0
         self._q_read = self._quantise(ik.q[0])
         self._qd_read = np.zeros(N_ACT)
+        if self._drive is not None:  # the compiled path's own copy of the above
+            self._drive.drive_reset(self._q_read)
         self._pose = self.model.configure(ik.q[0])
         self._held = self.drive.start_held and not self._brake
         self._release_hold = False
@@ -360,13 +368,12 @@ class SimBackend(DriveBackend):
 
     def apply(self, tau_cmd: np.ndarray) -> None:
         tau = validate_command(tau_cmd)
-        if self._native is None:
-            self._cmd, self._clipped = _condition(tau, self.drive)
-        else:  # dac_codes and code_torque in one compiled call
-            cmd, clipped = self._native.condition(tau, *self.drive._dac)
-            self._cmd, self._clipped = np.array(cmd), np.array(clipped)
-        self._stale = 0
         self._release_hold = False  # a command after the handover: from now on the commands drive
+        if self._drive is not None:  # dac_codes and code_torque, latched, in one compiled call
+            self._drive.drive_apply(tau)
+            return
+        self._cmd, self._clipped = _condition(tau, self.drive)
+        self._stale = 0
 
     @property
     def handing_over(self) -> bool:
@@ -382,20 +389,28 @@ class SimBackend(DriveBackend):
     def apply_codes(self, codes: list[int], clipped: list[bool]) -> None:
         """Latch DAC codes as they arrive from a bus (the emulated cell): apply() without the
         conditioning, which the bridge did (`clipped` is its report of it)."""
+        self._release_hold = False
+        if self._drive is not None:
+            self._drive.drive_latch(code_torque(codes, self.drive), [bool(c) for c in clipped])
+            return
         self._cmd, self._clipped = code_torque(codes, self.drive), np.array(clipped, dtype=bool)
         self._stale = 0
-        self._release_hold = False
 
     @property
     def latched(self) -> tuple[np.ndarray, np.ndarray] | None:
         """The latched conditioned command (N·m) and its clip flags; None while torque is off:
         what the boards' DACs hold (the emulated cell reads it back)."""
+        if self._drive is not None:
+            return self._drive.drive_latched()
         return None if self._cmd is None else (self._cmd.copy(), self._clipped.copy())
 
     def torque_off(self) -> None:
+        self._release_hold = False
+        if self._drive is not None:
+            self._drive.drive_torque_off()
+            return
         self._cmd = None
         self._history.clear()
-        self._release_hold = False
 
     def set_brake(self, engaged: bool) -> None:
         # Brakes on: they carry the load now, not the servo. Released before anything ran (tick 0,
@@ -411,7 +426,10 @@ class SimBackend(DriveBackend):
         self._hold_cache = None
         if engaged and not self._brake:  # locked where it is: at rest from now on
             self.integrator.reset(self.integrator.q, pose_hint=self._pose)
-            self._history.clear()
+            if self._drive is not None:
+                self._drive.drive_clear_history()
+            else:
+                self._history.clear()
         self._brake = bool(engaged)
 
     @property
@@ -420,10 +438,15 @@ class SimBackend(DriveBackend):
 
     @property
     def timed_out(self) -> bool:
+        if self._drive is not None:
+            return self._drive.drive_timed_out()
         return self._cmd is not None and self._stale > self.drive.command_timeout_periods
 
     def advance(self) -> None:
         self._held = False  # from now on the commands drive
+        if self._drive is not None:
+            self._advance_compiled()
+            return
         if self._release_hold:  # the handover (set_brake): at rest, the servo holding the load
             self._stale += 1
             self._history.clear()
@@ -458,6 +481,29 @@ class SimBackend(DriveBackend):
         self._effort, self._saturated = out, sat
         self._sense()
 
+    def _advance_compiled(self) -> None:
+        """advance() with the drive's state in the core (drive_period: the branches above, in the
+        same order, the integrator's sub-steps and _sense included; drive_hold: the handover)."""
+        it, d = self.integrator, self._drive
+        if self._release_hold:
+            self._tick += 1
+            self._t = self._tick * self.sample_time
+            if self._hold_cache is None:
+                self._hold_cache = self._holding_effort()
+            d.drive_hold(*self._hold_cache, self._bitgen, it.q_list, it.q_before_last)
+            return
+        if not self._brake:
+            it.prepare_core()
+        try:
+            out = d.drive_period(it.q_list, it._qd, it.q_before_last, self._brake, self._bitgen)
+        except (ValueError, ArithmeticError) as exc:  # nothing changed, as above
+            raise it.core_failure(exc) from exc
+        if out is not None:  # not braked: the integrator moved
+            it.adopt_core(*out)
+            self._pose = self.model.pose
+        self._tick += 1
+        self._t = self._tick * self.sample_time  # no accumulated round-off
+
     def _quantise(self, q: np.ndarray) -> np.ndarray:
         step = self.drive.encoder_step
         return np.round(q / step) * step
@@ -470,13 +516,10 @@ class SimBackend(DriveBackend):
         self._alpha = None if all(a == 1.0 for a in alpha) else np.asarray(alpha)
         self._wrench = None if not any(f.force) else np.asarray(f.force)
         self._noise_std, self._dropout = f.sensor_noise_std, f.encoder_dropout
+        if getattr(self, "_drive", None) is not None:
+            self._drive.drive_faults(self._delay, self._alpha, self._wrench, self._noise_std, self._dropout)
 
-    def _sense(self) -> None:
-        if self._native is not None:  # the lines below, compiled
-            q, qd = self._native.sense(self._bitgen, self.integrator.q_list, self.integrator.q_before_last,
-                                       self._q_read, self._noise_std, self._dropout, self._encoder_step, self._h)
-            self._q_read, self._qd_read = np.array(q), np.array(qd)
-            return
+    def _sense(self) -> None:  # compiled: sense4 in drive_period / drive_hold
         noise = self._rng.standard_normal(N_ACT).tolist()  # drawn every period: same stream
         draw = self._rng.random(N_ACT).tolist()  # whatever the faults
         std, p, step = self._noise_std, self._dropout, self._encoder_step
@@ -493,19 +536,20 @@ class SimBackend(DriveBackend):
         self._q_read = np.array(q)
 
     def read(self) -> JointReading:
-        if self._held:  # computed when read: the faults in force at tick 0 (a payload) count
-            effort, saturated = self._holding_effort()
-            return JointReading(self._q_read.copy(), self._qd_read.copy(), effort, saturated)
-        return JointReading(self._q_read.copy(), self._qd_read.copy(), self._effort.copy(), self._saturated.copy())
+        return JointReading(*self.snapshot()[:4])
 
     def snapshot(self) -> tuple[np.ndarray, ...]:
         """DriveBackend.snapshot without the JointReading in between (every period)."""
-        if self._held:
-            effort, saturated = self._holding_effort()
+        if self._drive is not None:
+            q, qd, effort, saturated = self._drive.drive_readings()  # new arrays
         else:
-            effort, saturated = self._effort.copy(), self._saturated.copy()
+            q, qd, effort, saturated = self._q_read.copy(), self._qd_read.copy(), self._effort, self._saturated
+        if self._held:  # computed when read: the faults in force at tick 0 (a payload) count
+            effort, saturated = self._holding_effort()
+        elif self._drive is None:
+            effort, saturated = effort.copy(), saturated.copy()
         it = self.integrator
-        return self._q_read.copy(), self._qd_read.copy(), effort, saturated, it.q, it.qd, self._pose.copy()
+        return q, qd, effort, saturated, it.q, it.qd, self._pose.copy()
 
     @property
     def pose(self) -> np.ndarray:

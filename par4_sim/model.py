@@ -43,7 +43,7 @@ except ImportError as _exc:  # not built (a colcon build), or built for another 
 
 # What this code calls in the module: one built before a function was added (a stale build next to
 # newer sources, e.g. copied, or after a colcon build that does not rebuild it) is not used.
-_CORE_API = ("Core", "sense", "condition")
+_CORE_API = ("Core", "sense", "condition", "DRIVE_STATE")
 _log = logging.getLogger("par4_sim.model")
 
 
@@ -175,20 +175,35 @@ class Integrator:
     def _advance_compiled(self, tau: np.ndarray, n_steps: int, w: np.ndarray | None) -> None:
         """advance() by par4_sim._plant_core: the loop above, in C++, on a copy of the model's cache
         (sent when the model's changed, taken back after)."""
+        self.prepare_core()
+        try:
+            q, qd, q_prev, cache = self._core.advance(self._q, self._qd, tau, w, n_steps, self.h)
+        except (ValueError, ArithmeticError) as exc:  # (message, q it stopped near), as above
+            raise self.core_failure(exc) from exc
+        self.adopt_core(q, qd, q_prev, cache)
+
+    def prepare_core(self) -> None:
+        """Before the core advances: it holds the model's parameters and closed configuration (sent
+        when the model's changed), and the model is closed at the integrator's q."""
         m, core = self.model, self._core
+        if m.configured_q != self._q:  # someone used the model elsewhere (mass_matrix...): back on our branch
+            m.configure(np.array(self._q), pose_hint=self._pose)
         if m.params is not self._core_params:  # set_params (faults): new inertias, friction, stops
             core.set_model(m.model.saveToString())
             core.set_params(*m.core_params())
             self._core_params = m.params
         if m.cache_generation != self._core_generation:
             core.load(*m.cache_state())
-        try:
-            q, qd, q_prev, cache = core.advance(self._q, self._qd, tau, w, n_steps, self.h)
-        except (ValueError, ArithmeticError) as exc:  # (message, q it stopped near), as above
-            msg, q_at = exc.args if len(exc.args) == 2 else (str(exc), self._q)
-            # The model itself was not touched: its pose is still the one at the start.
-            m.configure(np.array(self._q), pose_hint=m.pose)
-            raise SimulationError(f"simulation stopped near q = {np.round(q_at, 4).tolist()}: {msg}") from exc
-        self._core_generation = m.adopt_cache(cache)
+
+    def core_failure(self, exc: Exception) -> SimulationError:
+        """The core's ValueError / ArithmeticError ((message, q it stopped near)) as advance()'s
+        SimulationError; the model is put back where it was (the core did not touch it)."""
+        msg, q_at = exc.args if len(exc.args) == 2 else (str(exc), self._q)
+        self.model.configure(np.array(self._q), pose_hint=self.model.pose)
+        return SimulationError(f"simulation stopped near q = {np.round(q_at, 4).tolist()}: {msg}")
+
+    def adopt_core(self, q: list[float], qd: list[float], q_prev: list[float], cache: tuple) -> None:
+        """The core's advance taken back: the new state, and its cache into the model."""
+        self._core_generation = self.model.adopt_cache(cache)
         self._q, self._qd, self._pose = q, qd, cache[1]  # the pose as a list: only ever a pose_hint
         self.q_before_last = q_prev

@@ -52,7 +52,7 @@ def test_backend_choice(monkeypatch: pytest.MonkeyPatch) -> None:
     # A stale build (without the drive chain's functions) is not used either: auto falls back.
     monkeypatch.setattr(sim_model, "_plant_core", type("Stale", (), {"Core": object, "PINOCCHIO_VERSION": "x"}))
     backend, info = resolve_backend("auto")
-    assert backend == "python" and "older than its sources (no sense, condition)" in info
+    assert backend == "python" and "older than its sources (no sense, condition, DRIVE_STATE)" in info
     p = Plant(dict(PARAMS, dynamics_backend="auto"))
     assert p.backend._native is None
     p.reset()
@@ -214,3 +214,28 @@ def test_drive_chain_is_bit_identical_under_noise_dropout_and_saturation() -> No
         SimBackend._sense(ref)
         q, qd = native.sense(np.random.default_rng(k).bit_generator.capsule, qt, qp, qo, std, p, e, 0.001)
         assert np.array(q).tobytes() == ref._q_read.tobytes() and np.array(qd).tobytes() == ref._qd_read.tobytes()
+
+
+@needs_core
+def test_latched_codes_and_their_read_back_are_the_same_on_both_drive_chains() -> None:
+    """The compiled drive chain keeps its state in the core (drive_*): codes latched from a bus
+    (apply_codes, the emulated cell), what the DACs hold read back (latched), the command timeout
+    and torque off give the same values and periods as the Python reference."""
+    plants = [_plant(b) for b in ("python", "compiled")]
+    assert plants[1].backend._drive is not None
+    rows: list[list[np.ndarray]] = [[], []]
+    for p, out in zip(plants, rows, strict=True):
+        b = p.backend
+        assert b.latched is None
+        b.apply_codes([1200, -800, 30000, -32768], [False, False, False, True])
+        cmd, clipped = b.latched
+        out.append(np.concatenate([cmd, clipped]))
+        for _ in range(b.drive.command_timeout_periods + 3):  # the latched codes drive, then time out
+            out.append(_rows(p.step(cmd, fresh=False)))
+            out.append(np.array([b.timed_out], dtype=float))
+        b.torque_off()
+        assert b.latched is None
+        out.append(_rows(p.step(np.zeros(4), fresh=False)))
+    a, b = (np.concatenate(r) for r in rows)
+    assert a.tobytes() == b.tobytes()
+    assert rows[0][-2][0] == 1.0, "the command never timed out: the test lost its point"

@@ -14,8 +14,10 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 
+#include <array>
 #include <cmath>
 #include <cstdint>
+#include <deque>
 #include <cstring>
 #include <exception>
 #include <string>
@@ -25,6 +27,9 @@
 #include <pinocchio/multibody/data.hpp>
 #include <pinocchio/multibody/model.hpp>
 #include <pinocchio/serialization/model.hpp>
+
+#define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
+#include <numpy/arrayobject.h>
 
 extern "C" {
 #include <numpy/random/bitgen.h>
@@ -139,6 +144,71 @@ bool inv4(const double a[4][4], double out[4][4]) {
   return true;
 }
 
+// ---- the drive chain (par4_sim.drives.SimBackend), for its compiled path ---------------------
+
+// Python's round(x) of a float, as the float Python then computes with: round-half-even (nearbyint
+// in the default rounding mode), and an int, which has no sign of zero; + 0.0 turns nearbyint's
+// -0.0 (of -0.3, say) into that 0.0 (the bags compare bytes).
+inline double pyround(double x) { return std::nearbyint(x) + 0.0; }
+
+struct Dac {  // DriveParams._dac
+  long long half = 1;
+  double fs = 0, step = 1, tpv = 1, lo = 0, hi = 0;
+};
+
+// dac_codes + code_torque of a finite command: min(max(round(min(max(t / tpv, -fs), fs) / step),
+// -half), half - 1) * step * tpv, as Python evaluates it; clipped where t is outside [lo, hi].
+void condition4(const Dac& d, const double t[4], double out[4], bool clipped[4]) {
+  for (int i = 0; i < 4; ++i) {
+    const double v = pymin(pymax(t[i] / d.tpv, -d.fs), d.fs);
+    double c = pyround(v / d.step);
+    if (c < (double)-d.half) c = (double)-d.half;
+    if (c > (double)(d.half - 1)) c = (double)(d.half - 1);
+    out[i] = c * d.step * d.tpv;
+    clipped[i] = t[i] < d.lo || t[i] > d.hi;
+  }
+}
+
+// SimBackend._sense: 4 standard normals, then 4 uniforms from the numpy Generator's BitGenerator
+// (numpy's own random_standard_normal), the encoder's quantisation and the speed estimate over the
+// last internal step. The counts are integers below 2^53, so their difference is exact as doubles.
+void sense4(bitgen_t* bg, const double qt[4], const double qp[4], const double qo[4], double std_, double p,
+            double step, double h, double q[4], double qd[4]) {
+  double noise[4], draw[4];
+  for (int i = 0; i < 4; ++i) noise[i] = random_standard_normal(bg);
+  for (int i = 0; i < 4; ++i) draw[i] = bg->next_double(bg->state);
+  for (int i = 0; i < 4; ++i) {
+    const bool dropped = draw[i] < p;
+    q[i] = dropped ? qo[i] : pyround((qt[i] + std_ * noise[i]) / step) * step;
+    qd[i] = dropped ? 0.0 : (pyround(qt[i] / step) - pyround(qp[i] / step)) * step / h;
+  }
+}
+
+// SimBackend's per-period state and settings on its compiled path (drive_* methods of Core).
+struct Drive {
+  bool ready = false;
+  long timeout = 0, n_steps = 1;  // drive.command_timeout_periods, internal_steps
+  double h = 1, enc = 1;  // internal step (the integrator's and the speed estimate's), encoder step
+  Dac dac;
+  size_t cap = 1;  // the history's maxlen
+  long delay = 0;  // transport + fault delay, periods
+  bool has_alpha = false, has_wrench = false;
+  double alpha[4] = {}, wrench[4] = {}, noise = 0, dropout = 0;
+  bool has_cmd = false, clipped[4] = {};
+  double cmd[4] = {};
+  long stale = 0;
+  std::deque<std::array<double, 8>> history;  // (output, clipped as 0/1) of the previous periods, newest last
+  double effort[4] = {}, q_read[4] = {}, qd_read[4] = {};
+  bool saturated[4] = {};
+
+  void push(const double out[4], const bool sat[4]) {
+    std::array<double, 8> e;
+    for (int i = 0; i < 4; ++i) e[i] = out[i], e[4 + i] = sat[i] ? 1.0 : 0.0;
+    history.push_back(e);
+    while (history.size() > cap) history.pop_front();
+  }
+};
+
 struct Core {
   // Pinocchio
   pin::Model model;
@@ -171,6 +241,7 @@ struct Core {
   Eigen::VectorXd v = Eigen::VectorXd::Zero(NV), tau = Eigen::VectorXd::Zero(NV);
   std::uint64_t dynamics_calls = 0;
   std::string error;  // what a VALUE / ARITH status means, for the exception
+  Drive drive;  // SimBackend's drive chain on the compiled path
 
   void load_model(const std::string& text) {
     pin::Model m;
@@ -804,6 +875,236 @@ PyObject* Core_get_calls(PyCore* self, void*) {
   return PyLong_FromUnsignedLongLong(self->core->dynamics_calls);
 }
 
+// ---- SimBackend's drive chain on the compiled path: its state lives here (par4_sim.drives) ----
+
+PyObject* f64_array(const double* v) {
+  npy_intp n = 4;
+  PyObject* a = PyArray_SimpleNew(1, &n, NPY_FLOAT64);
+  if (a) std::memcpy(PyArray_DATA(reinterpret_cast<PyArrayObject*>(a)), v, 4 * sizeof(double));
+  return a;
+}
+
+PyObject* bool_array(const bool* v) {
+  npy_intp n = 4;
+  PyObject* a = PyArray_SimpleNew(1, &n, NPY_BOOL);
+  if (a) {
+    auto* d = static_cast<npy_bool*>(PyArray_DATA(reinterpret_cast<PyArrayObject*>(a)));
+    for (int i = 0; i < 4; ++i) d[i] = v[i] ? 1 : 0;
+  }
+  return a;
+}
+
+bool read_bools4(PyObject* obj, bool out[4], const char* what) {
+  PyObject* fast = PySequence_Fast(obj, what);
+  if (!fast) return false;
+  if (PySequence_Fast_GET_SIZE(fast) != 4) {
+    PyErr_Format(PyExc_ValueError, "%s: expected 4 values", what);
+    Py_DECREF(fast);
+    return false;
+  }
+  for (int i = 0; i < 4; ++i) {
+    const int t = PyObject_IsTrue(PySequence_Fast_GET_ITEM(fast, i));
+    if (t < 0) {
+      Py_DECREF(fast);
+      return false;
+    }
+    out[i] = t != 0;
+  }
+  Py_DECREF(fast);
+  return true;
+}
+
+bitgen_t* bitgen_of(PyObject* cap) { return static_cast<bitgen_t*>(PyCapsule_GetPointer(cap, "BitGenerator")); }
+
+// drive_setup(timeout_periods, internal_steps, h, encoder_step, half, fs, step, tpv, lo, hi, history_len)
+PyObject* Core_drive_setup(PyCore* self, PyObject* args) {
+  Drive& d = self->core->drive;
+  long cap;
+  if (!PyArg_ParseTuple(args, "lldd" "Ldddddl", &d.timeout, &d.n_steps, &d.h, &d.enc, &d.dac.half, &d.dac.fs,
+                        &d.dac.step, &d.dac.tpv, &d.dac.lo, &d.dac.hi, &cap))
+    return nullptr;
+  if (cap < 1 || d.n_steps < 1) {
+    PyErr_SetString(PyExc_ValueError, "history length and internal steps must be >= 1");
+    return nullptr;
+  }
+  d.cap = (size_t)cap;
+  d.ready = true;
+  Py_RETURN_NONE;
+}
+
+// drive_faults(delay, alpha | None, wrench | None, noise_std, dropout): SimBackend._fault_terms
+PyObject* Core_drive_faults(PyCore* self, PyObject* args) {
+  Drive& d = self->core->drive;
+  PyObject *alpha_o, *wrench_o;
+  long delay;
+  double noise, dropout, alpha[4], wrench[4];
+  if (!PyArg_ParseTuple(args, "lOOdd", &delay, &alpha_o, &wrench_o, &noise, &dropout)) return nullptr;
+  if ((alpha_o != Py_None && !read4(alpha_o, alpha, "alpha")) || (wrench_o != Py_None && !read4(wrench_o, wrench, "wrench")))
+    return nullptr;
+  d.delay = delay, d.noise = noise, d.dropout = dropout;
+  d.has_alpha = alpha_o != Py_None, d.has_wrench = wrench_o != Py_None;
+  for (int i = 0; i < 4; ++i) d.alpha[i] = d.has_alpha ? alpha[i] : 0.0, d.wrench[i] = d.has_wrench ? wrench[i] : 0.0;
+  Py_RETURN_NONE;
+}
+
+// drive_reset(q_read): torque off, nothing latched or in flight, at rest reading q_read
+PyObject* Core_drive_reset(PyCore* self, PyObject* arg) {
+  Drive& d = self->core->drive;
+  double q[4];
+  if (!read4(arg, q, "q_read")) return nullptr;
+  d.has_cmd = false, d.stale = 0;
+  d.history.clear();
+  for (int i = 0; i < 4; ++i) d.cmd[i] = 0.0, d.clipped[i] = false, d.effort[i] = 0.0, d.saturated[i] = false,
+                              d.q_read[i] = q[i], d.qd_read[i] = 0.0;
+  Py_RETURN_NONE;
+}
+
+// drive_apply(tau): SimBackend.apply on a command validate_command has checked
+PyObject* Core_drive_apply(PyCore* self, PyObject* arg) {
+  Drive& d = self->core->drive;
+  double t[4];
+  if (!read4(arg, t, "tau")) return nullptr;
+  for (int i = 0; i < 4; ++i) {
+    if (!std::isfinite(t[i])) {  // validate_command's job; never a code from a NaN
+      PyErr_SetString(PyExc_ValueError, "torque command is not finite");
+      return nullptr;
+    }
+  }
+  condition4(d.dac, t, d.cmd, d.clipped);
+  d.has_cmd = true, d.stale = 0;
+  Py_RETURN_NONE;
+}
+
+// drive_latch(torques, clipped): SimBackend.apply_codes (the codes already turned into torques)
+PyObject* Core_drive_latch(PyCore* self, PyObject* args) {
+  Drive& d = self->core->drive;
+  PyObject *t_o, *c_o;
+  double t[4];
+  bool c[4];
+  if (!PyArg_ParseTuple(args, "OO", &t_o, &c_o) || !read4(t_o, t, "torques") || !read_bools4(c_o, c, "clipped"))
+    return nullptr;
+  for (int i = 0; i < 4; ++i) d.cmd[i] = t[i], d.clipped[i] = c[i];
+  d.has_cmd = true, d.stale = 0;
+  Py_RETURN_NONE;
+}
+
+PyObject* Core_drive_latched(PyCore* self, PyObject*) {
+  const Drive& d = self->core->drive;
+  if (!d.has_cmd) Py_RETURN_NONE;
+  return Py_BuildValue("(NN)", f64_array(d.cmd), bool_array(d.clipped));
+}
+
+PyObject* Core_drive_torque_off(PyCore* self, PyObject*) {
+  self->core->drive.has_cmd = false;
+  self->core->drive.history.clear();
+  Py_RETURN_NONE;
+}
+
+PyObject* Core_drive_clear_history(PyCore* self, PyObject*) {
+  self->core->drive.history.clear();
+  Py_RETURN_NONE;
+}
+
+PyObject* Core_drive_timed_out(PyCore* self, PyObject*) {
+  const Drive& d = self->core->drive;
+  return PyBool_FromLong(d.has_cmd && d.stale > d.timeout);
+}
+
+// drive_readings() -> (q, qd, effort, saturated) as new arrays: what the drives report now
+PyObject* Core_drive_readings(PyCore* self, PyObject*) {
+  const Drive& d = self->core->drive;
+  return Py_BuildValue("(NNNN)", f64_array(d.q_read), f64_array(d.qd_read), f64_array(d.effort),
+                       bool_array(d.saturated));
+}
+
+// drive_hold(effort, saturated, bitgen, q_true, q_before_last): a period of SimBackend.advance's
+// handover branch (at rest, the servo holding the load): nothing in flight, the effort given.
+PyObject* Core_drive_hold(PyCore* self, PyObject* args) {
+  Drive& d = self->core->drive;
+  PyObject *e_o, *s_o, *cap, *qt_o, *qp_o;
+  double e[4], qt[4], qp[4], q[4], qd[4];
+  bool sat[4];
+  if (!PyArg_ParseTuple(args, "OOOOO", &e_o, &s_o, &cap, &qt_o, &qp_o) || !read4(e_o, e, "effort") ||
+      !read_bools4(s_o, sat, "saturated") || !read4(qt_o, qt, "q_true") || !read4(qp_o, qp, "q_before_last"))
+    return nullptr;
+  bitgen_t* bg = bitgen_of(cap);
+  if (!bg) return nullptr;
+  d.stale += 1;
+  d.history.clear();
+  for (int i = 0; i < 4; ++i) d.effort[i] = e[i], d.saturated[i] = sat[i];
+  sense4(bg, qt, qp, d.q_read, d.noise, d.dropout, d.enc, d.h, q, qd);
+  for (int i = 0; i < 4; ++i) d.q_read[i] = q[i], d.qd_read[i] = qd[i];
+  Py_RETURN_NONE;
+}
+
+// drive_period(q, qd, q_before_last, braked, bitgen) -> (q, qd, q_prev, cache) | None (braked: the
+// integrator not advanced): SimBackend.advance's ordinary branch, line for line. On a simulation
+// failure it raises as advance() does, with nothing of the drive changed.
+PyObject* Core_drive_period(PyCore* self, PyObject* args) {
+  Core& c = *self->core;
+  Drive& d = c.drive;
+  PyObject *q_o, *qd_o, *qp_o, *cap;
+  int braked;
+  double q[4], qd[4], qp[4];
+  if (!PyArg_ParseTuple(args, "OOOpO", &q_o, &qd_o, &qp_o, &braked, &cap) || !read4(q_o, q, "q") ||
+      !read4(qd_o, qd, "qd") || !read4(qp_o, qp, "q_before_last"))
+    return nullptr;
+  bitgen_t* bg = bitgen_of(cap);
+  if (!bg) return nullptr;
+  if (!d.ready) {
+    PyErr_SetString(PyExc_RuntimeError, "drive_setup() first");
+    return nullptr;
+  }
+  static const double zero[4] = {0.0, 0.0, 0.0, 0.0};
+  static const bool unclipped[4] = {false, false, false, false};
+  const long stale = d.stale + 1;
+  // Servo off, timed out or braked: zero output at once, and nothing left in flight.
+  const bool live = d.has_cmd && stale <= d.timeout && !braked;
+  double cmd[4], out[4];
+  bool cl[4], sat[4];
+  for (int i = 0; i < 4; ++i) cmd[i] = live ? d.cmd[i] : zero[i], cl[i] = live ? d.clipped[i] : unclipped[i];
+  if (d.delay == 0 || !live) {
+    for (int i = 0; i < 4; ++i) out[i] = cmd[i], sat[i] = cl[i];
+  } else if (d.history.size() >= (size_t)d.delay) {
+    const auto& e = d.history[d.history.size() - (size_t)d.delay];
+    for (int i = 0; i < 4; ++i) out[i] = e[i], sat[i] = e[4 + i] != 0.0;
+  } else {
+    for (int i = 0; i < 4; ++i) out[i] = zero[i], sat[i] = unclipped[i];
+  }
+  PyObject* result = Py_None;
+  double q_true[4], q_prev[4];
+  for (int i = 0; i < 4; ++i) q_true[i] = q[i], q_prev[i] = qp[i];
+  if (!braked) {  // braked: the joints stay locked at rest, the integrator is not advanced
+    double applied[4], q_out[4], qd_out[4], qprev_out[4];
+    for (int i = 0; i < 4; ++i) applied[i] = live ? (d.has_alpha ? d.alpha[i] * out[i] : out[i]) : zero[i];
+    if (!c.has_key) {
+      PyErr_SetString(PyExc_RuntimeError, "load() the model's configuration first");
+      return nullptr;
+    }
+    Status s;
+    try {
+      s = c.advance(q, qd, applied, d.has_wrench ? d.wrench : nullptr, d.n_steps, d.h, q_out, qd_out, qprev_out);
+    } catch (const std::exception& e) {
+      PyErr_SetString(PyExc_RuntimeError, e.what());
+      return nullptr;
+    }
+    if (s != OK) return raise_status(c, s, q_out);  // nothing of the drive changed
+    result = Py_BuildValue("(NNNN)", list_of(q_out, 4), list_of(qd_out, 4), list_of(qprev_out, 4), cache_tuple(c));
+    if (!result) return nullptr;
+    for (int i = 0; i < 4; ++i) q_true[i] = q_out[i], q_prev[i] = qprev_out[i];
+  } else {
+    Py_INCREF(result);
+  }
+  d.stale = stale;
+  if (!live) d.history.clear();
+  d.push(cmd, cl);
+  for (int i = 0; i < 4; ++i) d.effort[i] = out[i], d.saturated[i] = sat[i];
+  double rq[4], rqd[4];
+  sense4(bg, q_true, q_prev, d.q_read, d.noise, d.dropout, d.enc, d.h, rq, rqd);
+  for (int i = 0; i < 4; ++i) d.q_read[i] = rq[i], d.qd_read[i] = rqd[i];
+  return result;
+}
+
 PyMethodDef Core_methods[] = {
     {"set_model", (PyCFunction)Core_set_model, METH_VARARGS, "reload the Model (saveToString text)"},
     {"set_params", (PyCFunction)Core_set_params, METH_VARARGS, "friction, stops, sub-steps"},
@@ -814,6 +1115,18 @@ PyMethodDef Core_methods[] = {
     {"accelerations", (PyCFunction)Core_accelerations, METH_VARARGS, "ClosedChainModel.accelerations"},
     {"advance", (PyCFunction)Core_advance, METH_VARARGS, "Integrator.advance"},
     {"dynamics_only", (PyCFunction)Core_dynamics_only, METH_O, "n bare constraintDynamics calls"},
+    {"drive_setup", (PyCFunction)Core_drive_setup, METH_VARARGS, "SimBackend's drive settings"},
+    {"drive_faults", (PyCFunction)Core_drive_faults, METH_VARARGS, "SimBackend._fault_terms"},
+    {"drive_reset", (PyCFunction)Core_drive_reset, METH_O, "the drive at rest, reading q"},
+    {"drive_apply", (PyCFunction)Core_drive_apply, METH_O, "SimBackend.apply"},
+    {"drive_latch", (PyCFunction)Core_drive_latch, METH_VARARGS, "SimBackend.apply_codes"},
+    {"drive_latched", (PyCFunction)Core_drive_latched, METH_NOARGS, "SimBackend.latched"},
+    {"drive_torque_off", (PyCFunction)Core_drive_torque_off, METH_NOARGS, "SimBackend.torque_off"},
+    {"drive_clear_history", (PyCFunction)Core_drive_clear_history, METH_NOARGS, "nothing in flight"},
+    {"drive_timed_out", (PyCFunction)Core_drive_timed_out, METH_NOARGS, "SimBackend.timed_out"},
+    {"drive_readings", (PyCFunction)Core_drive_readings, METH_NOARGS, "(q, qd, effort, saturated)"},
+    {"drive_hold", (PyCFunction)Core_drive_hold, METH_VARARGS, "SimBackend.advance, handing over"},
+    {"drive_period", (PyCFunction)Core_drive_period, METH_VARARGS, "SimBackend.advance"},
     {nullptr, nullptr, 0, nullptr}};
 
 PyGetSetDef Core_getset[] = {
@@ -824,10 +1137,6 @@ PyTypeObject CoreType = {PyVarObject_HEAD_INIT(nullptr, 0)};
 
 // ---- the drive chain's per-period arithmetic (par4_sim.drives), for SimBackend's compiled path ----
 
-// Python's round(x) of a float, as the float Python then computes with: round-half-even (nearbyint
-// in the default rounding mode), and an int, which has no sign of zero; + 0.0 turns nearbyint's
-// -0.0 (of -0.3, say) into that 0.0 (the bags compare bytes).
-inline double pyround(double x) { return std::nearbyint(x) + 0.0; }
 
 // sense(bitgen capsule, q_true, q_before_last, q_old, std, dropout, step, h) -> (q, qd) as lists:
 // SimBackend._sense's readings, drawing from the same numpy Generator (its BitGenerator's capsule,
@@ -840,16 +1149,10 @@ PyObject* drive_sense(PyObject*, PyObject* args) {
   if (!PyArg_ParseTuple(args, "OOOOdddd", &cap, &qt_o, &qp_o, &qo_o, &std_, &p, &step, &h)) return nullptr;
   auto* bg = static_cast<bitgen_t*>(PyCapsule_GetPointer(cap, "BitGenerator"));
   if (!bg) return nullptr;
-  double qt[4], qp[4], qo[4], noise[4], draw[4], q[4], qd[4];
+  double qt[4], qp[4], qo[4], q[4], qd[4];
   if (!read4(qt_o, qt, "q_true") || !read4(qp_o, qp, "q_before_last") || !read4(qo_o, qo, "q_old"))
     return nullptr;
-  for (int i = 0; i < 4; ++i) noise[i] = random_standard_normal(bg);
-  for (int i = 0; i < 4; ++i) draw[i] = bg->next_double(bg->state);
-  for (int i = 0; i < 4; ++i) {
-    const bool dropped = draw[i] < p;
-    q[i] = dropped ? qo[i] : pyround((qt[i] + std_ * noise[i]) / step) * step;
-    qd[i] = dropped ? 0.0 : (pyround(qt[i] / step) - pyround(qp[i] / step)) * step / h;
-  }
+  sense4(bg, qt, qp, qo, std_, p, step, h, q, qd);
   return Py_BuildValue("(NN)", list_of(q, 4), list_of(qd, 4));
 }
 
@@ -861,22 +1164,19 @@ PyObject* drive_condition(PyObject*, PyObject* args) {
   double fs, step, tpv, lo, hi;
   if (!PyArg_ParseTuple(args, "OLddddd", &tau_o, &half, &fs, &step, &tpv, &lo, &hi)) return nullptr;
   double t[4], out[4];
+  bool cl[4];
   if (!read4(tau_o, t, "tau")) return nullptr;
-  PyObject* clipped = PyList_New(4);
-  if (!clipped) return nullptr;
   for (int i = 0; i < 4; ++i) {
     if (!std::isfinite(t[i])) {  // validate_command's job; never a code from a NaN
-      Py_DECREF(clipped);
       PyErr_SetString(PyExc_ValueError, "torque command is not finite");
       return nullptr;
     }
-    // min(max(round(min(max(t / tpv, -fs), fs) / step), -half), half - 1), as Python evaluates it
-    const double v = pymin(pymax(t[i] / tpv, -fs), fs);
-    double c = pyround(v / step);
-    if (c < (double)-half) c = (double)-half;
-    if (c > (double)(half - 1)) c = (double)(half - 1);
-    out[i] = c * step * tpv;
-    PyObject* b = (t[i] < lo || t[i] > hi) ? Py_True : Py_False;
+  }
+  condition4(Dac{half, fs, step, tpv, lo, hi}, t, out, cl);
+  PyObject* clipped = PyList_New(4);
+  if (!clipped) return nullptr;
+  for (int i = 0; i < 4; ++i) {
+    PyObject* b = cl[i] ? Py_True : Py_False;
     Py_INCREF(b);
     PyList_SET_ITEM(clipped, i, b);
   }
@@ -896,6 +1196,7 @@ PyModuleDef module_def = {PyModuleDef_HEAD_INIT, "_plant_core",
 }  // namespace
 
 PyMODINIT_FUNC PyInit__plant_core() {
+  import_array();  // numpy's C API: the drive's readings as arrays
   CoreType.tp_name = "par4_sim._plant_core.Core";
   CoreType.tp_basicsize = sizeof(PyCore);
   CoreType.tp_flags = Py_TPFLAGS_DEFAULT;
@@ -915,5 +1216,6 @@ PyMODINIT_FUNC PyInit__plant_core() {
     return nullptr;
   }
   PyModule_AddStringConstant(m, "PINOCCHIO_VERSION", PINOCCHIO_VERSION);
+  PyModule_AddIntConstant(m, "DRIVE_STATE", 1);  // Core holds SimBackend's drive state (drive_*)
   return m;
 }
