@@ -877,6 +877,19 @@ PyObject* Core_get_calls(PyCore* self, void*) {
 
 // ---- SimBackend's drive chain on the compiled path: its state lives here (par4_sim.drives) ----
 
+// A torque command's four doubles, refused unless finite (validate_command's job; never a code
+// from a NaN).
+bool read_command(PyObject* obj, double t[4]) {
+  if (!read4(obj, t, "tau")) return false;
+  for (int i = 0; i < 4; ++i) {
+    if (!std::isfinite(t[i])) {
+      PyErr_SetString(PyExc_ValueError, "torque command is not finite");
+      return false;
+    }
+  }
+  return true;
+}
+
 PyObject* f64_array(const double* v) {
   npy_intp n = 4;
   PyObject* a = PyArray_SimpleNew(1, &n, NPY_FLOAT64);
@@ -963,13 +976,7 @@ PyObject* Core_drive_reset(PyCore* self, PyObject* arg) {
 PyObject* Core_drive_apply(PyCore* self, PyObject* arg) {
   Drive& d = self->core->drive;
   double t[4];
-  if (!read4(arg, t, "tau")) return nullptr;
-  for (int i = 0; i < 4; ++i) {
-    if (!std::isfinite(t[i])) {  // validate_command's job; never a code from a NaN
-      PyErr_SetString(PyExc_ValueError, "torque command is not finite");
-      return nullptr;
-    }
-  }
+  if (!read_command(arg, t)) return nullptr;
   condition4(d.dac, t, d.cmd, d.clipped);
   d.has_cmd = true, d.stale = 0;
   Py_RETURN_NONE;
@@ -1165,13 +1172,7 @@ PyObject* drive_condition(PyObject*, PyObject* args) {
   if (!PyArg_ParseTuple(args, "OLddddd", &tau_o, &half, &fs, &step, &tpv, &lo, &hi)) return nullptr;
   double t[4], out[4];
   bool cl[4];
-  if (!read4(tau_o, t, "tau")) return nullptr;
-  for (int i = 0; i < 4; ++i) {
-    if (!std::isfinite(t[i])) {  // validate_command's job; never a code from a NaN
-      PyErr_SetString(PyExc_ValueError, "torque command is not finite");
-      return nullptr;
-    }
-  }
+  if (!read_command(tau_o, t)) return nullptr;
   condition4(Dac{half, fs, step, tpv, lo, hi}, t, out, cl);
   PyObject* clipped = PyList_New(4);
   if (!clipped) return nullptr;
