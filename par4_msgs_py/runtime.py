@@ -147,7 +147,7 @@ class PolledSimClock:
 
     def follow(self, feed: ClockFeed) -> None:
         """Read the process's feed (share_sim_clock) instead of a reader of its own: Fast DDS put
-        every /clock sample into the helper's reader too, 8 us a lockstep period."""
+        every /clock sample into the helper's reader too, within the publishing call."""
         self._feed = feed
         if self._helper is not None:
             self._helper.destroy_node()
@@ -234,8 +234,8 @@ def share_sim_clock(nodes: Sequence[Node]) -> Subscription | Node | None:
     topic = sources[0][0].resolve_topic_name(t.relative)
     # The process's own clock source (the plant in lockstep, composed with the loop): its samples
     # go to the feed as it publishes them, and no reader takes them back through Fast DDS and the
-    # executor (23 us a period). A /clock from anywhere else is then not followed: in lockstep the
-    # plant is the graph's one clock.
+    # executor (two deliveries and a callback, about 40 us a period: README, Benchmarks). A /clock
+    # from anywhere else is then not followed: in lockstep the plant is the graph's one clock.
     local = next((n for n in nodes if getattr(n, "clock_listeners", None) is not None
                   and getattr(n, "clock_topic", None) == topic), None)
     if local is not None:

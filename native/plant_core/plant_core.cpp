@@ -17,8 +17,8 @@
 #include <array>
 #include <cmath>
 #include <cstdint>
-#include <deque>
 #include <cstring>
+#include <deque>
 #include <exception>
 #include <string>
 #include <vector>
