@@ -42,7 +42,7 @@ def main() -> int:
     ref.use_compiled(ctrl.backend == "compiled")
     pack_cmd, pack_state = RawPacker(COMMAND_LAYOUT), RawPacker(CONTROLLER_STATE_LAYOUT)
     rows = pack_state.values()
-    out = rows[3:]
+    out, in_place = rows[3:], ctrl.backend == "compiled"
     rng = np.random.default_rng(0)
 
     def work(k: int) -> None:
@@ -51,6 +51,8 @@ def main() -> int:
         res = ctrl.update(a, b, c, q_m, qd_m, None, out)
         pack_cmd(res.tau)
         rows[1], rows[2] = a, q_m
+        if not in_place:  # the Python law's own arrays, copied as the node copies them
+            rows[3:] = (res.e, res.e_s, res.E, res.E_dot, res.N_hat, res.u, res.tau)
         pack_state.payload()
 
     def spin(seconds: float) -> None:

@@ -149,6 +149,7 @@ class PolledSimClock:
         """Read the process's feed (share_sim_clock) instead of a reader of its own: Fast DDS put
         every /clock sample into the helper's reader too, within the publishing call."""
         self._feed = feed
+        self._sub = None  # destroyed with its helper
         if self._helper is not None:
             self._helper.destroy_node()
             self._helper = None

@@ -339,20 +339,22 @@ class SimBackend(DriveBackend):
             raise ValueError(f"cannot start at pose {pose.tolist()}: {ik.reason[0]}")
         self.integrator.reset(ik.q[0], pose_hint=pose)
         self._rng = np.random.default_rng(self.seed)
-        self._bitgen = self._rng.bit_generator.capsule  # the compiled _sense draws from the same stream
-        self._cmd: np.ndarray | None = None  # conditioned command, None = torque off
-        self._clipped = np.zeros(N_ACT, dtype=bool)  # of _cmd
-        self._stale = 0  # advance() calls since the last apply()
-        # (output torque, clipped) of the previous periods, newest last
-        self._history: deque[tuple[np.ndarray, np.ndarray]] = deque(
-            maxlen=MAX_DELAY_STEPS + self.drive.transport_delay_steps)
-        self._effort = np.zeros(N_ACT)
-        self._saturated = np.zeros(N_ACT, dtype=bool)
+        self._bitgen = self._rng.bit_generator.capsule  # the compiled path draws from the same stream
         self._t, self._tick = 0.0, 0
-        self._q_read = self._quantise(ik.q[0])
-        self._qd_read = np.zeros(N_ACT)
-        if self._drive is not None:  # the compiled path's own copy of the above
-            self._drive.drive_reset(self._q_read)
+        q_read = self._quantise(ik.q[0])
+        if self._drive is not None:  # the compiled path keeps the drive's state below in the core
+            self._drive.drive_reset(q_read)
+        else:
+            self._cmd: np.ndarray | None = None  # conditioned command, None = torque off
+            self._clipped = np.zeros(N_ACT, dtype=bool)  # of _cmd
+            self._stale = 0  # advance() calls since the last apply()
+            # (output torque, clipped) of the previous periods, newest last
+            self._history: deque[tuple[np.ndarray, np.ndarray]] = deque(
+                maxlen=MAX_DELAY_STEPS + self.drive.transport_delay_steps)
+            self._effort = np.zeros(N_ACT)
+            self._saturated = np.zeros(N_ACT, dtype=bool)
+            self._q_read = q_read
+            self._qd_read = np.zeros(N_ACT)
         self._pose = self.model.configure(ik.q[0])
         self._held = self.drive.start_held and not self._brake
         self._release_hold = False

@@ -118,12 +118,12 @@ class Integrator:
         m, h = self.model, self.h
         tau = np.asarray(tau_joint, dtype=float).reshape(N_ACT)
         w = None if wrench is None else np.asarray(wrench, dtype=float).reshape(4)
-        q, qd = self._q, self._qd
-        if m.configured_q != q:  # someone used the model elsewhere (mass_matrix...): back on our branch
-            m.configure(np.array(q), pose_hint=self._pose)
         if self._core is not None:  # the core reads the arrays' four doubles itself
             self._advance_compiled(tau, n_steps, w)
             return
+        q, qd = self._q, self._qd
+        if m.configured_q != q:  # someone used the model elsewhere (mass_matrix...): back on our branch
+            m.configure(np.array(q), pose_hint=self._pose)
         tau = tau.tolist()
         w = None if w is None else w.tolist()
         pose0 = m.pose
