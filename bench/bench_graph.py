@@ -36,10 +36,8 @@ sys.path.insert(0, str(REPO))
 os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
-from par4_control.controllers import Controller, Gains  # noqa: E402
-from par4_control.reference import JointReference  # noqa: E402
-from par4_msgs_py.cdr import RawPacker  # noqa: E402
-from par4_msgs_py.wiring import COMMAND_LAYOUT, CONTROLLER_STATE_LAYOUT, TOPICS  # noqa: E402
+from bench.tick_work import node_tick  # noqa: E402
+from par4_msgs_py.wiring import TOPICS  # noqa: E402
 
 
 def controller_compute(backend: str, n: int = 20000, paced: int = 2000) -> float:
@@ -47,38 +45,24 @@ def controller_compute(backend: str, n: int = 20000, paced: int = 2000) -> float
     the same code on a core that idled a period in between (caches, the hypervisor's halted vCPU)
     is what the graph's /diagnostics figure measures, so the ratio of the two is printed too.
     Returns the paced p99 (us)."""
-    ctrl = Controller(Gains.configured(), backend=backend)
-    t = np.arange(8001) * 0.005
-    q = 0.1 * np.sin(np.outer(t, np.ones(4)))
-    ref = JointReference(0.0, t, q, q, q)
-    ref.use_compiled(ctrl.backend == "compiled")
-    rng = np.random.default_rng(0)
-    pack_cmd, pack_state = RawPacker(COMMAND_LAYOUT), RawPacker(CONTROLLER_STATE_LAYOUT)  # as the node packs
-    rows = pack_state.values()  # as the node: the law writes rows 3-9 in the message's bytes
-    out, in_place = rows[3:], ctrl.backend == "compiled"
+    ctrl, work = node_tick(backend)
 
     def ticks(count: int, sleep: float) -> np.ndarray:
         times = []
         for k in range(count):
-            q_m, qd_m = rng.normal(size=4) * 1e-3, rng.normal(size=4) * 1e-3
             if sleep:
                 time.sleep(sleep)
             t0 = time.perf_counter()
-            a, b, c = ref.sample((k % 8000) * 0.005)
-            res = ctrl.update(a, b, c, q_m, qd_m, None, out)
-            pack_cmd(res.tau)
-            rows[1], rows[2] = a, q_m
-            if not in_place:  # the Python law's own arrays, copied as the node copies them
-                rows[3:] = (res.e, res.e_s, res.E, res.E_dot, res.N_hat, res.u, res.tau)
-            pack_state.payload()
+            work(k)
             times.append(time.perf_counter() - t0)
         return np.array(times[100:]) * 1e6
 
     warm, cold = ticks(n, 0.0), ticks(paced, 0.005)
     w50, w99, c50, c99 = (np.percentile(x, p) for x in (warm, cold) for p in (50, 99))
-    print(f"controller compute per tick ({ctrl.backend}; SPD-TDE, reference lookup + law + 2 messages "
-          f"packed): p50 {w50:.1f} us, p99 {w99:.1f} us back to back (target p99 < 100 us); paced at 200 Hz "
-          f"p50 {c50:.1f} us, p99 {c99:.1f} us = {c50 / w50:.1f}x / {c99 / w99:.1f}x (same run)", flush=True)
+    print(f"controller compute per tick ({ctrl.backend}; SPD-TDE, the node's steady tick: reference lookup, "
+          f"limits, law, 2 messages packed): p50 {w50:.1f} us, p99 {w99:.1f} us back to back (target p99 < 100 us); "
+          f"paced at 200 Hz p50 {c50:.1f} us, p99 {c99:.1f} us = {c50 / w50:.1f}x / {c99 / w99:.1f}x (same run)",
+          flush=True)
     return c99
 
 

@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
-"""The controller's tick work (reference sample, compiled law, both messages packed, as the node
-does it) after different waits between ticks, in one run: what a core that idled costs it.
+"""The controller's tick work (the node's steady tick: bench/tick_work.py) after different waits
+between ticks, in one run: what a core that idled costs it.
 Prints figures, asserts nothing.
 
     .venv/bin/python bench/bench_paced_tick.py [--ticks 600]
@@ -25,35 +25,14 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from par4_control.controllers import Controller, Gains  # noqa: E402
-from par4_control.reference import JointReference  # noqa: E402
-from par4_msgs_py.cdr import RawPacker  # noqa: E402
-from par4_msgs_py.wiring import COMMAND_LAYOUT, CONTROLLER_STATE_LAYOUT  # noqa: E402
+from bench.tick_work import node_tick  # noqa: E402
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ticks", type=int, default=600)
     args = ap.parse_args()
-    ctrl = Controller(Gains.configured())
-    t = np.arange(8001) * 0.005
-    q = 0.1 * np.sin(np.outer(t, np.ones(4)))
-    ref = JointReference(0.0, t, q, q, q)
-    ref.use_compiled(ctrl.backend == "compiled")
-    pack_cmd, pack_state = RawPacker(COMMAND_LAYOUT), RawPacker(CONTROLLER_STATE_LAYOUT)
-    rows = pack_state.values()
-    out, in_place = rows[3:], ctrl.backend == "compiled"
-    rng = np.random.default_rng(0)
-
-    def work(k: int) -> None:
-        q_m, qd_m = rng.normal(size=4) * 1e-3, rng.normal(size=4) * 1e-3
-        a, b, c = ref.sample((k % 8000) * 0.005)
-        res = ctrl.update(a, b, c, q_m, qd_m, None, out)
-        pack_cmd(res.tau)
-        rows[1], rows[2] = a, q_m
-        if not in_place:  # the Python law's own arrays, copied as the node copies them
-            rows[3:] = (res.e, res.e_s, res.E, res.E_dot, res.N_hat, res.u, res.tau)
-        pack_state.payload()
+    ctrl, work = node_tick()
 
     def spin(seconds: float) -> None:
         end = time.perf_counter() + seconds

@@ -20,7 +20,7 @@ except ImportError as _exc:  # not built (a colcon build), or built for another 
 BACKENDS = ("auto", "python", "compiled")
 # What the Python calls in the module: a build older than its sources is not used. OUTPUT_ORDER:
 # the rows Core.update writes, controllers.Output's fields (the controller state's rows 3-9).
-_API = ("Core", "sample", "gather", "OUTPUT_ORDER")
+_API = ("Core", "Core.tick", "sample", "gather", "OUTPUT_ORDER")
 
 
 def available() -> tuple[bool, str]:
@@ -35,10 +35,18 @@ def why_unusable(module, name: str, api: tuple[str, ...], import_error: str) -> 
     copied, or after a colcon build that does not rebuild it). Shared with par4_sim.model."""
     if module is None:
         return f"{name} not importable ({import_error}); run `make setup`"
-    missing = [f for f in api if not hasattr(module, f)]
+    missing = [f for f in api if not _has(module, f)]
     if missing:
         return f"{name} is older than its sources (no {', '.join(missing)}); run `make setup`"
     return ""
+
+
+def _has(obj, dotted: str) -> bool:
+    for name in dotted.split("."):
+        if not hasattr(obj, name):
+            return False
+        obj = getattr(obj, name)
+    return True
 
 
 def resolve(requested: str) -> tuple[str, str]:

@@ -308,6 +308,16 @@ class Controller:
         self._tau_hist.append(np.array(tau, dtype=float))
         self._seeded = True
 
+    def tick(self, plan, desired, q_min, q_max, q, qd, effort, holding, hold: int, head: tuple, rows, cmd) -> bool:
+        """The compiled backend's whole steady tick of the controller node in one call
+        (_control_core's Core.tick: the plan sampled or given in `desired`, held at the joint
+        limits, the holding torque recorded, `update` with applied = effort, both messages' values
+        written). Returns whether the sample was held at a limit. ControllerNode.python_tick is its
+        reference."""
+        if self._core is None:
+            raise RuntimeError("Controller.tick needs the compiled backend")
+        return self._core.tick(plan, desired, q_min, q_max, q, qd, effort, holding, hold, head, rows, cmd)
+
     def hold(self) -> None:
         """A tick with zero torque (stale input): the TDE's past is no longer contiguous, drop it.
         It re-enters from what the drives report, never from torque it remembers commanding."""

@@ -39,6 +39,16 @@ class JointReference:
                 self._arrays = arrays
 
     @property
+    def compiled(self) -> bool:
+        """Whether plan_at can be used (the compiled core samples this plan)."""
+        return self._arrays is not None
+
+    def plan_at(self, now: float) -> tuple:
+        """What the compiled core samples at node time `now` (Core.tick's plan): sample's
+        arguments. Only where `compiled`."""
+        return (*self._arrays, now - self.t0, ON_GRID)
+
+    @property
     def start(self) -> float:
         """Time of the plan's first sample (the lead-in's start, or the path's without one)."""
         return self.t0 + self._times[0]

@@ -54,10 +54,14 @@ def test_backend_choice(monkeypatch: pytest.MonkeyPatch) -> None:
     # A stale build (without a function this code calls) is not used either.
     monkeypatch.setattr(compiled, "core", type("Stale", (), {"Core": object}))
     backend, info = compiled.resolve("auto")
-    assert backend == "python" and "older than its sources (no sample, gather, OUTPUT_ORDER)" in info
+    assert backend == "python" and "older than its sources (no Core.tick, sample, gather, OUTPUT_ORDER)" in info
     # One from before Output took the controller state's row order: it would swap the fields.
     monkeypatch.setattr(compiled, "core", type("Stale", (), {"Core": object, "sample": None, "gather": None}))
-    assert "older than its sources (no OUTPUT_ORDER)" in compiled.resolve("auto")[1]
+    assert "older than its sources (no Core.tick, OUTPUT_ORDER)" in compiled.resolve("auto")[1]
+    # One from before the node's tick was one call (Core.tick).
+    monkeypatch.setattr(compiled, "core", type("Stale", (), {"Core": object, "sample": None, "gather": None,
+                                                             "OUTPUT_ORDER": ""}))
+    assert "older than its sources (no Core.tick)" in compiled.resolve("auto")[1]
 
 
 def _ticks(backend: str, seed: int, steps: int = 4000) -> bytes:
@@ -175,3 +179,90 @@ def test_joint_state_reading_is_the_same_and_says_what_is_not_finite() -> None:
         fast.checked(raw[:40])
     with pytest.raises(ValueError, match="past the end"):
         compiled.core.gather(raw, (len(raw) - 8,), np.empty((1, 4)))
+
+
+def _node_ticks(backend: str, seed: int, steps: int = 1500) -> tuple[list[bytes], dict, list[float] | None]:
+    """ControllerNode.tick through a hostile run, on the node's real packers, law and plan: a plan
+    partly beyond the joint limits (and at a signed zero on one), ticks on and off its grid, before
+    its start and after its end, efforts with zeros and signed zeros, live gain changes mid-blend,
+    drives turned off and on again (the re-entry's blend and seed), states gone stale. Every
+    message published, in order, as bytes; the counts; the last holding torque."""
+    import threading
+    import types
+    from collections import deque
+
+    from par4_control.nodes.controller_node import ControllerNode
+    from par4_msgs_py.wiring import COMMAND_LAYOUT
+
+    rng = np.random.default_rng(seed)
+    sent: list[bytes] = []
+    pub = types.SimpleNamespace(publish=sent.append)
+    q_min, q_max = np.array([-0.5, -0.5, -0.5, 0.0]), np.array([0.5, 0.5, 0.5, 0.6])
+    n = 400
+    t = np.arange(n) * 0.005 - 0.2
+    q = np.cumsum(rng.normal(size=(n, 4)) * 0.03, axis=0)
+    q[::37, 3] = -0.0
+    plan = JointReference(1.0, t, q, rng.normal(size=(n, 4)), rng.normal(size=(n, 4)))
+    node = ControllerNode.__new__(ControllerNode)
+    pack_cmd, pack_state = RawPacker(COMMAND_LAYOUT), RawPacker(CONTROLLER_STATE_LAYOUT)
+    rows = pack_state.values()
+    node.__dict__.update(
+        last_wall=None, periods=deque(), last_tick=-np.inf, _staged=None, _staged_lock=threading.Lock(),
+        params={"state_timeout": 0.02, "reference_timeout": 0.5, "auto_enable": False, "reentry_time": 0.1},
+        ref_offset=0.0, active_ticks=0, _enable_future=None, _retry_enable=False, drive_enabled=None,
+        disabled_at=None, _reenter=False, _ramp_at_start=False, reentry=None, q_min=q_min, q_max=q_max,
+        _limits=list(zip(q_min.tolist(), q_max.tolist(), strict=True)), holding_tau=None,
+        counts={k: 0 for k in ("ticks", "stale_state", "stale_reference", "drive_disabled", "reference_clamped",
+                               "reentries", "deadline_miss")},
+        compute_us=deque(), compute_cpu_us=deque(), lockstep=True, sample_time=0.005, log_due=lambda key: False,
+        ctrl=Controller(GAINS, blend_ticks=5, applied_tolerance=0.01, backend=backend), compiled=backend == "compiled",
+        pack_cmd=pack_cmd, pack_state=pack_state, rows=rows, out=rows[3:], cmd_values=pack_cmd.values(),
+        desired=np.zeros((3, 4)), _holding=np.zeros(4), tick_index=0, cmd_pub=pub, state_pub=pub,
+        trace=types.SimpleNamespace(event=lambda *a: None), _tick_done=threading.Event(), reference=plan)
+    now = 0.7
+    for _ in range(steps):
+        r = rng.random()
+        now += 0.005 if r < 0.8 else rng.uniform(0.0001, 0.03)  # off the grid; a gap makes the state stale
+        node.now = lambda now=now: now
+        if r > 0.995:
+            node.on_drive_enabled(types.SimpleNamespace(data=node.drive_enabled is False))
+        if rng.random() < 0.01:
+            node._staged = (GAINS.with_changes(controller_type=str(rng.choice(["pd", "spd", "spd_tde"])),
+                                               delay_steps=int(rng.integers(1, 8))), int(rng.integers(0, 6)))
+        effort = rng.normal(size=4) * 5
+        effort[rng.random(4) < 0.2] = 0.0
+        effort[rng.random(4) < 0.05] = -0.0
+        node.state = (now - (0.03 if rng.random() < 0.02 else 0.0), rng.normal(size=4) * 0.3,
+                      rng.normal(size=4), effort)
+        node.tick(now)
+    return sent, node.counts, None if node.holding_tau is None else node.holding_tau.tolist()
+
+
+@needs_core
+@pytest.mark.parametrize("seed", range(3))
+def test_the_nodes_compiled_tick_publishes_the_python_ticks_bytes(seed: int) -> None:
+    """ControllerNode.fused_tick (one Core.tick call) against python_tick, its reference: the
+    same commands and controller states to the byte, the same counts and holding torque."""
+    fused, python = _node_ticks("compiled", seed), _node_ticks("python", seed)
+    assert len(fused[0]) == len(python[0]) and fused[0] == python[0]
+    assert fused[1:] == python[1:]
+    counts = python[1]
+    assert min(counts[k] for k in ("stale_state", "drive_disabled", "reference_clamped", "reentries")) > 0, counts
+
+
+@needs_core
+def test_the_compiled_tick_refuses_bad_buffers() -> None:
+    ctrl = Controller(GAINS, backend="compiled")
+    z = np.zeros(4)
+    args = [None, np.zeros((3, 4)), z - 1, z + 1, z, z, z, np.zeros(4), 1, (0.0, 0, 2), np.zeros((10, 4)), np.zeros(4)]
+    assert ctrl.tick(*args) is False
+    for at, bad, match in ((1, np.zeros((2, 4)), "desired"), (10, np.zeros((9, 4)), "rows"), (11, np.zeros(3), "cmd"),
+                           (7, np.zeros(4).astype(np.float32), "holding"), (2, np.zeros(5), "q_min")):
+        with pytest.raises(ValueError, match=match):
+            ctrl.tick(*args[:at], bad, *args[at + 1:])
+    with pytest.raises(ValueError, match="NaN"):
+        ctrl.tick((np.zeros(2), np.zeros((2, 4)), np.zeros((2, 4)), np.zeros((2, 4)), np.nan, 1e-6), *args[1:])
+    with pytest.raises(TypeError, match="head"):
+        ctrl.tick(*args[:9], (0.0, 1), *args[10:])
+    with pytest.raises(RuntimeError, match="compiled"):
+        Controller(GAINS, backend="python").tick(*args)

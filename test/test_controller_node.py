@@ -344,7 +344,8 @@ def test_a_zero_torque_tick_that_overruns_its_period_is_a_deadline_miss():
 def test_a_reference_beyond_the_joint_limits_is_held_at_them_and_the_holding_torque_kept():
     """The tick's limit check and its record of what held each joint, on four floats: a q_d
     beyond a limit reaches the law at the limit with zero rate and acceleration (counted), one
-    inside reaches it as it is; a joint whose effort reads 0 keeps the torque last known."""
+    inside reaches it as it is; a joint whose effort reads 0 keeps the torque last known. (The
+    Python tick; the compiled one gives its bytes: test_control_core.)"""
     import threading
     import types
     from collections import deque
@@ -359,7 +360,7 @@ def test_a_reference_beyond_the_joint_limits_is_held_at_them_and_the_holding_tor
         params={"state_timeout": 1.0, "reference_timeout": 0.0, "auto_enable": False, "reentry_time": 0.5},
         ref_offset=0.0, active_ticks=0, _enable_future=None, _retry_enable=False, drive_enabled=True,
         _reenter=False, _ramp_at_start=False, reentry=None, q_min=q_min, q_max=q_max,
-        _limits=list(zip(q_min.tolist(), q_max.tolist(), strict=True)), holding_tau=None, out=None,
+        _limits=list(zip(q_min.tolist(), q_max.tolist(), strict=True)), holding_tau=None, out=None, compiled=False,
         counts={"reference_clamped": 0, "deadline_miss": 0}, compute_us=deque(), compute_cpu_us=deque(),
         lockstep=True, sample_time=0.005, log_due=lambda key: False,
         ctrl=types.SimpleNamespace(update=lambda *a: seen.append(a) or types.SimpleNamespace(tau=np.zeros(4)),

@@ -1,5 +1,6 @@
 // par4_control._control_core: the controller's tick (par4_control.controllers.Controller.update,
-// JointReference.sample, the joint state's doubles) in C.
+// JointReference.sample, the joint state's doubles, and the node's whole steady tick, Core.tick:
+// ControllerNode.python_tick) in C.
 //
 // A line-by-line transcription of the Python reference: the same IEEE operations in the same order
 // (no -ffast-math, no FMA contraction), numpy's elementwise rules (np.where, np.maximum/minimum,
@@ -278,6 +279,38 @@ static PyObject* Core_seed(Core* c, PyObject* arg) {
   Py_RETURN_NONE;
 }
 
+// Controller.update's step: the history, the law (blended during a gain change), the saturation.
+// `applied` NULL: the controller's own previous command stands in.
+static void core_step(Core* c, const double* q_d, const double* qd_d, const double* qdd_d, const double* q,
+                      const double* qd, double* applied, Out* o) {
+  hist_append(&c->q_hist, q);
+  if (c->seeded) {
+    c->seeded = 0;
+  } else if (applied != NULL) {
+    if (c->has_pending)  // the drive applied our command, to its resolution: take the command
+      for (int i = 0; i < N; ++i)
+        if (fabs(applied[i] - c->pending[i]) <= c->tolerance) applied[i] = c->pending[i];
+    hist_append(&c->tau_hist, applied);
+  } else if (c->has_pending) {
+    hist_append(&c->tau_hist, c->pending);
+  }
+  law(c, &c->cur, q_d, qd_d, qdd_d, q, qd, o);
+  if (c->blend_left > 0 && c->has_prev) {
+    Out old;
+    law(c, &c->prev, q_d, qd_d, qdd_d, q, qd, &old);
+    double w = 1.0 - (double)c->blend_left / (double)(c->blend_ticks + 1);
+    for (int i = 0; i < N; ++i) o->tau[i] = (1.0 - w) * old.tau[i] + w * o->tau[i];
+    c->blend_left -= 1;
+  }
+  for (int i = 0; i < N; ++i) {
+    double x = isfinite(o->tau[i]) ? o->tau[i] : 0.0;
+    x = x >= c->cur.neg_limit[i] ? x : c->cur.neg_limit[i];  // np.maximum (no NaN left)
+    o->tau[i] = x <= c->cur.limit[i] ? x : c->cur.limit[i];   // np.minimum
+  }
+  memcpy(c->pending, o->tau, sizeof o->tau);
+  c->has_pending = 1;
+}
+
 // Controller.update: update(q_d, qd_d, qdd_d, q, qd, applied or None, out) writes tau, e, e_s, E,
 // E_dot, N_hat, u (Output's fields; 7 x 4 float64, C order) into `out`.
 static PyObject* Core_update(Core* c, PyObject* const* args, Py_ssize_t nargs) {
@@ -293,42 +326,118 @@ static PyObject* Core_update(Core* c, PyObject* const* args, Py_ssize_t nargs) {
   if (has_applied && read_doubles(args[5], applied, N, "applied")) return NULL;
   Py_buffer view;
   if (writable_doubles(args[6], &view, 7 * N, "out") < 0) return NULL;
-
-  hist_append(&c->q_hist, q);
-  if (c->seeded) {
-    c->seeded = 0;
-  } else if (has_applied) {
-    if (c->has_pending)  // the drive applied our command, to its resolution: take the command
-      for (int i = 0; i < N; ++i)
-        if (fabs(applied[i] - c->pending[i]) <= c->tolerance) applied[i] = c->pending[i];
-    hist_append(&c->tau_hist, applied);
-  } else if (c->has_pending) {
-    hist_append(&c->tau_hist, c->pending);
-  }
   Out o;
-  law(c, &c->cur, q_d, qd_d, qdd_d, q, qd, &o);
-  if (c->blend_left > 0 && c->has_prev) {
-    Out old;
-    law(c, &c->prev, q_d, qd_d, qdd_d, q, qd, &old);
-    double w = 1.0 - (double)c->blend_left / (double)(c->blend_ticks + 1);
-    for (int i = 0; i < N; ++i) o.tau[i] = (1.0 - w) * old.tau[i] + w * o.tau[i];
-    c->blend_left -= 1;
-  }
-  for (int i = 0; i < N; ++i) {
-    double x = isfinite(o.tau[i]) ? o.tau[i] : 0.0;
-    x = x >= c->cur.neg_limit[i] ? x : c->cur.neg_limit[i];  // np.maximum (no NaN left)
-    o.tau[i] = x <= c->cur.limit[i] ? x : c->cur.limit[i];   // np.minimum
-  }
-  memcpy(c->pending, o.tau, sizeof o.tau);
-  c->has_pending = 1;
+  core_step(c, q_d, qd_d, qdd_d, q, qd, has_applied ? applied : NULL, &o);
   memcpy(view.buf, &o, sizeof o);
   PyBuffer_Release(&view);
   Py_RETURN_NONE;
 }
 
+static void sample_rows(const double* t, Py_ssize_t n, const double* const a[3], double rel, double on_grid,
+                        double* out);
+
+// The node's steady tick in one call (ControllerNode.tick's compiled path; its Python path is the
+// reference, test/test_control_core.py holds the two to the byte):
+//   tick(plan, desired, q_min, q_max, q, qd, effort, holding, hold_mode, head, rows, cmd) -> clamped
+// plan: (t, q, qd, qdd, rel, on_grid) to sample `desired` (3 x 4: q_d, qd_d, qdd_d) at rel, or None
+//   when `desired` already holds the sample (a re-entry's blend);
+// the sample is held at [q_min, q_max] as the node does (np.clip; rate and acceleration 0 where
+//   outside); returns whether it was;
+// holding (4, writable), hold_mode: 0 = drives off, keep it; 1 = record it, nothing known before
+//   (0 stands in); 2 = record it: the effort where non-zero, the previous holding torque elsewhere;
+// head: (now, tick index, controller code); rows (10 x 4, the controller state's values): head and
+//   0.0, q_d, q, then update's seven rows (e .. tau) with applied = effort; cmd (4): tau.
+static PyObject* Core_tick(Core* c, PyObject* const* args, Py_ssize_t nargs) {
+  if (nargs != 12 || !PyTuple_Check(args[9]) || PyTuple_GET_SIZE(args[9]) != 3) {
+    PyErr_SetString(PyExc_TypeError,
+                    "tick(plan, desired, q_min, q_max, q, qd, effort, holding, hold_mode, head: (now, index, code), "
+                    "rows, cmd)");
+    return NULL;
+  }
+  double q_min[N], q_max[N], q[N], qd[N], effort[N], head[3];
+  if (read_doubles(args[2], q_min, N, "q_min") || read_doubles(args[3], q_max, N, "q_max") ||
+      read_doubles(args[4], q, N, "q") || read_doubles(args[5], qd, N, "qd") || read_doubles(args[6], effort, N, "effort"))
+    return NULL;
+  long hold_mode = PyLong_AsLong(args[8]);
+  if (hold_mode == -1 && PyErr_Occurred()) return NULL;
+  for (int i = 0; i < 3; ++i) {
+    head[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(args[9], i));
+    if (head[i] == -1.0 && PyErr_Occurred()) return NULL;
+  }
+  Py_buffer bd, bh, br, bc, bp[4];
+  int got = 0;
+  PyObject* result = NULL;
+  if (writable_doubles(args[1], &bd, 3 * N, "desired") < 0) return NULL;
+  if (writable_doubles(args[7], &bh, N, "holding") < 0) goto release_d;
+  if (writable_doubles(args[10], &br, 10 * N, "rows") < 0) goto release_h;
+  if (writable_doubles(args[11], &bc, N, "cmd") < 0) goto release_r;
+  double* desired = bd.buf;
+  if (args[0] != Py_None) {  // sample the plan
+    PyObject* plan = args[0];
+    if (!PyTuple_Check(plan) || PyTuple_GET_SIZE(plan) != 6) {
+      PyErr_SetString(PyExc_TypeError, "tick: plan is (t, q, qd, qdd, rel, on_grid) or None");
+      goto release;
+    }
+    double rel = PyFloat_AsDouble(PyTuple_GET_ITEM(plan, 4)), on_grid = PyFloat_AsDouble(PyTuple_GET_ITEM(plan, 5));
+    if (PyErr_Occurred()) goto release;
+    if (isnan(rel)) {
+      PyErr_SetString(PyExc_ValueError, "tick: time is NaN");
+      goto release;
+    }
+    for (; got < 4; ++got)
+      if (PyObject_GetBuffer(PyTuple_GET_ITEM(plan, got), &bp[got], PyBUF_C_CONTIGUOUS) < 0) goto release;
+    Py_ssize_t n = bp[0].len / (Py_ssize_t)sizeof(double);
+    if (n < 1 || bp[1].len != n * N * (Py_ssize_t)sizeof(double) || bp[2].len != bp[1].len || bp[3].len != bp[1].len) {
+      PyErr_SetString(PyExc_ValueError, "tick: t (n) and q, qd, qdd (n x 4) float64");
+      goto release;
+    }
+    const double* a[3] = {bp[1].buf, bp[2].buf, bp[3].buf};
+    sample_rows(bp[0].buf, n, a, rel, on_grid, desired);
+  }
+  double *q_d = desired, *qd_d = desired + N, *qdd_d = desired + 2 * N;
+  int clamped = 0;
+  for (int i = 0; i < N; ++i) clamped |= q_d[i] < q_min[i] || q_d[i] > q_max[i];
+  if (clamped) {  // np.clip on every joint (its NaN rule), then np.where(outside, 0.0, ...)
+    for (int i = 0; i < N; ++i) {
+      double v = q_d[i];
+      int outside = v < q_min[i] || v > q_max[i];
+      double x = isnan(v) ? v : (v > q_min[i] ? v : q_min[i]);
+      q_d[i] = isnan(x) ? x : (x < q_max[i] ? x : q_max[i]);
+      if (outside) qd_d[i] = qdd_d[i] = 0.0;
+    }
+  }
+  double* hold = bh.buf;
+  if (hold_mode != 0) {  // the drives' output, per joint, where known (0 = not known)
+    for (int i = 0; i < N; ++i)
+      if (effort[i] != 0.0) hold[i] = effort[i];
+      else if (hold_mode == 1) hold[i] = 0.0;
+  }
+  double* rows = br.buf;
+  rows[0] = head[0], rows[1] = head[1], rows[2] = head[2], rows[3] = 0.0;
+  memcpy(rows + N, q_d, sizeof(double) * N);
+  memcpy(rows + 2 * N, q, sizeof(double) * N);
+  Out o;
+  core_step(c, q_d, qd_d, qdd_d, q, qd, effort, &o);
+  memcpy(rows + 3 * N, &o, sizeof o);
+  memcpy(bc.buf, o.tau, sizeof o.tau);
+  result = PyBool_FromLong(clamped);
+release:
+  for (int i = 0; i < got; ++i) PyBuffer_Release(&bp[i]);
+  PyBuffer_Release(&bc);
+release_r:
+  PyBuffer_Release(&br);
+release_h:
+  PyBuffer_Release(&bh);
+release_d:
+  PyBuffer_Release(&bd);
+  return result;
+}
+
 static PyMethodDef Core_methods[] = {
     {"update", (PyCFunction)(void (*)(void))Core_update, METH_FASTCALL,
      "update(q_d, qd_d, qdd_d, q, qd, applied | None, out): one tick into out (7 x 4)"},
+    {"tick", (PyCFunction)(void (*)(void))Core_tick, METH_FASTCALL,
+     "the node's steady tick: sample, limits, holding torque, update, both messages' values"},
     {"set_gains", (PyCFunction)Core_set_gains, METH_O, "take a new law, blending from the current one"},
     {"set_blend_ticks", (PyCFunction)Core_set_blend_ticks, METH_O, "Controller.blend_ticks"},
     {"set_tolerance", (PyCFunction)Core_set_tolerance, METH_O, "Controller.applied_tolerance"},
@@ -349,6 +458,36 @@ static PyTypeObject CoreType = {
 };
 
 // ---- the reference and the joint state ------------------------------------------------------
+
+// JointReference.sample at rel into out (3 x 4): t (n), a = q, qd, qdd (n x 4). Python's
+// bisect.bisect_right on t.
+static void sample_rows(const double* t, Py_ssize_t n, const double* const a[3], double rel, double on_grid,
+                        double* out) {
+  if (rel <= t[0] || rel >= t[n - 1]) {
+    Py_ssize_t k = rel <= t[0] ? 0 : n - 1;
+    for (int i = 0; i < N; ++i) {
+      out[i] = a[0][k * N + i];
+      out[N + i] = out[2 * N + i] = 0.0;
+    }
+  } else {
+    Py_ssize_t lo = 0, hi = n;  // bisect_right: the first index with t[i] > rel
+    while (lo < hi) {
+      Py_ssize_t mid = (lo + hi) / 2;
+      if (rel < t[mid]) hi = mid;
+      else lo = mid + 1;
+    }
+    Py_ssize_t k = lo - 1;
+    double span = t[k + 1] - t[k];
+    double w = (rel - t[k]) / span;
+    for (int f = 0; f < 3; ++f)
+      for (int i = 0; i < N; ++i) {
+        const double* col = a[f] + i;
+        out[f * N + i] = w < on_grid           ? col[k * N]
+                         : w > 1 - on_grid     ? col[(k + 1) * N]
+                                               : (1 - w) * col[k * N] + w * col[(k + 1) * N];
+      }
+  }
+}
 
 // sample(t, q, qd, qdd, rel, on_grid, out): JointReference.sample at rel = now - t0 into out (3 x 4);
 // t (n) and q, qd, qdd (n x 4) float64, C order. Python's bisect.bisect_right on t.
@@ -379,30 +518,7 @@ static PyObject* sample(PyObject* Py_UNUSED(self), PyObject* const* args, Py_ssi
   const double* t = bt.buf;
   const double* a[3] = {b[0].buf, b[1].buf, b[2].buf};
   double* out = bo.buf;
-  if (rel <= t[0] || rel >= t[n - 1]) {
-    Py_ssize_t k = rel <= t[0] ? 0 : n - 1;
-    for (int i = 0; i < N; ++i) {
-      out[i] = a[0][k * N + i];
-      out[N + i] = out[2 * N + i] = 0.0;
-    }
-  } else {
-    Py_ssize_t lo = 0, hi = n;  // bisect_right: the first index with t[i] > rel
-    while (lo < hi) {
-      Py_ssize_t mid = (lo + hi) / 2;
-      if (rel < t[mid]) hi = mid;
-      else lo = mid + 1;
-    }
-    Py_ssize_t k = lo - 1;
-    double span = t[k + 1] - t[k];
-    double w = (rel - t[k]) / span;
-    for (int f = 0; f < 3; ++f)
-      for (int i = 0; i < N; ++i) {
-        const double* col = a[f] + i;
-        out[f * N + i] = w < on_grid           ? col[k * N]
-                         : w > 1 - on_grid     ? col[(k + 1) * N]
-                                               : (1 - w) * col[k * N] + w * col[(k + 1) * N];
-      }
-  }
+  sample_rows(t, n, a, rel, on_grid, out);
   PyBuffer_Release(&bo);
   result = Py_None;
   Py_INCREF(result);

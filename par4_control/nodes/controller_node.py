@@ -113,6 +113,11 @@ class ControllerNode(Node):
         # compiled law writes rows 3-9 (Output's fields, in their order) there itself.
         self.rows = self.pack_state.values()
         self.out = self.rows[3:]
+        # The compiled tick (Core.tick) writes the command's values, its sample of the plan and
+        # the holding torque in place too: one call from the state to both messages.
+        self.cmd_values = self.pack_cmd.values()
+        self.desired = np.zeros((3, 4))
+        self._holding = np.zeros(4)
         self.diag_pub = publisher(self, "diagnostics")
         # Taken raw and read straight into arrays (cdr.JointStateReader): no message object.
         self.state_sub = subscription(self, "joint_states", self.trace.watch(self.on_state), raw=True, qos=LATEST)
@@ -378,13 +383,48 @@ class ControllerNode(Node):
         if self._ramp_at_start and now - self.ref_offset >= reference.start:
             self._ramp_at_start = False
             self.reentry = Reentry(now, reference.start, self.state[1].copy(), float(p["reentry_time"]))
+        fused = self.compiled and reference.compiled
+        plan = None
         if self.reentry is not None:
             q_d, qd_d, qdd_d = self.reentry.sample(now, reference)
             if self.reentry.done(now):
                 self.ref_offset = now - self.reentry.path_time(now)
                 self.reentry = None
+            if fused:
+                self.desired[0], self.desired[1], self.desired[2] = q_d, qd_d, qdd_d
+        elif fused:
+            plan = reference.plan_at(now - self.ref_offset)
         else:
             q_d, qd_d, qdd_d = reference.sample(now - self.ref_offset)
+        if fused:
+            self.fused_tick(now, plan)
+        else:
+            self.python_tick(now, q_d, qd_d, qdd_d)
+        spent = time.perf_counter() - wall
+        self.compute_us.append(spent * 1e6)
+        self.compute_cpu_us.append((time.thread_time() - cpu) * 1e6)
+        self.check_deadline(spent)
+
+    def fused_tick(self, now: float, plan: tuple | None) -> None:
+        """The compiled backend's steady tick: from the state to both messages in one call into
+        the core (Core.tick: python_tick's steps, its bytes; test_control_core). Cold, as a 200 Hz
+        loop on an idling core runs, each Python step and numpy call of python_tick cost 10-20 µs."""
+        _, q, qd, effort = self.state
+        hold = 0 if self.drive_enabled is False else (1 if self.holding_tau is None else 2)
+        head = (now, self.tick_index, CONTROLLER_CODES[self.ctrl.gains.controller_type])
+        if self.ctrl.tick(plan, self.desired, self.q_min, self.q_max, q, qd, effort, self._holding, hold, head,
+                          self.rows, self.cmd_values):
+            self.counts["reference_clamped"] += 1
+        if hold:
+            self.holding_tau = self._holding
+        # Core.tick's torque is finite by construction (a non-finite one is zeroed, then saturated).
+        self.cmd_pub.publish(self.pack_cmd.payload())
+        self.trace.event(CMD_OUT)
+        self.state_pub.publish(self.pack_state.payload())
+        self.published()
+
+    def python_tick(self, now: float, q_d: np.ndarray, qd_d: np.ndarray, qdd_d: np.ndarray) -> None:
+        """The steady tick, step by step: the reference of fused_tick."""
         if any(v < lo or v > hi for v, (lo, hi) in zip(q_d.tolist(), self._limits, strict=True)):
             # A reference beyond the joint limits is held at them (four floats were compared
             # above: numpy's comparisons and any() cost several times that, every tick).
@@ -401,10 +441,6 @@ class ControllerNode(Node):
                 self.holding_tau = np.where(effort != 0.0, effort, known)
         out = self.ctrl.update(q_d, qd_d, qdd_d, q, qd, effort, self.out)
         self.publish(now, out.tau, (q_d, q, out))
-        spent = time.perf_counter() - wall
-        self.compute_us.append(spent * 1e6)
-        self.compute_cpu_us.append((time.thread_time() - cpu) * 1e6)
-        self.check_deadline(spent)
 
     def check_deadline(self, spent: float) -> None:
         """Count and log a tick (s of wall time) longer than one period; lockstep has no deadline:
@@ -479,6 +515,9 @@ class ControllerNode(Node):
             rows[1:-1] = 0.0
             rows[-1] = tau
         self.state_pub.publish(self.pack_state.payload())
+        self.published()
+
+    def published(self) -> None:
         self.tick_index += 1
         self.counts["ticks"] += 1
         self._tick_done.set()
