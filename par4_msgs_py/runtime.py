@@ -114,6 +114,40 @@ def set_sim_time(sources: list, raw: bytes) -> None:
             clock.set_ros_time_override(t)
 
 
+class NodeTime:
+    """`clock.now().nanoseconds` (a node's clock: `NodeTime(node.get_clock())`) without rclpy's
+    `Time` per call (7.8 µs warm on this VM, against 0.2 µs for `time.time_ns()`; a real-time loop
+    reads its clock at every state).
+    A system clock, and a ROS clock whose time override (sim time) is off, read the system time:
+    rcl reads CLOCK_REALTIME for both, as `time.time_ns` does. The override is followed through
+    rclpy's own clock-change jump callback, so `use_sim_time` switched while the node runs takes
+    effect at once; a steady clock, or a ROS clock on sim time, is read through rclpy."""
+
+    def __init__(self, clock) -> None:
+        from rclpy.clock import JumpThreshold
+
+        self.clock = clock
+        self.system = False
+        self._jump = None
+        if self.clock.clock_type == ClockType.ROS_TIME:
+            self._jump = self.clock.create_jump_callback(
+                JumpThreshold(min_forward=None, min_backward=None, on_clock_change=True),
+                post_callback=self._changed)
+        self._changed()
+
+    def _changed(self, _jump=None) -> None:
+        kind = self.clock.clock_type
+        self.system = kind == ClockType.SYSTEM_TIME or (kind == ClockType.ROS_TIME
+                                                       and not self.clock.ros_time_is_active)
+
+    def ns(self) -> int:
+        return time.time_ns() if self.system else self.clock.now().nanoseconds
+
+    def seconds(self) -> float:
+        """As `now().nanoseconds * 1e-9`, the nodes' float time."""
+        return (time.time_ns() if self.system else self.clock.now().nanoseconds) * 1e-9
+
+
 class PolledSimClock:
     """The clock of a node on sim time that needs the time only when it looks (a timer at its own
     wall rate): `poll()` takes the newest /clock sample and sets the node's clock from it.

@@ -584,3 +584,36 @@ def test_a_polled_sim_clock_reads_the_newest_clock_only_when_asked():
             n.destroy_node()
     finally:
         rclpy.try_shutdown()
+
+
+def test_node_time_is_the_node_clock_and_follows_sim_time_switched_while_running():
+    """NodeTime: the system time where the node clock is (a ROS clock without its override), the
+    node clock itself once `use_sim_time` is switched on while the node runs, the system time
+    again once it is off; a steady clock is read through rclpy."""
+    import time
+
+    import rclpy
+    from rclpy.clock import Clock, ClockType
+    from rclpy.parameter import Parameter
+    from rclpy.time import Time
+
+    rclpy.init()
+    try:
+        node = Node("node_time_probe")
+        now = runtime.NodeTime(node.get_clock())
+        assert now.system
+        before = node.get_clock().now().nanoseconds
+        mine = now.ns()
+        after = node.get_clock().now().nanoseconds
+        assert before <= mine <= after and abs(now.seconds() - mine * 1e-9) < 1.0
+        node.set_parameters([Parameter("use_sim_time", value=True)])
+        assert not now.system
+        node.get_clock().set_ros_time_override(Time(seconds=42, clock_type=ClockType.ROS_TIME))
+        assert now.ns() == 42_000_000_000 and now.seconds() == 42.0
+        node.set_parameters([Parameter("use_sim_time", value=False)])
+        assert now.system and abs(now.ns() - time.time_ns()) < 5_000_000_000
+        steady = runtime.NodeTime(Clock(clock_type=ClockType.STEADY_TIME))
+        assert not steady.system and abs(steady.ns() - time.monotonic_ns()) < 1_000_000_000
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()

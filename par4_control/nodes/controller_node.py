@@ -54,7 +54,15 @@ from par4_control.reference import JointReference, Reentry
 from par4_msgs_py.aux_thread import AuxThread
 from par4_msgs_py.cdr import JointStateReader, LayoutError, RawPacker, cdr_stamp
 from par4_msgs_py.convert import trajectory_from_cdr
-from par4_msgs_py.runtime import end_process, flush_publishers, publisher, realtime_scheduling, run_node, subscription
+from par4_msgs_py.runtime import (
+    NodeTime,
+    end_process,
+    flush_publishers,
+    publisher,
+    realtime_scheduling,
+    run_node,
+    subscription,
+)
 from par4_msgs_py.sources import SourceGuard
 from par4_msgs_py.throttle import LogThrottle
 from par4_msgs_py.trace import CMD_OUT, STATE_IN, TICK, Trace
@@ -99,6 +107,7 @@ class ControllerNode(Node):
                                applied_tolerance=drive_resolution(), backend=str(params["compute_backend"]))
         self.compiled = self.ctrl.backend == "compiled"  # the law, the reference and the state reading
         self.lockstep = bool(self.get_parameter("use_sim_time").value)
+        self.node_time = NodeTime(self.get_clock())  # the node clock, read at every state without a Time object
         self.sample_time = float(params["sample_time"])
         self.wait_for = int(params["wait_for_subscribers"])
         self.q_min = np.asarray(params["limits.q_min"], dtype=float)
@@ -220,7 +229,7 @@ class ControllerNode(Node):
         self._tick_done.wait(2 * self.sample_time)
 
     def now(self) -> float:
-        return self.get_clock().now().nanoseconds * 1e-9
+        return self.node_time.seconds()
 
     def on_state(self, raw: bytes, info) -> None:
         self.trace.event(STATE_IN, info)

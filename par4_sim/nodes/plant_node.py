@@ -60,7 +60,15 @@ from par4_control.nodes.parameters import declare_from_config
 from par4_msgs_py import wiring
 from par4_msgs_py.cdr import ArrayReader, LayoutError, RawJointState, RawPose, Stamp, raw_clock
 from par4_msgs_py.convert import unpack
-from par4_msgs_py.runtime import end_process, flush_publishers, publisher, realtime_scheduling, run_node, subscription
+from par4_msgs_py.runtime import (
+    NodeTime,
+    end_process,
+    flush_publishers,
+    publisher,
+    realtime_scheduling,
+    run_node,
+    subscription,
+)
 from par4_msgs_py.sources import SourceGuard
 from par4_msgs_py.throttle import LogThrottle
 from par4_msgs_py.trace import CMD_IN, DISABLE, STATE_OUT, TICK, Trace
@@ -88,6 +96,7 @@ SOFT_LIMIT_TOLERANCE = 0.01
 class PlantNode(Node):
     def __init__(self) -> None:
         super().__init__("plant")
+        self.node_time = NodeTime(self.get_clock())  # real time: the node clock, read each period, no Time object
         self.trace = Trace("plant")
         self.declare_parameter("seed", 0)
         params = declare_from_config(self, "plant")
@@ -187,7 +196,7 @@ class PlantNode(Node):
         """Time on the graph's clock: sim time in lockstep, the node clock in real time."""
         if self.mode == "lockstep":
             return self.plant.t
-        return self.get_clock().now().nanoseconds * 1e-9
+        return self.node_time.seconds()
 
     def stamp(self) -> Stamp:
         return Stamp.of_ns(int(round(self.now() * 1e9)))  # as rclpy's Time(nanoseconds=ns).to_msg()
@@ -322,7 +331,8 @@ class PlantNode(Node):
 
     # ---- stepping ---------------------------------------------------------------------------------
     def apply_faults(self) -> None:
-        due = [s for s in self.schedule if s <= self.now() + 1e-9]
+        now = self.now() + 1e-9  # once: in real time each read of the clock costs a Time object
+        due = [s for s in self.schedule if s <= now]
         if due:
             stamp = max(due)
             if stamp != self.applied_fault_stamp:
