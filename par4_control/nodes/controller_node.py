@@ -51,18 +51,11 @@ from par4_control.dynamics import workspace_mass_matrices
 from par4_control.gain_check import validate
 from par4_control.nodes.parameters import declare_from_config
 from par4_control.reference import JointReference, Reentry
+from par4_msgs_py import runtime
 from par4_msgs_py.aux_thread import AuxThread
 from par4_msgs_py.cdr import JointStateReader, LayoutError, RawPacker, cdr_stamp
 from par4_msgs_py.convert import trajectory_from_cdr
-from par4_msgs_py.runtime import (
-    NodeTime,
-    end_process,
-    flush_publishers,
-    publisher,
-    realtime_scheduling,
-    run_node,
-    subscription,
-)
+from par4_msgs_py.runtime import end_process, flush_publishers, publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
 from par4_msgs_py.throttle import LogThrottle
 from par4_msgs_py.trace import CMD_OUT, STATE_IN, TICK, Trace
@@ -107,7 +100,7 @@ class ControllerNode(Node):
                                applied_tolerance=drive_resolution(), backend=str(params["compute_backend"]))
         self.compiled = self.ctrl.backend == "compiled"  # the law, the reference and the state reading
         self.lockstep = bool(self.get_parameter("use_sim_time").value)
-        self.node_time = NodeTime(self.get_clock())  # the node clock, read at every state without a Time object
+        self.node_time = runtime.NodeTime(self.get_clock())  # the node clock, read at every state without a Time object
         self.sample_time = float(params["sample_time"])
         self.wait_for = int(params["wait_for_subscribers"])
         self.q_min = np.asarray(params["limits.q_min"], dtype=float)

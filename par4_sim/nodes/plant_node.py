@@ -57,18 +57,10 @@ from std_srvs.srv import SetBool, Trigger
 
 from par4_control.config import ConfigError
 from par4_control.nodes.parameters import declare_from_config
-from par4_msgs_py import wiring
+from par4_msgs_py import runtime, wiring
 from par4_msgs_py.cdr import ArrayReader, LayoutError, RawJointState, RawPose, Stamp, raw_clock
 from par4_msgs_py.convert import unpack
-from par4_msgs_py.runtime import (
-    NodeTime,
-    end_process,
-    flush_publishers,
-    publisher,
-    realtime_scheduling,
-    run_node,
-    subscription,
-)
+from par4_msgs_py.runtime import end_process, flush_publishers, publisher, realtime_scheduling, run_node, subscription
 from par4_msgs_py.sources import SourceGuard
 from par4_msgs_py.throttle import LogThrottle
 from par4_msgs_py.trace import CMD_IN, DISABLE, STATE_OUT, TICK, Trace
@@ -96,7 +88,7 @@ SOFT_LIMIT_TOLERANCE = 0.01
 class PlantNode(Node):
     def __init__(self) -> None:
         super().__init__("plant")
-        self.node_time = NodeTime(self.get_clock())  # real time: the node clock, read each period, no Time object
+        self.node_time = runtime.NodeTime(self.get_clock())  # real time: the clock each period, no Time object
         self.trace = Trace("plant")
         self.declare_parameter("seed", 0)
         params = declare_from_config(self, "plant")
