@@ -323,7 +323,7 @@ class PlantNode(Node):
 
     # ---- stepping ---------------------------------------------------------------------------------
     def apply_faults(self) -> None:
-        now = self.now() + 1e-9  # once: in real time each read of the clock costs a Time object
+        now = self.now() + 1e-9  # read once a period, not once per schedule entry
         due = [s for s in self.schedule if s <= now]
         if due:
             stamp = max(due)
