@@ -11,6 +11,9 @@ Prints figures, asserts nothing.
   (par4_msgs_py.cdr) against built as a message object and serialised by rclpy; the command as
   the bridge reads it (cdr.ArrayReader: struct) against numpy's frombuffer and isfinite;
 - a suppressed throttled warning: rclpy's throttle_duration_sec against LogThrottle;
+- the node clock read: rclpy's clock.now() against runtime.NodeTime; inspect.signature of a
+  timer callback, which rclpy's executors ask at every call: a bound method against a function
+  with __signature__ set;
 - /clock for N nodes on sim time in one process (composition): rclpy's TimeSource per node
   against par4's one shared raw reader (runtime.share_sim_clock), per tick published and taken
   by the EventsExecutor, the publish included, in fresh contexts one after the other.
@@ -19,6 +22,7 @@ Prints figures, asserts nothing.
 from __future__ import annotations
 
 import argparse
+import inspect
 import sys
 import time
 from pathlib import Path
@@ -30,7 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from builtin_interfaces.msg import Time  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
 
-from par4_msgs_py import cdr, convert  # noqa: E402
+from par4_msgs_py import cdr, convert, runtime  # noqa: E402
 from par4_msgs_py.throttle import LogThrottle  # noqa: E402
 from par4_msgs_py.wiring import COMMAND_LAYOUT, CONTROLLER_STATE_LAYOUT  # noqa: E402
 from par4_tools import bag, cdr_canon  # noqa: E402
@@ -90,6 +94,19 @@ def main() -> int:
     a = us(lambda: log.warning("suppressed", throttle_duration_sec=3600.0), max(1, n // 10))
     b = us(lambda: due("x") and log.warning("suppressed"), n)
     print(f"suppressed throttled warning: rclpy {a:.1f} us, LogThrottle {b:.2f} us")
+    clock, node_time = node.get_clock(), runtime.NodeTime(node.get_clock())
+    a, b = us(lambda: clock.now().nanoseconds, n), us(node_time.ns, n)
+    print(f"node clock read (ROS time, no override): clock.now().nanoseconds {a:.1f} us, runtime.NodeTime {b:.2f} us "
+          f"({a / b:.0f}x)")
+    sig = inspect.Signature()
+
+    def given() -> None:
+        pass
+
+    given.__signature__ = sig
+    a, b = us(lambda: inspect.signature(node.destroy_node).parameters, n), us(lambda: inspect.signature(given), n)
+    print(f"inspect.signature of a timer callback (rclpy asks it at every call): bound method {a:.1f} us, "
+          f"function with __signature__ {b:.1f} us")
     node.destroy_node()
     rclpy.try_shutdown()
     for nodes in (1, 2, 3):

@@ -116,8 +116,8 @@ def set_sim_time(sources: list, raw: bytes) -> None:
 
 class NodeTime:
     """`clock.now().nanoseconds` (a node's clock: `NodeTime(node.get_clock())`) without rclpy's
-    `Time` per call (7.8 µs warm on this VM, against 0.2 µs for `time.time_ns()`; a real-time loop
-    reads its clock at every state).
+    `Time` per call (3.4-7.8 µs warm on this VM, against 0.12 µs: bench/bench_cdr.py; a real-time
+    loop reads its clock at every state).
     A system clock, and a ROS clock whose time override (sim time) is off, read the system time:
     rcl reads CLOCK_REALTIME for both, as `time.time_ns` does. The override is followed through
     rclpy's own clock-change jump callback, so `use_sim_time` switched while the node runs takes

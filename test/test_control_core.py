@@ -266,3 +266,27 @@ def test_the_compiled_tick_refuses_bad_buffers() -> None:
         ctrl.tick(*args[:9], (0.0, 1), *args[10:])
     with pytest.raises(RuntimeError, match="compiled"):
         Controller(GAINS, backend="python").tick(*args)
+
+
+@needs_core
+def test_the_compiled_tick_never_commands_a_non_finite_torque() -> None:
+    """Finite states the node's finiteness check lets through, far enough off that the law
+    saturates, or overflows: Core.tick commands what Controller.update's own rule gives (a
+    non-finite torque zeroed, then saturated), never inf or NaN, in the command's values and in the
+    state's tau."""
+    z = np.zeros(4)
+    for q, desired, saturated in (
+            (np.array([0.0, -1e3, 1e3, 0.0]), np.array([[1e3, 1e3, -1e3, -1e3], z, z]), True),
+            (np.array([0.0, -1e308, 1e308, 0.0]), np.array([[1.0, 1e308, -1e308, 2.0], z, z]), False)):
+        ctrl, ref = Controller(GAINS, backend="compiled"), Controller(GAINS, backend="python")
+        rows, cmd = np.zeros((10, 4)), np.zeros(4)
+        for _ in range(5):
+            with np.errstate(all="ignore"):
+                want = ref.update(*desired.copy(), q, -q, z).tau
+            assert ctrl.tick(None, desired.copy(), z - np.inf, z + np.inf, q, -q, z, np.zeros(4), 1, (0.0, 0, 2),
+                             rows, cmd) is False
+            assert np.isfinite(cmd).all() and cmd.tobytes() == want.tobytes() == rows[9].tobytes()
+        if saturated:  # the law is seen: every joint at its limit
+            assert np.abs(cmd).tolist() == GAINS.torque_limit.tolist()
+        else:  # an overflow anywhere poisons the coupled errors: torque off, not NaN
+            assert cmd.tolist() == [0.0] * 4
