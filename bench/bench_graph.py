@@ -14,7 +14,8 @@ run is); `--no-bag` leaves the recorder out. The real-time runs record none.
 Each layout ("-" = one process per node; else the nodes `par4 launch --compose` puts in one
 process) runs the lockstep graph, then the real-time one, one after the other in this run; the
 lockstep real-time factors are printed as ratios to the first layout's. `--cpus` repeats the
-real-time run per pair "plant CPU, controller CPU" (their `realtime_cpu`; -1 = any), in this run.
+real-time run per pair "plant CPU, controller CPU" (their `realtime_cpu`; -1 = any; default: the
+config's, plant on CPU 0 and controller on CPU 1), in this run.
 `--backends` repeats every run per controller `compute_backend` (default: the configured one).
 """
 
@@ -97,14 +98,21 @@ class Probe:
         self.rclpy.try_shutdown()
 
 
+def configured_cpus() -> tuple[int, int]:
+    """The config's "plant CPU, controller CPU" (their `realtime_cpu`)."""
+    from par4_control.config import load_node_params
+
+    return int(load_node_params("plant")["realtime_cpu"]), int(load_node_params("controller")["realtime_cpu"])
+
+
 def run(mode: str, seconds: float, probe: Probe, log: Path, compose: tuple[str, ...] = (),
-        cpus: tuple[int, int] = (-1, -1), backend: str = "", bag: bool = False) -> None:
+        cpus: tuple[int, int] | None = None, backend: str = "", bag: bool = False) -> None:
     from par4_tools.graph import GraphConfig
     from par4_tools.launch import run_graph
 
     overlays: tuple[str, ...] = ()
     lines = []  # pinned loop nodes, a compute backend: a parameter overlay, as an operator would
-    if cpus != (-1, -1):
+    if cpus is not None and cpus != configured_cpus():
         lines += [f"plant:\n  ros__parameters:\n    realtime_cpu: {cpus[0]}\n",
                   f"controller:\n  ros__parameters:\n    realtime_cpu: {cpus[1]}\n"]
     if backend:
@@ -154,7 +162,8 @@ def main() -> int:
     ap.add_argument("--realtime-seconds", type=float, default=50.0, help="0: no real-time runs")
     ap.add_argument("--layouts", default="-;plant,controller,fault_injector,ik_service;"
                                          "plant,controller,fault_injector,ik_service,trajectory_generator")
-    ap.add_argument("--cpus", default="-1,-1", help='real time: "plant,controller" CPU pairs, ";"-separated')
+    ap.add_argument("--cpus", default="", help='real time: "plant,controller" CPU pairs, ";"-separated '
+                    "(-1 = any; default: the config's)")
     ap.add_argument("--no-lockstep", action="store_true", help="the real-time runs only")
     ap.add_argument("--no-bag", action="store_true", help="lockstep without the recorder (the issue's "
                     "figure records a bag, as every experiment run does)")
@@ -162,7 +171,8 @@ def main() -> int:
                     '(e.g. "python;compiled"); default: the configured one')
     args = ap.parse_args()
     backends = [b.strip() for b in args.backends.split(";")] if args.backends else [""]
-    pairs = [tuple(int(c) for c in part.split(",")) for part in args.cpus.split(";")]
+    pairs = ([tuple(int(c) for c in part.split(",")) for part in args.cpus.split(";")] if args.cpus
+             else [configured_cpus()])
     layouts = [() if part.strip() == "-" else tuple(n.strip() for n in part.split(","))
                for part in args.layouts.split(";")]
     mode = os.environ.get("RMW_FASTRTPS_PUBLICATION_MODE", "unset: SYNCHRONOUS, rmw_fastrtps's default")
@@ -194,7 +204,7 @@ def main() -> int:
                       f"simulated in {wall:.1f} s wall, plant tick 0 to stop; target >= 10x)", flush=True)
             for cpus in pairs if args.realtime_seconds > 0 else ():
                 probe.diag.clear()
-                pin = "" if cpus == (-1, -1) else f"_cpus_{cpus[0]}_{cpus[1]}"
+                pin = "" if cpus == configured_cpus() else f"_cpus_{cpus[0]}_{cpus[1]}"
                 run("realtime", args.realtime_seconds, probe, REPO / "out" / "bench_graph" / f"realtime_{tag}{pin}",
                     compose, cpus, backend)
                 realtime_figures(probe, cpus)

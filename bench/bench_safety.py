@@ -5,7 +5,7 @@ steady-state peak), false watchdog trips in a nominal run and while an operator'
 come in. Prints figures, asserts nothing.
 
     .venv/bin/python bench/bench_safety.py [--kills 20] [--stall-runs 3] [--nominal-seconds 50]
-        [--nominal-runs 1] [--cli-calls 20] [--trace]
+        [--nominal-runs 1] [--nominal-cpus="-1,-1;0,1"] [--nominal-load 0] [--cli-calls 20] [--trace]
 
 1. Watchdog hold: one real-time plant; a small commander process (`--commander`, below) answers
    every joint state with the gravity-holding torque of the start pose (so twenty-odd releases do
@@ -24,6 +24,12 @@ come in. Prints figures, asserts nothing.
    (each sleeps 1 ms at a time; a wake-up 10 ms late is that CPU not running anything of ours).
    A trip inside such a stall of at least watchdog_periods - 1 periods is counted apart from the
    false ones: the controller on that CPU could not run, and no bridge can tell that from a crash.
+   --nominal-cpus gives "plant CPU, controller CPU" layouts (their `realtime_cpu`; -1 = any;
+   default: the config's), ";"-separated: the runs take them in turn, and each layout's totals
+   are printed apart.
+   --nominal-load K runs K ordinary (SCHED_OTHER) processes beside each run that copy 32 MB
+   arrays and multiply matrices: other work on the machine, which the FIFO loop preempts but whose
+   caches, memory traffic and host-side throttling it shares.
    With --trace the loop nodes of parts 2 and 3 write event traces into each run's folder
    (par4_msgs_py.trace; a callback over 50 ms leaves every thread's stack in <node>.stalls.txt);
    tools/trace_around.py prints the events around each trip, tools/trace_late.py where each late
@@ -257,6 +263,8 @@ def watchdog_hold(kills: int, probe: Probe, log_dir: Path, watchdog_periods: int
     from par4_tools.graph import NodeSpec
     from par4_tools.launch import start, stop
 
+    if kills <= 0:
+        return
     drive = DriveParams.from_params(load_node_params("plant"))
     hold = holding_torque()
     code = drive.dac_step * drive.torque_per_volt  # N·m per DAC code
@@ -491,6 +499,18 @@ def host_stalls(seconds: float, cpu: int) -> int:
     return 0
 
 
+def load_worker(seconds: float) -> int:
+    """`bench_safety.py --load-worker S`: other work for S seconds (memory copies and matrix products)."""
+    a, b = np.ones(4 << 20), np.empty(4 << 20)
+    m = np.random.default_rng(0).random((300, 300))
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        np.copyto(b, a)
+        m = m @ m
+        m /= np.abs(m).max()
+    return 0
+
+
 def explained(trip: float, stalls: list[tuple[float, float]], watchdog: int, period: float) -> bool:
     """A trip is the host's doing when a stall that alone outlasts the watchdog's tolerance minus
     one period (the commander's CPU not running for that long) overlaps the silence before it."""
@@ -498,22 +518,51 @@ def explained(trip: float, stalls: list[tuple[float, float]], watchdog: int, per
                for s, e in stalls)
 
 
-def nominal(seconds: float, runs: int, probe: Probe, out: Path, trace: bool = False) -> None:
+def configured_cpus() -> tuple[int, int]:
+    """The config's "plant CPU, controller CPU" (their `realtime_cpu`)."""
+    from par4_control.config import load_node_params
+
+    return int(load_node_params("plant")["realtime_cpu"]), int(load_node_params("controller")["realtime_cpu"])
+
+
+def cpu_overlay(cpus: tuple[int, int], log_dir: Path) -> tuple[str, ...]:
+    """The loop nodes pinned as an operator would pin them: a parameter overlay (() = the config's)."""
+    if cpus == configured_cpus():
+        return ()
+    overlay = log_dir / "cpus.yaml"
+    overlay.write_text(f"plant:\n  ros__parameters:\n    realtime_cpu: {cpus[0]}\n"
+                       f"controller:\n  ros__parameters:\n    realtime_cpu: {cpus[1]}\n")
+    return (str(overlay),)
+
+
+def nominal(seconds: float, runs: int, probe: Probe, out: Path, trace: bool = False,
+            layouts: tuple[tuple[int, int], ...] = (), load: int = 0) -> None:
     from par4_control.config import sample_time
     from par4_tools.graph import GraphConfig
     from par4_tools.launch import run_graph
 
-    totals = Counter()
+    layouts = layouts or (configured_cpus(),)
+    every = {cpus: Counter() for cpus in layouts}
     for run in range(1, runs + 1):
+        cpus = layouts[(run - 1) % len(layouts)]
+        totals = every[cpus]
         log_dir = out / f"run{run}"
         log_dir.mkdir()
         probe.diag.clear()
         stalls = [subprocess.Popen([sys.executable, __file__, "--host-stalls", str(seconds + 10), "--cpu", str(cpu)],
                                    stdout=subprocess.PIPE, text=True, env=env())
                   for cpu in sorted(os.sched_getaffinity(0))]
+        others = [subprocess.Popen([sys.executable, __file__, "--load-worker", str(seconds + 60)],
+                                   stdout=subprocess.DEVNULL, env=env()) for _ in range(load)]
         traces = {"PAR4_TRACE_DIR": str(log_dir / "trace")} if trace else None  # par4_msgs_py.trace
-        code = run_graph(GraphConfig(controller="spd_tde", mode="realtime", duration=seconds), log_dir,
-                         timeout=5 * seconds + 120, env=traces)
+        cfg = GraphConfig(controller="spd_tde", mode="realtime", duration=seconds,
+                          overlays=cpu_overlay(cpus, log_dir))
+        try:
+            code = run_graph(cfg, log_dir, timeout=5 * seconds + 120, env=traces)
+        finally:
+            for p in others:
+                p.kill()
+                p.wait()
         gaps = [tuple(map(float, line.split())) for p in stalls
                 for line in p.communicate(timeout=WAIT + seconds)[0].split("\n") if line.strip()]
         (log_dir / "host_stalls.txt").write_text("".join(f"{s:.6f} {e:.6f}\n" for s, e in sorted(gaps)))
@@ -535,9 +584,10 @@ def nominal(seconds: float, runs: int, probe: Probe, out: Path, trace: bool = Fa
         wd, period = int(plant.get("watchdog_periods", "3")), sample_time()
         by_host = sum(explained(t, gaps, wd, period) for t in trip_at)
         totals.update(ticks=ticks, late=late, trips=trips, by_host=by_host, excused=excused, over5=over5,
-                      over10=over10)
+                      over10=over10, runs=1)
         per = 10000 / max(ticks, 1)
-        print(f"nominal real time, run {run} of {runs} ({seconds:.0f} s of circle, SPD-TDE"
+        print(f"nominal real time, run {run} of {runs} ({seconds:.0f} s of circle, SPD-TDE, plant CPU {cpus[0]}, "
+              f"controller CPU {cpus[1]} (-1 = any), {load} other processes"
               f"{'' if code == 0 else f'; run FAILED ({code})'}): {ticks} ticks")
         print(f"  watchdog trips: {trips} = {trips * per:.1f} per 10,000 periods, {by_host} of them inside a host "
               f"stall of >= {wd - 1} periods; periods without a fresh command: {late} = {late * per:.1f} per 10,000 "
@@ -552,14 +602,18 @@ def nominal(seconds: float, runs: int, probe: Probe, out: Path, trace: bool = Fa
                   "exposed")
         print(f"  scheduling: plant {plant.get('scheduling', '?')}; controller {ctrl.get('scheduling', '?')}; "
               f"plant period p99 {plant.get('period_ms_p99', '?')} ms, state -> command p99 "
-              f"{plant.get('state_to_command_us_p99', '?')} us (last 10 s)")
-    if runs > 1:
+              f"{plant.get('state_to_command_us_p99', '?')} us, controller tick p99 "
+              f"{ctrl.get('compute_us_p99', '?')} us (last 10 s)")
+    for cpus, totals in every.items():
+        if totals["runs"] < 2:
+            continue
         per = 10000 / max(totals["ticks"], 1)
         false = totals["trips"] - totals["by_host"]
-        print(f"nominal, all {runs} runs: {totals['ticks']} periods; watchdog trips {totals['trips']}, inside host "
-              f"stalls {totals['by_host']}, others (false trips) {false} = {false * per:.2f} per 10,000; without a "
-              f"fresh command {totals['late'] * per:.1f} per 10,000; excused {totals['excused']}; host stalls "
-              f"> 10 ms {totals['over10']}")
+        where = "" if len(every) == 1 else f" with plant CPU {cpus[0]}, controller CPU {cpus[1]}"
+        print(f"nominal, all {totals['runs']} runs{where}: {totals['ticks']} periods; watchdog trips "
+              f"{totals['trips']}, inside host stalls {totals['by_host']}, others (false trips) {false} = "
+              f"{false * per:.2f} per 10,000; without a fresh command {totals['late'] * per:.1f} per 10,000; "
+              f"excused {totals['excused']}; host stalls > 10 ms {totals['over10']}")
 
 
 # ---- 4. an operator's CLI during a real-time run --------------------------------------------------------
@@ -628,6 +682,10 @@ def main() -> int:
     ap.add_argument("--stall-runs", type=int, default=3)
     ap.add_argument("--nominal-seconds", type=float, default=50.0)
     ap.add_argument("--nominal-runs", type=int, default=1)
+    ap.add_argument("--nominal-cpus", default="", help='nominal runs: "plant,controller" CPU layouts taken in '
+                    "turn, \";\"-separated (-1 = any; default: the config's)")
+    ap.add_argument("--nominal-load", type=int, default=0, help="nominal runs: this many other busy processes")
+    ap.add_argument("--load-worker", type=float, help=argparse.SUPPRESS)  # one of them, for S seconds
     ap.add_argument("--cli-calls", type=int, default=20, help="part 4: `ros2 param get` calls during a run")
     ap.add_argument("--host-stalls", type=float, help=argparse.SUPPRESS)  # the stall probe's seconds
     ap.add_argument("--cpu", type=int, default=0, help=argparse.SUPPRESS)  # and its CPU
@@ -639,6 +697,8 @@ def main() -> int:
         return commander(args.commander[1:], args.commander[0])
     if args.host_stalls:
         return host_stalls(args.host_stalls, args.cpu)
+    if args.load_worker:
+        return load_worker(args.load_worker)
     out = REPO / "out" / "bench_safety"
     out.mkdir(parents=True, exist_ok=True)
     # One invocation at a time: a second one would empty the folders the first one's graphs write.
@@ -661,7 +721,9 @@ def main() -> int:
         watchdog_hold(args.kills, probe, fresh("hold"), args.watchdog_periods)
         probe.drop_streams()
         stall_and_start(args.stall_runs, probe, fresh("stall"), args.trace)
-        nominal(args.nominal_seconds, args.nominal_runs, probe, fresh("nominal"), args.trace)
+        layouts = tuple(tuple(int(c) for c in part.split(",")) for part in args.nominal_cpus.split(";") if part)
+        nominal(args.nominal_seconds, args.nominal_runs, probe, fresh("nominal"), args.trace, layouts,
+                args.nominal_load)
         cli_calls(args.cli_calls, probe, fresh("cli"), args.trace)
     finally:
         probe.close()

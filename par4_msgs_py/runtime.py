@@ -320,22 +320,48 @@ def middleware_defaults(environ: MutableMapping[str, str] = os.environ) -> str:
     return str(profile)
 
 
+_PINNED: set[int] = set()  # the CPUs this process's nodes pinned its threads to (realtime_scheduling)
+_ALLOWED: set[int] = set()  # the CPUs it was allowed before the first pinning
+
+
+def shared_cpus() -> str:
+    """Where a process whose nodes asked for different CPUs runs them all."""
+    return f"CPUs {', '.join(map(str, sorted(_PINNED)))} (this process's nodes asked for each)"
+
+
+def scheduling_in_force(scheduling: str) -> str:
+    """A node's `realtime_scheduling` report as it stands now: a node composed with others whose
+    CPUs were added later runs on all of them, and says so."""
+    if len(_PINNED) > 1 and ", CPU " in scheduling:
+        return scheduling.split(", CPU ")[0] + f", {shared_cpus()}"
+    return scheduling
+
+
 def realtime_scheduling(priority: int, cpu: int = -1) -> str:
     """Put every thread of this process (the executor's and the middleware's) on SCHED_FIFO at
     `priority`, so a 200 Hz loop is not starved by ordinary work on a small machine; fall back to
     a raised nice value, then to nothing. With `cpu` >= 0, also pin those threads to that CPU
-    (refused where the CPU is not this process's to use: the threads stay where they were).
+    (refused where the CPU is not this process's to use: the threads stay where they were; nodes
+    composed in one process put its threads on all the CPUs they ask for).
     Returns what is in force, for /diagnostics and the log. The kernel's RT throttling
     (sched_rt_runtime_us) keeps a runaway from locking the machine."""
     tids = [int(t) for t in os.listdir("/proc/self/task")] if os.path.isdir("/proc/self/task") else [0]
     pinned = ""
     if cpu >= 0:
+        # Nodes composed into one process share its threads: they run on every CPU its nodes asked
+        # for (pinning the bridge's and the controller's threads to one CPU was the worst layout).
+        want = _PINNED | {cpu}
         try:
+            if _PINNED and cpu not in _ALLOWED:  # a set with another CPU in it would not be refused
+                raise OSError(f"not among this process's CPUs {sorted(_ALLOWED)}")
+            _ALLOWED.update(() if _PINNED else os.sched_getaffinity(0))
             for tid in tids:
-                os.sched_setaffinity(tid, {cpu})
-            pinned = f", CPU {cpu}"
+                os.sched_setaffinity(tid, want)
+            _PINNED.update(want)
+            pinned = f", CPU {cpu}" if len(want) == 1 else f", {shared_cpus()}"
         except (OSError, AttributeError) as exc:
-            pinned = f", any CPU (CPU {cpu} refused: {exc})"
+            kept = f"CPUs {', '.join(map(str, sorted(_PINNED)))}" if _PINNED else "any CPU"
+            pinned = f", {kept} (CPU {cpu} refused: {exc})"
     if priority <= 0:
         return f"default (realtime_priority 0){pinned}"
     try:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -190,6 +191,40 @@ def test_the_loop_threads_are_pinned_to_the_asked_cpu_or_left_where_they_were():
     assert lines[1] == "True"
     assert lines[2] == "default (realtime_priority 0), CPU 0"
     assert lines[3] == "{0} {0}"
+
+
+def test_composed_nodes_share_the_cpus_they_ask_for_and_both_report_it():
+    """Composed nodes share the process's threads: a second node asking for another CPU must not
+    move the first node's threads off the CPU it reports, nor put both loops on one CPU (the
+    defaults pin the bridge to CPU 0 and the controller to CPU 1). The process runs on both, and
+    each node's report says so. In a child process: pinning is for good."""
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("one CPU: no second CPU to ask for")
+    first, second = sorted(os.sched_getaffinity(0))[:2]
+    script = (
+        "import os\n"
+        "from par4_msgs_py.runtime import realtime_scheduling, scheduling_in_force\n"
+        f"a = realtime_scheduling(0, {first}); print(a); print(scheduling_in_force(a))\n"
+        f"b = realtime_scheduling(0, {second}); print(b)\n"
+        "print(sorted(os.sched_getaffinity(0))); print(scheduling_in_force(a)); print(scheduling_in_force(b))\n"
+        "print(realtime_scheduling(0, 1023).split(' (CPU 1023 refused')[0]); print(sorted(os.sched_getaffinity(0)))\n"
+        "print(scheduling_in_force('default (lockstep)'))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60,
+                         cwd=Path(__file__).resolve().parent.parent)
+    assert out.returncode == 0, out.stderr
+    both = f"CPUs {first}, {second} (this process's nodes asked for each)"
+    assert out.stdout.splitlines() == [
+        f"default (realtime_priority 0), CPU {first}",
+        f"default (realtime_priority 0), CPU {first}",
+        f"default (realtime_priority 0), {both}",
+        f"[{first}, {second}]",
+        f"default (realtime_priority 0), {both}",
+        f"default (realtime_priority 0), {both}",
+        f"default (realtime_priority 0), CPUs {first}, {second}",  # a refused CPU changes nothing
+        f"[{first}, {second}]",
+        "default (lockstep)",
+    ]
 
 
 def test_nodes_get_par4s_fast_dds_profile_unless_the_user_has_one():

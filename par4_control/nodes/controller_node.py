@@ -575,7 +575,7 @@ class ControllerNode(Node):
         values = {
             "controller_type": self.ctrl.gains.controller_type,
             "mode": "lockstep" if self.lockstep else "realtime",
-            "scheduling": self.scheduling,
+            "scheduling": runtime.scheduling_in_force(self.scheduling),
             "compute_us_p50": f"{np.percentile(comp, 50):.1f}",
             "compute_us_p99": f"{np.percentile(comp, 99):.1f}",
             "compute_cpu_us_p50": f"{np.percentile(comp_cpu, 50):.1f}",

@@ -532,7 +532,7 @@ class PlantNode(Node):
         cost = np.array(self.step_us) if self.step_us else np.zeros(1)
         values = {
             "mode": self.mode,
-            "scheduling": self.scheduling,
+            "scheduling": runtime.scheduling_in_force(self.scheduling),
             "t": f"{self.now():.3f}",
             "enabled": str(self.enabled).lower(),
             "disable_reason": self.disable_reason,
