@@ -421,7 +421,7 @@ def stall_and_start(runs: int, probe: Probe, out: Path, trace: bool = False) -> 
     stall_r, start_r, start_l = [], [], []
     tripped_early = 0  # runs whose drives tripped before the stall: a false trip at the start
     for i in range(runs):
-        base = out / f"run{i}"
+        base = out / f"run{i + 1}"
         base.mkdir(parents=True, exist_ok=True)
         try:
             bag, times, note = stall_run(base, probe, trace)
@@ -466,6 +466,7 @@ def stall_and_start(runs: int, probe: Probe, out: Path, trace: bool = False) -> 
               f"the path start); drive_enabled in the bag "
               f"{''.join('1' if e else '0' for e in enabled)}{'; ' + note if note else ''}")
         tripped_early += bool(early)
+        slow = [ms for ms in slow if float(ms) < 0.9 * stalled * 1e3]  # not the tick the SIGSTOP fell in
         if early or slow:
             trips = ", ".join(f"{e:+.2f}" for e in early) or "-"
             print(f"  run {i + 1}: watchdog trips before the SIGSTOP at {trips} s from it; controller ticks "

@@ -120,7 +120,7 @@ controller:
     reentry_time: 1.0           # s over which the reference blends from the held pose back into the plan after the drives were off
     wait_for_subscribers: 1     # lockstep: command subscribers (plant, recorder) before the first command
     realtime_priority: 50       # real time: SCHED_FIFO priority of every thread (0 = off; falls back to nice -10)
-    realtime_cpu: 1             # real time: pin every thread to this CPU, the bridge's neighbour (-1 = any; README, Real time)
+    realtime_cpu: 1             # real time: pin every thread to this CPU, the bridge's neighbour (-1 = any; README, Real-time scheduling)
     auto_enable: true           # ask the drive bridge for its first enable (/par4/start) once, when first active with a plan
     compute_backend: auto       # auto | python | compiled: the tick's implementation (same bits; auto = compiled if built)
     gain_check:                 # poses (theta = 0) where the gain check evaluates the model's M(q): a grid
@@ -146,7 +146,7 @@ plant:
     watchdog_periods: 3         # periods without a valid command -> torque off, brakes on, latched (live, 1..20)
     wait_for_subscribers: [0, 0]  # tick 0 waits for this many joint_states, platform_pose subscribers (launchers set it)
     realtime_priority: 60       # real time: SCHED_FIFO priority of every thread (0 = off; falls back to nice -10)
-    realtime_cpu: 0             # real time: pin every thread to this CPU, the controller's on 1 (-1 = any; README, Real time)
+    realtime_cpu: 0             # real time: pin every thread to this CPU, the controller's on 1 (-1 = any; README, Real-time scheduling)
     wait_for_faults: true       # lockstep: tick 0 waits for the fault injector's first state
     drive:
       torque_per_volt: 11.875   # N·m at the joint per volt of analog command

@@ -140,3 +140,21 @@ def test_a_real_time_bag_holds_tick_0_and_every_state(attacked_run):
     gaps = [(round(a, 3), round(b, 3)) for a, b in zip(stamps, stamps[1:], strict=False) if b - a > 0.0075]
     assert len(stamps) == ticks + 1, f"{len(stamps)} states, first {stamps[:1]}, last {stamps[-1:]}, gaps {gaps[:5]}"
     assert len(bag[TOPICS["platform_pose"].name]) == ticks + 1
+
+
+def test_real_time_pins_the_bridge_and_the_controller_to_cpus_of_their_own(attacked_run):
+    """The default real-time layout (config/par4.yaml): the bridge's threads on CPU 0 and the
+    controller's on CPU 1, as each node's /diagnostics in the bag says."""
+    from par4_msgs_py.wiring import DIAGNOSTIC_NAMES
+
+    if not {0, 1} <= os.sched_getaffinity(0):
+        pytest.skip("CPUs 0 and 1 are not both this machine's to use: the nodes fall back to any CPU")
+    bag, _, _ = attacked_run
+    last: dict[str, str] = {}
+    for array in bag[TOPICS["diagnostics"].name]:
+        for status in array.status:
+            for kv in status.values:
+                if kv.key == "scheduling":
+                    last[status.name] = kv.value
+    assert last[DIAGNOSTIC_NAMES["plant"]].endswith(", CPU 0"), last
+    assert last[DIAGNOSTIC_NAMES["controller"]].endswith(", CPU 1"), last
