@@ -10,6 +10,7 @@ import atexit
 import faulthandler
 import gc
 import os
+import re
 import signal
 import sys
 import threading
@@ -324,16 +325,19 @@ _PINNED: set[int] = set()  # the CPUs this process's nodes pinned its threads to
 _ALLOWED: set[int] = set()  # the CPUs it was allowed before the first pinning
 
 
-def shared_cpus() -> str:
-    """Where a process whose nodes asked for different CPUs runs them all."""
-    return f"CPUs {', '.join(map(str, sorted(_PINNED)))} (this process's nodes asked for each)"
+_SHARED = " (this process's nodes asked for each)"
+_PIN_TEXT = re.compile(r", CPUs? \d+(?:, \d+)*(?:" + re.escape(_SHARED) + ")?")
+
+
+def cpu_text(cpus: set[int]) -> str:
+    return ("CPU " if len(cpus) == 1 else "CPUs ") + ", ".join(map(str, sorted(cpus)))
 
 
 def scheduling_in_force(scheduling: str) -> str:
     """A node's `realtime_scheduling` report as it stands now: a node composed with others whose
     CPUs were added later runs on all of them, and says so."""
-    if len(_PINNED) > 1 and ", CPU " in scheduling:
-        return scheduling.split(", CPU ")[0] + f", {shared_cpus()}"
+    if len(_PINNED) > 1:
+        return _PIN_TEXT.sub(lambda _m: f", {cpu_text(_PINNED)}{_SHARED}", scheduling, count=1)
     return scheduling
 
 
@@ -358,10 +362,9 @@ def realtime_scheduling(priority: int, cpu: int = -1) -> str:
             for tid in tids:
                 os.sched_setaffinity(tid, want)
             _PINNED.update(want)
-            pinned = f", CPU {cpu}" if len(want) == 1 else f", {shared_cpus()}"
+            pinned = f", {cpu_text(want)}" + ("" if len(want) == 1 else _SHARED)
         except (OSError, AttributeError) as exc:
-            kept = f"CPUs {', '.join(map(str, sorted(_PINNED)))}" if _PINNED else "any CPU"
-            pinned = f", {kept} (CPU {cpu} refused: {exc})"
+            pinned = f", {cpu_text(_PINNED) if _PINNED else 'any CPU'} (CPU {cpu} refused: {exc})"
     if priority <= 0:
         return f"default (realtime_priority 0){pinned}"
     try:

@@ -209,6 +209,7 @@ def test_composed_nodes_share_the_cpus_they_ask_for_and_both_report_it():
         "print(sorted(os.sched_getaffinity(0))); print(scheduling_in_force(a)); print(scheduling_in_force(b))\n"
         "print(realtime_scheduling(0, 1023).split(' (CPU 1023 refused')[0]); print(sorted(os.sched_getaffinity(0)))\n"
         "print(scheduling_in_force('default (lockstep)'))\n"
+        "print(scheduling_in_force('SCHED_FIFO 50, CPU 7 (CPU 9 refused: x)'))\n"
     )
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60,
                          cwd=Path(__file__).resolve().parent.parent)
@@ -224,6 +225,7 @@ def test_composed_nodes_share_the_cpus_they_ask_for_and_both_report_it():
         f"default (realtime_priority 0), CPUs {first}, {second}",  # a refused CPU changes nothing
         f"[{first}, {second}]",
         "default (lockstep)",
+        f"SCHED_FIFO 50, {both} (CPU 9 refused: x)",
     ]
 
 
