@@ -169,6 +169,14 @@ def test_message_info_callbacks_run_under_the_events_executor():
         rclpy.try_shutdown()
 
 
+def child_lines(script: str) -> list[str]:
+    """What a fresh interpreter prints running `script` from the repository (pinning is for good)."""
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60,
+                         cwd=Path(__file__).resolve().parent.parent)
+    assert out.returncode == 0, out.stderr
+    return out.stdout.splitlines()
+
+
 def test_the_loop_threads_are_pinned_to_the_asked_cpu_or_left_where_they_were():
     """realtime_cpu: every thread of the process on that CPU; a CPU the process may not use is
     refused, reported, and changes nothing. (In a child process: pinning is per thread, for good.)"""
@@ -183,10 +191,7 @@ def test_the_loop_threads_are_pinned_to_the_asked_cpu_or_left_where_they_were():
         "print(good); print(os.sched_getaffinity(0), os.sched_getaffinity(t.native_id))\n"
         "ev.set()\n"
     )
-    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60,
-                         cwd=Path(__file__).resolve().parent.parent)
-    lines = out.stdout.splitlines()
-    assert out.returncode == 0, out.stderr
+    lines = child_lines(script)
     assert lines[0].startswith("default (realtime_priority 0), any CPU (CPU 1023 refused:"), lines
     assert lines[1] == "True"
     assert lines[2] == "default (realtime_priority 0), CPU 0"
@@ -211,11 +216,8 @@ def test_composed_nodes_share_the_cpus_they_ask_for_and_both_report_it():
         "print(scheduling_in_force('default (lockstep)'))\n"
         "print(scheduling_in_force('SCHED_FIFO 50, CPU 7 (CPU 9 refused: x)'))\n"
     )
-    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60,
-                         cwd=Path(__file__).resolve().parent.parent)
-    assert out.returncode == 0, out.stderr
     both = f"CPUs {first}, {second} (this process's nodes asked for each)"
-    assert out.stdout.splitlines() == [
+    assert child_lines(script) == [
         f"default (realtime_priority 0), CPU {first}",
         f"default (realtime_priority 0), CPU {first}",
         f"default (realtime_priority 0), {both}",
