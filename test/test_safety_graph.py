@@ -122,10 +122,16 @@ def test_a_killed_controller_leaves_torque_off_and_the_plant_alive(attacked_run)
     bag, plant_alive, log = attacked_run
     assert plant_alive
     t, effort = effort_trace(bag)
-    states = bag[TOPICS["controller_state"].name]
+    states, commands = bag[TOPICS["controller_state"].name], bag[TOPICS["torque_command"].name]
     last_tick = states[-1].data[0]
-    after = np.abs(effort[t > last_tick + 1e-6]).max(axis=1) > 0
-    assert after.size > 20 and int(np.argmin(after)) <= 3 and not after[3:].any()
+    # Each tick publishes its command, then its state: a SIGKILL between the two leaves a last
+    # command without its state in the bag, and that command answered the state after last_tick.
+    unstated = len(commands) - len(states)
+    assert unstated in (0, 1), (len(commands), len(states))
+    after = (np.abs(effort[t > last_tick + 1e-6]).max(axis=1) > 0)[unstated:]
+    assert after.size > 20 and int(np.argmin(after)) <= 3 and not after[3:].any(), (
+        f"torque on for {int(np.argmin(after))} states after the last command's own ({unstated} command(s) "
+        f"without a state); {after[:8].tolist()}")
     assert log.count("watchdog") >= 2
 
 

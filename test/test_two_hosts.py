@@ -109,7 +109,9 @@ def test_lockstep_across_two_hosts_gives_the_one_host_bag(hosts, tmp_path, disco
     for key in DETERMINISTIC:
         topic = wiring.topic_name(key)
         n = min(len(a.get(topic, [])), len(b.get(topic, [])))
-        assert n > 0 and [d for _, d in a[topic][:n]] == [d for _, d in b[topic][:n]], topic
+        assert n > 0, (f"{topic}: {len(a.get(topic, []))} messages in the one-host bag, "
+                       f"{len(b.get(topic, []))} in the two hosts' ({two})")
+        assert [d for _, d in a[topic][:n]] == [d for _, d in b[topic][:n]], topic
         # Log times too (but see test_cells), with multicast discovery. With static peers the
         # recorder's /clock reader may be matched after tick 0 (the plant waits for the state and pose
         # readers only): the first commands then miss the /clock they follow and are logged at 0.
