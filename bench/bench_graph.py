@@ -37,6 +37,7 @@ sys.path.insert(0, str(REPO))
 os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
+from bench.cpu_layout import configured_cpus, cpu_overlay  # noqa: E402
 from bench.tick_work import node_tick  # noqa: E402
 from par4_msgs_py.wiring import TOPICS  # noqa: E402
 
@@ -98,13 +99,6 @@ class Probe:
         self.rclpy.try_shutdown()
 
 
-def configured_cpus() -> tuple[int, int]:
-    """The config's "plant CPU, controller CPU" (their `realtime_cpu`)."""
-    from par4_control.config import load_node_params
-
-    return int(load_node_params("plant")["realtime_cpu"]), int(load_node_params("controller")["realtime_cpu"])
-
-
 def run(mode: str, seconds: float, probe: Probe, log: Path, compose: tuple[str, ...] = (),
         cpus: tuple[int, int] | None = None, backend: str = "", bag: bool = False) -> None:
     from par4_tools.graph import GraphConfig
@@ -112,9 +106,8 @@ def run(mode: str, seconds: float, probe: Probe, log: Path, compose: tuple[str, 
 
     overlays: tuple[str, ...] = ()
     lines = []  # pinned loop nodes, a compute backend: a parameter overlay, as an operator would
-    if cpus is not None and cpus != configured_cpus():
-        lines += [f"plant:\n  ros__parameters:\n    realtime_cpu: {cpus[0]}\n",
-                  f"controller:\n  ros__parameters:\n    realtime_cpu: {cpus[1]}\n"]
+    if cpus is not None and (pinning := cpu_overlay(cpus)):
+        lines.append(pinning)
     if backend:
         lines.append(f"controller:\n  ros__parameters:\n    compute_backend: {backend}\n")
     for k, text in enumerate(lines):

@@ -62,6 +62,7 @@ sys.path.insert(0, str(REPO))
 os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 50))
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
+from bench.cpu_layout import configured_cpus, cpu_overlay  # noqa: E402
 from par4_msgs_py.wiring import COMMAND_LAYOUT, DIAGNOSTIC_NAMES, SERVICES, TOPICS  # noqa: E402
 from par4_tools.bag import read_all  # noqa: E402
 
@@ -519,21 +520,13 @@ def explained(trip: float, stalls: list[tuple[float, float]], watchdog: int, per
                for s, e in stalls)
 
 
-def configured_cpus() -> tuple[int, int]:
-    """The config's "plant CPU, controller CPU" (their `realtime_cpu`)."""
-    from par4_control.config import load_node_params
-
-    return int(load_node_params("plant")["realtime_cpu"]), int(load_node_params("controller")["realtime_cpu"])
-
-
-def cpu_overlay(cpus: tuple[int, int], log_dir: Path) -> tuple[str, ...]:
-    """The loop nodes pinned as an operator would pin them: a parameter overlay (() = the config's)."""
-    if cpus == configured_cpus():
+def cpu_overlays(cpus: tuple[int, int], log_dir: Path) -> tuple[str, ...]:
+    """The loop nodes on `cpus` as an operator would put them there: an overlay file (() = the config's)."""
+    text = cpu_overlay(cpus)
+    if not text:
         return ()
-    overlay = log_dir / "cpus.yaml"
-    overlay.write_text(f"plant:\n  ros__parameters:\n    realtime_cpu: {cpus[0]}\n"
-                       f"controller:\n  ros__parameters:\n    realtime_cpu: {cpus[1]}\n")
-    return (str(overlay),)
+    (log_dir / "cpus.yaml").write_text(text)
+    return (str(log_dir / "cpus.yaml"),)
 
 
 def nominal(seconds: float, runs: int, probe: Probe, out: Path, trace: bool = False,
@@ -557,7 +550,7 @@ def nominal(seconds: float, runs: int, probe: Probe, out: Path, trace: bool = Fa
                                    stdout=subprocess.DEVNULL, env=env()) for _ in range(load)]
         traces = {"PAR4_TRACE_DIR": str(log_dir / "trace")} if trace else None  # par4_msgs_py.trace
         cfg = GraphConfig(controller="spd_tde", mode="realtime", duration=seconds,
-                          overlays=cpu_overlay(cpus, log_dir))
+                          overlays=cpu_overlays(cpus, log_dir))
         try:
             code = run_graph(cfg, log_dir, timeout=5 * seconds + 120, env=traces)
         finally:

@@ -146,7 +146,7 @@ class NodeTime:
 
     def seconds(self) -> float:
         """As `now().nanoseconds * 1e-9`, the nodes' float time."""
-        return (time.time_ns() if self.system else self.clock.now().nanoseconds) * 1e-9
+        return self.ns() * 1e-9
 
 
 class PolledSimClock:
@@ -323,8 +323,6 @@ def middleware_defaults(environ: MutableMapping[str, str] = os.environ) -> str:
 
 _PINNED: set[int] = set()  # the CPUs this process's nodes pinned its threads to (realtime_scheduling)
 _ALLOWED: set[int] = set()  # the CPUs it was allowed before the first pinning
-
-
 _SHARED = " (this process's nodes asked for each)"
 _PIN_TEXT = re.compile(r", CPUs? \d+(?:, \d+)*(?:" + re.escape(_SHARED) + ")?")
 
@@ -356,9 +354,10 @@ def realtime_scheduling(priority: int, cpu: int = -1) -> str:
         # for (pinning the bridge's and the controller's threads to one CPU was the worst layout).
         want = _PINNED | {cpu}
         try:
-            if _PINNED and cpu not in _ALLOWED:  # a set with another CPU in it would not be refused
+            if not _PINNED:  # before the first pinning: the CPUs this process may use
+                _ALLOWED.update(os.sched_getaffinity(0))
+            elif cpu not in _ALLOWED:  # a set with another CPU in it would not be refused
                 raise OSError(f"not among this process's CPUs {sorted(_ALLOWED)}")
-            _ALLOWED.update(() if _PINNED else os.sched_getaffinity(0))
             for tid in tids:
                 os.sched_setaffinity(tid, want)
             _PINNED.update(want)
